@@ -1,0 +1,44 @@
+# Phasecat — run `make help` for the targets.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+PYTEST_ARGS ?=
+
+.DEFAULT_GOAL := help
+
+.PHONY: help venv demo test test-fast bench lint schemas clean
+
+help: ## list the targets
+	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  make %-10s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --upgrade pip
+	$(VENV)/bin/pip install --quiet -e '.[test]'
+	@touch $(STAMP)
+
+venv: $(STAMP) ## create .venv and install Phasecat with its test extras
+
+demo: $(STAMP) ## run a whole synthetic campaign in embedded mode (no servers) into demo-output/
+	$(PY) -m services.demo --out demo-output
+
+test: $(STAMP) ## run the whole test suite (unit + integration; starts its own servers)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+test-fast: $(STAMP) ## unit tests only
+	$(PY) -m pytest -m "not slow and not integration and not browser" $(PYTEST_ARGS)
+
+bench: $(STAMP) ## measure run time against error; writes docs/benchmarks.md
+	$(PY) -m bench --out docs/benchmarks.md
+
+lint: $(STAMP) ## ruff + mypy
+	$(VENV)/bin/ruff check schemas pipelines services tests bench
+	$(VENV)/bin/mypy schemas pipelines services
+
+schemas: $(STAMP) ## export JSON Schemas to schemas/json/
+	$(PY) -m schemas
+
+clean: ## remove generated outputs (keeps .venv)
+	rm -rf demo-output phasecat-data .pytest_cache .mypy_cache .ruff_cache

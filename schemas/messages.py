@@ -1,0 +1,366 @@
+"""Messages exchanged between the capture-agent, the workers and the catalogue.
+
+Tasks carry IDs and object keys, never pixel arrays: a message is small JSON.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from datetime import datetime
+from enum import StrEnum
+from typing import Any, Literal, Self
+
+from pydantic import Field, model_validator
+
+from .common import (
+    SCHEMA_VERSION,
+    Channel,
+    FiniteFloat,
+    NonNegativeFloat,
+    PhasecatModel,
+    PositiveFloat,
+    Provenance,
+    Sha256,
+    Slug,
+    utc_now,
+)
+from .phase import PhaseFit, PhaseFunctionTable
+from .records import ChannelCoefficients, FrameRef, RigCalibration
+
+
+def canonical_sha256(payload: Any) -> str:
+    """SHA-256 of canonical JSON (sorted keys, no whitespace): the basis of idempotency keys."""
+    if isinstance(payload, PhasecatModel):
+        payload = payload.model_dump(mode="json")
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+class EstimatorMethod(StrEnum):
+    PAPER = "paper"
+    EXACT = "exact"
+    INVERSE = "inverse"
+
+
+class MsCorrection(StrEnum):
+    AUTO = "auto"
+    ON = "on"
+    OFF = "off"
+
+
+class Engine(StrEnum):
+    AUTO = "auto"
+    MC = "mc"
+    ANALYTIC = "analytic"
+
+
+# ---------------------------------------------------------------- capture
+
+
+class FrameCaptured(PhasecatModel):
+    """Published by a capture-agent once a frame is in the object store with a verified checksum."""
+
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["frame_captured"] = "frame_captured"
+    frame: FrameRef
+    frame_set_id: str = Field(min_length=1, description="capture group: the frames extracted together")
+    frames_in_set: int = Field(ge=1, description="how many frames the set holds once complete")
+    calibration: RigCalibration
+    coefficients: dict[Channel, ChannelCoefficients] | None = None
+    agent_id: str | None = None
+    published_at: datetime = Field(default_factory=utc_now)
+
+
+# ---------------------------------------------------------------- extraction
+
+
+class ExtractionOptions(PhasecatModel):
+    """Parameters that change an extraction's result (part of its idempotency key)."""
+
+    method: EstimatorMethod = EstimatorMethod.INVERSE
+    channels: list[Channel] = Field(default_factory=lambda: [Channel.R, Channel.G, Channel.B], min_length=1)
+    ms_correction: MsCorrection = MsCorrection.AUTO
+    n_theta: int = Field(default=181, ge=8, le=4096, description="samples of the output θ grid")
+    radial_bin_mm: PositiveFloat | None = Field(default=None, description="radial bin width; automatic if None")
+    roi_radius_mm: PositiveFloat | None = Field(default=None, description="crop radius around the beam")
+    saturation_margin_dn: NonNegativeFloat = 0.0
+    beam_core_radius_mm: NonNegativeFloat | None = Field(default=None, description="masked around the beam")
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+class ExtractionRequest(PhasecatModel):
+    """Extract one frame set (one capture group / exposure bracket)."""
+
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["extraction_request"] = "extraction_request"
+    frame_set_id: str = Field(min_length=1)
+    medium: Slug
+    campaign: str = Field(min_length=1)
+    frames: list[FrameRef] = Field(min_length=1)
+    dark_frame: FrameRef | None = None
+    flat_frame: FrameRef | None = None
+    reference_frame: FrameRef | None = None
+    calibration: RigCalibration
+    coefficients: dict[Channel, ChannelCoefficients] | None = None
+    options: ExtractionOptions = Field(default_factory=ExtractionOptions)
+    publish: bool = Field(default=True, description="publish the result to the catalogue when done")
+
+    def result_key(self, algorithm_version: str) -> str:
+        """Idempotency key: (input hashes, calibration hash, algorithm version, parameters)."""
+        basis = {
+            "frames": sorted(f.sha256 for f in self.frames),
+            "dark": self.dark_frame.sha256 if self.dark_frame else None,
+            "flat": self.flat_frame.sha256 if self.flat_frame else None,
+            "reference": self.reference_frame.sha256 if self.reference_frame else None,
+            "calibration": canonical_sha256(self.calibration),
+            "coefficients": None
+            if self.coefficients is None
+            else {k.value: v.model_dump(mode="json") for k, v in sorted(self.coefficients.items())},
+            "algorithm_version": algorithm_version,
+            "options": self.options.model_dump(mode="json"),
+        }
+        return canonical_sha256(basis)
+
+
+class QualityFlag(PhasecatModel):
+    """Something a user must know before trusting a channel's curve."""
+
+    code: str = Field(
+        description="e.g. 'optically_thick', 'ms_not_converged', 'beam_center_uncertain', "
+        "'halo_saturated', 'few_measured_angles', 'low_snr'"
+    )
+    channel: Channel | None = None
+    severity: Literal["info", "warning", "error"] = "warning"
+    message: str
+
+
+class MsCorrectionReport(PhasecatModel):
+    applied: bool
+    reason: str = Field(description="why it was applied or skipped")
+    iterations: int = Field(default=0, ge=0)
+    converged: bool | None = None
+    ms_fraction: NonNegativeFloat | None = Field(
+        default=None, description="estimated E_ms / E1 over the measured range"
+    )
+    photons: int = Field(default=0, ge=0)
+    history: list[FiniteFloat] = Field(default_factory=list, description="relative change per iteration")
+
+
+class ChannelDiagnostics(PhasecatModel):
+    channel: Channel
+    theta_min: FiniteFloat = Field(description="smallest measured angle, rad")
+    theta_max: FiniteFloat = Field(description="largest measured angle, rad")
+    n_measured: int = Field(ge=0)
+    snr_median: NonNegativeFloat | None = None
+    regularisation: NonNegativeFloat | None = Field(default=None, description="smoothness weight chosen")
+    regularisation_rule: str | None = None
+    extrapolation: PhaseFit | None = None
+    normalisation_sphere: FiniteFloat | None = Field(
+        default=None, description="scale factor from ∫p dω = 1 over the filled sphere"
+    )
+    normalisation_beam: FiniteFloat | None = Field(
+        default=None, description="scale factor from the unscattered beam power, when recorded unsaturated"
+    )
+    normalisation_disagreement: FiniteFloat | None = Field(
+        default=None, description="beam / sphere − 1"
+    )
+    ms_correction: MsCorrectionReport | None = None
+    coefficients_estimated: ChannelCoefficients | None = None
+    chi2_reduced: NonNegativeFloat | None = None
+
+
+class ExtractionResult(PhasecatModel):
+    """Per-channel non-parametric phase functions extracted from one frame set."""
+
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["extraction_result"] = "extraction_result"
+    method: EstimatorMethod
+    channels: list[PhaseFunctionTable] = Field(min_length=1)
+    diagnostics: list[ChannelDiagnostics] = Field(default_factory=list)
+    quality_flags: list[QualityFlag] = Field(default_factory=list)
+    beam_center_px: tuple[FiniteFloat, FiniteFloat] | None = None
+    beam_center_std_px: NonNegativeFloat | None = None
+    calibration: RigCalibration | None = None
+    medium: Slug | None = None
+    campaign: str | None = None
+    frame_set_id: str | None = None
+    algorithm_version: str
+    result_key: str | None = None
+    timings_s: dict[str, NonNegativeFloat] = Field(default_factory=dict, description="stage → seconds")
+    provenance: Provenance | None = None
+
+    @model_validator(mode="after")
+    def _unique_channels(self) -> Self:
+        seen = [t.channel for t in self.channels]
+        if len(set(seen)) != len(seen):
+            raise ValueError(f"channels must be unique, got {[c.value for c in seen]}")
+        return self
+
+    def table(self, channel: Channel | str) -> PhaseFunctionTable:
+        for t in self.channels:
+            if t.channel == Channel(channel):
+                return t
+        raise KeyError(f"no table for channel {channel!r}")
+
+
+# ---------------------------------------------------------------- simulation
+
+
+class TankGeometry(PhasecatModel):
+    shape: Literal["slab", "cylinder", "box"] = "slab"
+    radius_mm: PositiveFloat | None = Field(default=None, description="cylinder radius, mm")
+    half_width_mm: PositiveFloat | None = Field(default=None, description="box half-width in x and y, mm")
+
+
+class ChannelScene(PhasecatModel):
+    channel: Channel
+    sigma_t: NonNegativeFloat = Field(description="mm⁻¹")
+    sigma_s: NonNegativeFloat = Field(description="mm⁻¹")
+    phase: str = Field(description="phase spec: 'hg:g', '2hg:w,g1,g2', 'mie:…', 'table:FILE' or 'object:KEY'")
+
+    @model_validator(mode="after")
+    def _physical(self) -> Self:
+        if self.sigma_s > self.sigma_t * (1 + 1e-12):
+            raise ValueError(f"sigma_s = {self.sigma_s!r} exceeds sigma_t = {self.sigma_t!r} for channel {self.channel}")
+        return self
+
+
+class SimulationRequest(PhasecatModel):
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["simulation_request"] = "simulation_request"
+    depth_mm: PositiveFloat
+    channels: list[ChannelScene] = Field(min_length=1)
+    n_above: PositiveFloat = 1.0
+    n_medium: PositiveFloat = 1.0
+    n_below: PositiveFloat = 1.0
+    beam_radius_mm: NonNegativeFloat = 0.0
+    beam_profile: Literal["pencil", "tophat", "gaussian"] = "pencil"
+    tank: TankGeometry = Field(default_factory=TankGeometry)
+    r_max_mm: PositiveFloat | None = Field(default=None, description="outer radius of the radial tally, mm")
+    bins: int = Field(default=100, ge=1, le=100_000)
+    photons: int = Field(default=1_000_000, ge=1)
+    max_photons: int | None = Field(default=None, ge=1)
+    target_rel_error: PositiveFloat | None = None
+    seed: int = Field(default=1, ge=0)
+    engine: Engine = Engine.AUTO
+    result_key: str | None = None
+
+
+class Tally(PhasecatModel):
+    value: FiniteFloat
+    stderr: NonNegativeFloat
+
+
+class ChannelTallies(PhasecatModel):
+    specular_reflectance: Tally
+    diffuse_reflectance: Tally
+    unscattered_transmittance: Tally
+    diffuse_transmittance: Tally
+    absorbed: Tally
+    lost_walls: Tally | None = None
+
+
+class RadialTally(PhasecatModel):
+    """Screen irradiance per unit beam power (mm⁻²) in annuli [r_edges[i], r_edges[i+1]]."""
+
+    r_edges_mm: list[FiniteFloat] = Field(min_length=2)
+    order0: list[FiniteFloat]
+    order1: list[FiniteFloat]
+    order_ms: list[FiniteFloat]
+    order0_stderr: list[NonNegativeFloat]
+    order1_stderr: list[NonNegativeFloat]
+    order_ms_stderr: list[NonNegativeFloat]
+
+    @model_validator(mode="after")
+    def _lengths(self) -> Self:
+        n = len(self.r_edges_mm) - 1
+        for name in ("order0", "order1", "order_ms", "order0_stderr", "order1_stderr", "order_ms_stderr"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} has {len(getattr(self, name))} bins, r_edges_mm defines {n}")
+        return self
+
+
+class ChannelSimulation(PhasecatModel):
+    channel: Channel
+    tallies: ChannelTallies
+    radial: RadialTally
+    photons: int = Field(ge=0)
+    shared_with: list[Channel] = Field(default_factory=list, description="channels with identical scenes")
+    angular: dict[str, list[FiniteFloat]] | None = None
+
+
+class SimulationResult(PhasecatModel):
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["simulation_result"] = "simulation_result"
+    photons: int = Field(ge=0)
+    wall_seconds: NonNegativeFloat
+    photons_per_second: NonNegativeFloat
+    device: str
+    seed: int
+    engine: Engine
+    engine_reason: str | None = None
+    channels: list[ChannelSimulation] = Field(min_length=1)
+    request: SimulationRequest | None = None
+    result_key: str | None = None
+
+
+# ---------------------------------------------------------------- rendering
+
+
+class RenderRequest(PhasecatModel):
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["render_request"] = "render_request"
+    medium: Slug
+    versions: dict[Channel, int] | None = Field(default=None, description="catalogue version per channel; latest if None")
+    scene: str = Field(default="glass", description="preview scene name")
+    width: int = Field(default=256, ge=16, le=4096)
+    height: int = Field(default=256, ge=16, le=4096)
+    samples: int = Field(default=64, ge=1, le=1_000_000)
+    seed: int = Field(default=0, ge=0)
+    target_rel_noise: PositiveFloat | None = None
+
+
+class RenderResult(PhasecatModel):
+    schema_version: str = SCHEMA_VERSION
+    kind: Literal["render_result"] = "render_result"
+    medium: Slug
+    versions: dict[Channel, int] = Field(default_factory=dict)
+    image_key: str = Field(description="object key of the PNG preview")
+    image_sha256: Sha256
+    width: int
+    height: int
+    samples: int
+    wall_seconds: NonNegativeFloat
+    rel_noise: NonNegativeFloat | None = None
+    renderer: str
+
+
+__all__ = [
+    "ChannelCoefficients",
+    "ChannelDiagnostics",
+    "ChannelScene",
+    "ChannelSimulation",
+    "ChannelTallies",
+    "Engine",
+    "EstimatorMethod",
+    "ExtractionOptions",
+    "ExtractionRequest",
+    "ExtractionResult",
+    "FrameCaptured",
+    "MsCorrection",
+    "MsCorrectionReport",
+    "PhaseFit",
+    "PhaseFunctionTable",
+    "Provenance",
+    "QualityFlag",
+    "RadialTally",
+    "RenderRequest",
+    "RenderResult",
+    "SimulationRequest",
+    "SimulationResult",
+    "Tally",
+    "TankGeometry",
+    "canonical_sha256",
+]
+

@@ -1,0 +1,92 @@
+"""Records describing media, rigs and frames."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Self
+
+from pydantic import Field, model_validator
+
+from .common import (
+    SCHEMA_VERSION,
+    Channel,
+    NonNegativeFloat,
+    PhasecatModel,
+    PositiveFloat,
+    Sha256,
+    Slug,
+    utc_now,
+)
+
+
+class ChannelCoefficients(PhasecatModel):
+    """Extinction and scattering coefficient of one channel, mm⁻¹ (σa = σt − σs ≥ 0)."""
+
+    sigma_t: NonNegativeFloat = Field(description="extinction coefficient σt, mm⁻¹")
+    sigma_s: NonNegativeFloat = Field(description="scattering coefficient σs, mm⁻¹")
+    sigma_t_std: NonNegativeFloat | None = Field(default=None, description="standard deviation of σt, mm⁻¹")
+    sigma_s_std: NonNegativeFloat | None = Field(default=None, description="standard deviation of σs, mm⁻¹")
+
+    @model_validator(mode="after")
+    def _physical(self) -> Self:
+        if self.sigma_s > self.sigma_t * (1 + 1e-12):
+            raise ValueError(
+                f"sigma_s = {self.sigma_s!r} mm⁻¹ exceeds sigma_t = {self.sigma_t!r} mm⁻¹ (albedo > 1 is unphysical)"
+            )
+        return self
+
+    @property
+    def albedo(self) -> float:
+        return self.sigma_s / self.sigma_t if self.sigma_t > 0 else 0.0
+
+
+class Medium(PhasecatModel):
+    """A liquid whose phase function we measure."""
+
+    schema_version: str = SCHEMA_VERSION
+    slug: Slug
+    name: str = Field(min_length=1, max_length=200)
+    description: str | None = None
+    tags: list[str] = Field(default_factory=list)
+    coefficients: dict[Channel, ChannelCoefficients] = Field(
+        default_factory=dict, description="σt, σs per channel when known"
+    )
+
+
+class RigCalibration(PhasecatModel):
+    """Geometry and camera of one measurement rig (all lengths in mm on the screen plane)."""
+
+    schema_version: str = SCHEMA_VERSION
+    rig_id: str = Field(min_length=1, max_length=100)
+    depth_mm: PositiveFloat = Field(description="liquid depth L between the top surface and the screen, mm")
+    pixel_pitch_mm: PositiveFloat = Field(description="size of one sensor pixel projected on the screen, mm")
+    screen_radius_mm: PositiveFloat | None = Field(
+        default=None, description="usable radius of the diffusing screen around the beam, mm"
+    )
+    beam_radius_mm: NonNegativeFloat = Field(default=0.0, description="radius of the incident beam, mm")
+    camera_model: str | None = None
+    beam_center_px: tuple[float, float] | None = Field(
+        default=None, description="known beam centre (x, y) in pixels; found automatically when absent"
+    )
+    dark_frame_sha256: Sha256 | None = None
+    flat_frame_sha256: Sha256 | None = None
+    n_medium: PositiveFloat = Field(default=1.0, description="refractive index of the liquid (1 = index-matched)")
+    read_noise_dn: NonNegativeFloat | None = Field(default=None, description="camera read noise, DN rms")
+    gain_e_per_dn: PositiveFloat | None = Field(default=None, description="camera conversion gain, e⁻/DN")
+
+
+class FrameRef(PhasecatModel):
+    """One stored camera frame (content-addressed)."""
+
+    schema_version: str = SCHEMA_VERSION
+    sha256: Sha256
+    object_key: str = Field(min_length=1, max_length=1024)
+    size_bytes: int = Field(ge=0)
+    filename: str | None = None
+    exposure_time_s: PositiveFloat | None = None
+    rig_id: str = Field(min_length=1)
+    medium: Slug
+    campaign: str = Field(min_length=1, max_length=200)
+    captured_at: datetime = Field(default_factory=utc_now)
+    bracket_group: str | None = Field(default=None, description="frames of one exposure bracket share this id")
+    role: str = Field(default="signal", pattern=r"^(signal|dark|flat|reference)$")
