@@ -1,0 +1,125 @@
+"""``phasecat synth-frame``: synthetic camera frames (DNG) of a known medium, with a truth sidecar."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from fractions import Fraction
+from typing import Any
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        return [float(Fraction(part.strip())) for part in text.split(",") if part.strip()]
+    except (ValueError, ZeroDivisionError):
+        raise argparse.ArgumentTypeError(f"{name}: expected numbers separated by commas, got {text!r}") from None
+
+
+def _coefficients(text: str) -> list[float]:
+    values = _floats(text, "coefficient")
+    if len(values) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
+    return values
+
+
+def _exposures(text: str) -> list[float]:
+    values = _floats(text, "exposures")
+    if not values or any(v <= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"exposure times must be positive seconds (e.g. 1/100,1/25), got {text!r}")
+    return values
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, e.g. 1200x800, got {text!r}") from None
+    if w < 22 or h < 22:
+        raise argparse.ArgumentTypeError(f"size must be at least 22x22 (LibRaw's minimum), got {text!r}")
+    return w, h
+
+
+def _center(text: str) -> tuple[float, float]:
+    values = _floats(text, "center")
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"center must be X,Y in pixels, got {text!r}")
+    return values[0], values[1]
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "synth-frame",
+        help="simulate camera frames (DNG) of a medium with a known phase function",
+        description="Simulate what the rig camera records for a medium with known phase function and "
+        "coefficients: the single-scattering halo plus the unscattered spot on the screen, sampled on a "
+        "Bayer sensor with shot and read noise, black level and 14-bit clipping. Writes one DNG per "
+        "exposure (NAME.dng, or NAME_e0.dng, NAME_e1.dng… for a bracket) and NAME.json with the truth.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--phase", required=True,
+                   help="phase function: hg:G | 2hg:W,G1,G2 | mie:… (per channel at 610/540/465 nm) | table:FILE")
+    p.add_argument("--depth-mm", type=float, required=True, help="liquid depth L, mm")
+    p.add_argument("--sigma-t", type=_coefficients, required=True, help="extinction σt, mm⁻¹: R[,G,B]")
+    p.add_argument("--sigma-s", type=_coefficients, required=True, help="scattering σs, mm⁻¹: R[,G,B]")
+    p.add_argument("--pixel-pitch-mm", type=float, default=0.1, help="pixel size on the screen, mm")
+    p.add_argument("--size", type=_size, default=(1200, 800), help="sensor WIDTHxHEIGHT in samples")
+    p.add_argument("--center", type=_center, default=None, help="beam centre X,Y in pixels (default: frame centre)")
+    p.add_argument("--exposures", type=_exposures, default=[1 / 25], help="exposure times, s, e.g. 1/100,1/25")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed → identical frames)")
+    p.add_argument("--beam-radius-mm", type=float, default=0.5, help="beam radius, mm (disc, or Gaussian 1/e²)")
+    p.add_argument("--beam-profile", choices=("disc", "gaussian"), default="disc", help="spot shape")
+    p.add_argument("--power", type=float, default=1.0, help="beam power P0 (arbitrary unit)")
+    p.add_argument("--gain", type=float, default=None,
+                   help="DN per unit irradiance·s; default: the halo next to the spot at half scale in the "
+                   "longest exposure (pass it to compare frames of one rig)")
+    p.add_argument("--e-per-dn", type=float, default=3.0, help="conversion gain, e⁻/DN (shot noise)")
+    p.add_argument("--read-noise", type=float, default=2.0, help="read noise, DN rms")
+    p.add_argument("--black-level", type=int, default=512, help="black level, DN")
+    p.add_argument("--white-level", type=int, default=16383, help="white (clipping) level, DN")
+    p.add_argument("--cfa-pattern", default="RGGB", choices=("RGGB", "BGGR", "GRBG", "GBRG"), help="Bayer pattern")
+    p.add_argument("--dark", action="store_true", help="also write one dark frame per exposure")
+    p.add_argument("--dark-current", type=float, default=0.0, help="dark current, DN/s")
+    p.add_argument("--out", required=True, help="output NAME.dng (or a directory)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.synth import synthesize_campaign_frame, write_frame_set
+
+    frame_set = synthesize_campaign_frame(
+        phase=args.phase,
+        depth_mm=args.depth_mm,
+        sigma_t=args.sigma_t,
+        sigma_s=args.sigma_s,
+        pixel_pitch_mm=args.pixel_pitch_mm,
+        size=args.size,
+        center_px=args.center,
+        exposures_s=args.exposures,
+        seed=args.seed,
+        beam_radius_mm=args.beam_radius_mm,
+        beam_profile=args.beam_profile,
+        power=args.power,
+        gain=args.gain,
+        e_per_dn=args.e_per_dn,
+        read_noise_dn=args.read_noise,
+        black_level=args.black_level,
+        white_level=args.white_level,
+        dark=args.dark,
+        dark_current_dn_per_s=args.dark_current,
+        cfa_pattern=args.cfa_pattern,
+    )
+    written = write_frame_set(args.out, frame_set)
+    truth = frame_set.truth
+    summary = {
+        "frames": [str(p) for p in written.frames],
+        "darks": [str(p) for p in written.darks],
+        "sidecar": str(written.sidecar),
+        "exposures_s": frame_set.exposure_times_s,
+        "gain": frame_set.sensor.gain,
+        "beam_center_px": truth["geometry"]["beam_center_px"],
+        "saturated_fraction": truth["saturated_fraction"],
+    }
+    json.dump(summary, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
