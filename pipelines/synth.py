@@ -52,7 +52,6 @@ from .rawio import (
 )
 
 __all__ = [
-    "MIE_CHANNEL_WAVELENGTHS_NM",
     "ProfileLike",
     "RadialProfile",
     "SensorModel",
@@ -67,9 +66,6 @@ __all__ = [
     "write_frame_set",
 ]
 
-#: Wavelength per channel for Mie phase functions, nm.
-MIE_CHANNEL_WAVELENGTHS_NM: dict[str, float] = {"R": 610.0, "G": 540.0, "B": 465.0}
-
 #: A radial irradiance profile: a callable r_mm → E(r), or (r_edges, bin means) / (r, samples) arrays.
 ProfileLike = Callable[[np.ndarray], np.ndarray] | tuple[np.ndarray, np.ndarray]
 
@@ -82,6 +78,8 @@ _INNER_SUPERSAMPLE_MAX = 32
 _ROW_BLOCK = 256
 _SUPERSAMPLE_CHUNK = 1 << 20  # sub-samples per batch
 _CORE_PX = 1.5
+# θ samples of the truth tables in the sidecar (the phase module's grid refined near the peak).
+_TRUTH_GRID_N = 2049
 _CORE_SUPERSAMPLE = 128
 # Geometric radial grid for tabulating callables: ratio 1.004 keeps the linear-interpolation error
 # of r·E(r) below ~1e-5 relative for power-law profiles.
@@ -523,8 +521,9 @@ def _per_channel(value: float | Sequence[float] | Mapping[str, float], name: str
 
 
 def _phase_models(phase: Any, channels: Sequence[str]) -> dict[str, Any]:
-    """One phase model per channel.  A Mie model is re-evaluated at each channel's wavelength
-    (R 610, G 540, B 465 nm)."""
+    """One phase model per channel.  A text spec is parsed per channel, so ``mie:`` without ``wl``
+    gets each channel's wavelength (:data:`pipelines.phase.CHANNEL_WAVELENGTHS_NM`) and a
+    ``table:`` file with one table per channel gives each its own."""
     from . import phase as phase_mod
 
     if isinstance(phase, Mapping):
@@ -534,27 +533,7 @@ def _phase_models(phase: Any, channels: Sequence[str]) -> dict[str, Any]:
         raw = {c: phase[c] for c in channels}
     else:
         raw = {c: phase for c in channels}
-    models: dict[str, Any] = {}
-    for c, p in raw.items():
-        model = phase_mod.parse_phase_spec(p) if isinstance(p, str) else p
-        if getattr(model, "name", None) == "mie" and not isinstance(phase, Mapping):
-            model = _mie_at(model, MIE_CHANNEL_WAVELENGTHS_NM[c])
-        models[c] = model
-    return models
-
-
-def _mie_at(model: Any, wavelength_nm: float) -> Any:
-    if dataclasses.is_dataclass(model) and not isinstance(model, type):
-        return dataclasses.replace(model, wavelength_nm=wavelength_nm)  # type: ignore[type-var]
-    from .phase import MiePhase
-
-    return MiePhase(
-        model.m_rel,
-        wavelength_nm,
-        model.diameter_um,
-        n_medium=model.n_medium,
-        sigma_ln=model.sigma_ln,
-    )
+    return {c: phase_mod.parse_phase_spec(p, channel=c) if isinstance(p, str) else p for c, p in raw.items()}
 
 
 def _truth_table(model: Any, channel: str, spec_text: str) -> dict[str, Any]:
@@ -564,7 +543,7 @@ def _truth_table(model: Any, channel: str, spec_text: str) -> dict[str, Any]:
     from . import phase as phase_mod
 
     g = float(model.mean_cosine())
-    theta = np.asarray(phase_mod.phase_grid(g, 2001), dtype=np.float64)
+    theta = np.asarray(phase_mod.grid_for(model, _TRUTH_GRID_N), dtype=np.float64)
     values = np.asarray(model.pdf(theta), dtype=np.float64)
     table = schemas.PhaseFunctionTable(
         channel=schemas.Channel(channel),
