@@ -11,6 +11,17 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
+from .catalogue import (
+    AliasMove,
+    AliasPublic,
+    MediumCreate,
+    MediumPublic,
+    PhaseFunctionVersionPublic,
+    PublishedVersion,
+    PublishRequest,
+    RetractRequest,
+    VersionDiff,
+)
 from .common import (
     SCHEMA_VERSION,
     Channel,
@@ -60,6 +71,15 @@ EXPORTED_MODELS: tuple[type[BaseModel], ...] = (
     SimulationResult,
     RenderRequest,
     RenderResult,
+    MediumCreate,
+    MediumPublic,
+    PhaseFunctionVersionPublic,
+    PublishRequest,
+    PublishedVersion,
+    RetractRequest,
+    AliasMove,
+    AliasPublic,
+    VersionDiff,
 )
 
 JSON_DIR = Path(__file__).with_name("json")

@@ -1,0 +1,84 @@
+"""Publish extraction results into the catalogue, in-process (used by the pipeline workers).
+
+``publish_extraction_result(result, database_url=…)`` stores each channel of an
+``ExtractionResult`` as the next version of (medium, channel).  It is
+idempotent: a redelivered task publishes identical content and gets the
+existing versions back with ``created = False``.
+"""
+
+from __future__ import annotations
+
+from schemas import ExtractionResult, canonical_sha256
+from schemas.catalogue import PublishedVersion, PublishRequest, VersionStatus
+
+from .repository import Catalogue, CatalogueError, MeasurementInput
+
+
+def measurement_from_result(result: ExtractionResult) -> MeasurementInput:
+    """What the catalogue keeps about the measurement behind an extraction."""
+    prov = result.provenance
+    cal = result.calibration
+    return MeasurementInput(
+        campaign=result.campaign or (prov.campaign if prov else None),
+        rig_id=(cal.rig_id if cal else None) or (prov.rig_id if prov else None),
+        frame_set_id=result.frame_set_id,
+        frame_sha256=list(prov.frame_sha256) if prov else [],
+        calibration=cal.model_dump(mode="json") if cal else None,
+        calibration_sha256=(prov.calibration_sha256 if prov and prov.calibration_sha256 else None)
+        or (canonical_sha256(cal) if cal else None),
+        algorithm_version=result.algorithm_version,
+        method=result.method.value,
+        parameters=dict(prov.parameters) if prov else {},
+        quality_flags=[q.model_dump(mode="json") for q in result.quality_flags],
+        diagnostics=[d.model_dump(mode="json") for d in result.diagnostics],
+        result_key=result.result_key,
+        provenance=prov.model_dump(mode="json") if prov else None,
+    )
+
+
+def measurement_from_request(req: PublishRequest) -> MeasurementInput:
+    prov = req.provenance
+    return MeasurementInput(
+        campaign=req.campaign or (prov.campaign if prov else None),
+        rig_id=req.rig_id or (prov.rig_id if prov else None),
+        frame_sha256=list(prov.frame_sha256) if prov else [],
+        calibration_sha256=prov.calibration_sha256 if prov else None,
+        algorithm_version=prov.algorithm_version if prov else None,
+        method=prov.method if prov else None,
+        parameters=dict(prov.parameters) if prov else {},
+        quality_flags=[q.model_dump(mode="json") for q in req.quality_flags],
+        provenance=prov.model_dump(mode="json") if prov else None,
+    )
+
+
+def publish_extraction_result(
+    result: ExtractionResult,
+    *,
+    database_url: str,
+    status: str = "draft",
+    medium_name: str | None = None,
+) -> list[PublishedVersion]:
+    """Store every channel of ``result`` as a new version of ``result.medium`` (created if new).
+
+    ``status`` is ``"draft"`` or ``"published"``; ``medium_name`` names a medium
+    that does not exist yet (its slug otherwise).  Migrates the database on
+    first use in this process.  Raises ``ValueError`` when the result names no
+    medium or the status is invalid.
+    """
+    if result.medium is None:
+        raise ValueError("ExtractionResult.medium is None: the catalogue needs the medium's slug")
+    try:
+        wanted = VersionStatus(status)
+    except ValueError:
+        raise ValueError(f"status must be 'draft' or 'published', got {status!r}") from None
+    catalogue = Catalogue.from_url(database_url)
+    try:
+        return catalogue.publish(
+            result.medium,
+            result.channels,
+            status=wanted,
+            measurement=measurement_from_result(result),
+            medium_name=medium_name,
+        )
+    except CatalogueError as exc:
+        raise ValueError(exc.detail) from None

@@ -1,0 +1,100 @@
+"""The catalogue's HTML page (Jinja2, autoescaped), served live or written as a static snapshot.
+
+The same templates serve both; only the link builder differs: ``LiveLinks``
+points at the API, ``StaticLinks`` at files next to the page.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from jinja2 import Environment, FileSystemLoader, select_autoescape
+
+from schemas import Channel
+from schemas.catalogue import MediumPublic, PhaseFunctionVersionSummary
+
+from .exports import FORMATS
+
+TEMPLATES = Path(__file__).with_name("templates")
+_env = Environment(
+    loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html"]), trim_blocks=True
+)
+_env.filters["deg"] = lambda rad: f"{math.degrees(rad):.1f}"
+
+
+class LiveLinks:
+    """Links of the page served by the app."""
+
+    static = False
+
+    def index(self) -> str:
+        return "/"
+
+    def medium(self, slug: str) -> str:
+        return f"/media/{slug}"
+
+    def medium_plot(self, slug: str) -> str:
+        return f"/api/v1/media/{slug}/plot.png?version=latest"
+
+    def version_plot(self, slug: str, channel: str, version: int) -> str:
+        return f"/api/v1/media/{slug}/phase-functions/{channel}/plot.png?version={version}"
+
+    def export(self, slug: str, channel: str, version: int, fmt: str) -> str:
+        return f"/api/v1/media/{slug}/phase-functions/{channel}/export?format={fmt}&version={version}"
+
+    def api_medium(self, slug: str) -> str:
+        return f"/api/v1/media/{slug}"
+
+
+@dataclass
+class StaticLinks:
+    """Relative links of a snapshot; ``root`` leads from the page to the snapshot's top."""
+
+    root: str = ""
+    static = True
+
+    def index(self) -> str:
+        return f"{self.root}index.html"
+
+    def medium(self, slug: str) -> str:
+        return f"{self.root}media/{slug}/index.html"
+
+    def medium_plot(self, slug: str) -> str:
+        return f"{self.root}media/{slug}/plot.png"
+
+    def version_plot(self, slug: str, channel: str, version: int) -> str:
+        return f"{self.root}media/{slug}/{channel}/v{version}.png"
+
+    def export(self, slug: str, channel: str, version: int, fmt: str) -> str:
+        return f"{self.root}media/{slug}/{channel}/v{version}.{FORMATS[fmt][1]}"
+
+    def api_medium(self, slug: str) -> str:
+        return f"{self.root}media/{slug}/medium.json"
+
+
+Links = LiveLinks | StaticLinks
+
+
+def render_index(media: Sequence[MediumPublic], *, q: str, links: Links) -> str:
+    return _env.get_template("index.html").render(media=media, q=q, links=links)
+
+
+def render_medium(
+    medium: MediumPublic, histories: dict[Channel, list[PhaseFunctionVersionSummary]], *, links: Links
+) -> str:
+    has_latest = any("latest" in c.aliases for c in medium.channels)
+    coeffs: list[dict[str, Any]] = []
+    for ch, c in sorted(medium.coefficients.items()):
+        coeffs.append({"channel": ch.value, "sigma_t": c.sigma_t, "sigma_s": c.sigma_s, "albedo": c.albedo})
+    return _env.get_template("medium.html").render(
+        medium=medium,
+        histories=[(ch.value, histories.get(ch, [])) for ch in Channel],
+        has_latest=has_latest,
+        coefficients=coeffs,
+        formats=list(FORMATS),
+        links=links,
+    )
