@@ -81,9 +81,10 @@ _CORE_PX = 1.5
 # θ samples of the truth tables in the sidecar (the phase module's grid refined near the peak).
 _TRUTH_GRID_N = 2049
 _CORE_SUPERSAMPLE = 128
-# Geometric radial grid for tabulating callables: ratio 1.004 keeps the linear-interpolation error
-# of r·E(r) below ~1e-5 relative for power-law profiles.
-_GRID_RATIO = 1.004
+# Geometric radial grid for tabulating callables (evaluation nodes; a log-log spline between them)
+# and the dense grid the spline is resampled on for fast linear interpolation of r·E(r).
+_GRID_RATIO = 1.05
+_DENSE_RATIO = 1.002
 # Mean signal above which a sample saturates for certain (multiples of the white level).
 _SATURATION_CAP = 4.0
 
@@ -108,18 +109,48 @@ class RadialProfile:
     enclosed: np.ndarray  # Φ(r), power
 
     @classmethod
-    def from_callable(cls, func: Callable[[np.ndarray], np.ndarray], *, r_min: float, r_max: float,
-                      name: str = "profile") -> RadialProfile:
-        n = int(math.ceil(math.log(r_max / r_min) / math.log(_GRID_RATIO))) + 1
-        r = np.geomspace(r_min, r_max, n)
+    def from_callable(
+        cls,
+        func: Callable[[np.ndarray], np.ndarray],
+        *,
+        r_min: float,
+        r_max: float,
+        ratio: float = _GRID_RATIO,
+        breakpoints: Sequence[float] = (),
+        finite_at_zero: bool = False,
+        name: str = "profile",
+    ) -> RadialProfile:
+        """Tabulate ``func`` (r_mm → E) on a geometric grid from ``r_min`` to ``r_max`` (node ratio
+        ``ratio``, refined around each radius in ``breakpoints`` where the profile has a kink, e.g. the
+        beam radius), through a cubic spline in (ln r, ln E) — exact for power laws, so an expensive
+        profile needs only ~200 evaluations for ~3e-5 relative accuracy.  Below ``r_min`` the profile
+        continues as E = const (``finite_at_zero``: a finite beam) or as r·E = const (a pencil beam's 1/r).
+        """
+        if not (0 < r_min < r_max) or not math.isfinite(r_max):
+            raise ValueError(f"{name}: need 0 < r_min < r_max, got {r_min!r}, {r_max!r}")
+        if not ratio > 1:
+            raise ValueError(f"{name}: ratio must be > 1, got {ratio!r}")
+        n = int(math.ceil(math.log(r_max / r_min) / math.log(ratio))) + 1
+        nodes = [np.geomspace(r_min, r_max, max(n, 2))]
+        for b in breakpoints:
+            if r_min < b < r_max:
+                d = np.geomspace(1e-4, 0.3, 12)
+                nodes.append(np.concatenate([b * (1 - d), [b], b * (1 + d)]))
+        r = np.unique(np.clip(np.concatenate(nodes), r_min, r_max))
         e = np.asarray(func(r), dtype=np.float64)
         if e.shape != r.shape:
             raise ValueError(f"{name}: callable returned shape {e.shape} for {r.shape} radii")
         _check_profile_values(e, name)
-        # Below r_min the profile continues as r·E = const (the 1/r behaviour of a pencil beam).
-        r = np.concatenate([[0.0], r])
-        q = np.concatenate([[r_min * e[0]], r[1:] * e])
-        return cls._build(r, q)
+        dense = np.geomspace(r_min, r_max, int(math.ceil(math.log(r_max / r_min) / math.log(_DENSE_RATIO))) + 1)
+        dense = np.union1d(dense, r)
+        if np.all(e > 0) and r.size >= 4:
+            from scipy.interpolate import CubicSpline
+
+            e_dense = np.exp(CubicSpline(np.log(r), np.log(e))(np.log(dense)))
+        else:  # zeros: no logarithm; r·E linear is still exact for 1/r
+            e_dense = np.interp(dense, r, r * e) / dense
+        q0 = 0.0 if finite_at_zero else r_min * e[0]
+        return cls._build(np.concatenate([[0.0], dense]), np.concatenate([[q0], dense * e_dense]))
 
     @classmethod
     def from_arrays(cls, r_in: np.ndarray, values: np.ndarray, *, name: str = "profile") -> RadialProfile:
@@ -162,12 +193,17 @@ class RadialProfile:
             e = q / r_mm
         inner = r_mm < a
         if np.any(inner):
-            e = np.where(inner, float(np.interp(a, self.r, self.enclosed)) / (np.pi * a * a), e)
+            e = np.where(inner, self.power_within(a) / (np.pi * a * a), e)
         return e
 
     def power_within(self, r_mm: float) -> float:
-        """Φ(r): power on the screen inside radius r (mm)."""
-        return float(np.interp(r_mm, self.r, self.enclosed))
+        """Φ(r): power on the screen inside radius r (mm), exact for the piecewise-linear r·E."""
+        r = float(r_mm)
+        if r >= self.r[-1]:
+            return float(self.enclosed[-1])
+        k = max(0, int(np.searchsorted(self.r, r, side="right")) - 1)
+        q_r = float(np.interp(r, self.r, self.q))
+        return float(self.enclosed[k] + np.pi * (self.q[k] + q_r) * (r - self.r[k]))
 
 
 def _check_profile_values(e: np.ndarray, name: str) -> None:
@@ -678,7 +714,11 @@ def synthesize_campaign_frame(
                         dtype=np.float64,
                     )
 
-                cache[key] = RadialProfile.from_callable(e1, r_min=1e-3 * h, r_max=r_max, name=f"E1[{c!r}]")
+                cache[key] = RadialProfile.from_callable(
+                    e1, r_min=beam_radius_mm / 50 if beam_radius_mm > 0 else 1e-3 * h, r_max=r_max,
+                    breakpoints=[beam_radius_mm] if beam_radius_mm > 0 else [],
+                    finite_at_zero=beam_radius_mm > 0, name=f"E1[{c!r}]",
+                )
             tabs[c] = cache[key]
         source = "single_scattering"
     spot = {c: float(forward.unscattered_power(depth_mm=depth_mm, sigma_t=st[c], power=power)) for c in channels}
