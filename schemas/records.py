@@ -45,7 +45,7 @@ class Medium(PhasecatModel):
 
     schema_version: str = SCHEMA_VERSION
     slug: Slug
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(min_length=1, max_length=500)
     description: str | None = None
     tags: list[str] = Field(default_factory=list)
     coefficients: dict[Channel, ChannelCoefficients] = Field(
