@@ -197,6 +197,15 @@ def test_fixed_seed_gives_identical_frames() -> None:
     assert not np.array_equal(a[0], c[0])
 
 
+def test_same_frame_gives_byte_identical_dng(tmp_path: Path) -> None:
+    from pipelines.rawio import write_dng
+
+    cfa = expose(np.full((30, 40), 500.0), sensor=SensorModel(), exposure_time_s=1.0, rng=1)
+    one = write_dng(tmp_path / "a.dng", cfa, exposure_time_s=0.04).read_bytes()
+    two = write_dng(tmp_path / "b.dng", cfa, exposure_time_s=0.04).read_bytes()
+    assert one == two, "content-addressed storage needs deterministic files (no timestamps)"
+
+
 # --- whole captures (phase model + forward model) -----------------------------------------------
 
 
