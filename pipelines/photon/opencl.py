@@ -1,0 +1,318 @@
+"""OpenCL engine of the photon tracer (kernels in ``pipelines/kernels/photon.cl``).
+
+Device choice (deliberate, reported in every result):
+
+1. ``PHASECAT_OPENCL_DEVICE`` when set: ``"P:D"`` (platform and device indices, as listed by
+   :func:`list_devices`) or a case-insensitive substring of ``"<platform> <version> | <device>"``,
+   e.g. ``"debian"``, ``"NVIDIA"``, ``"pocl 3.0"``.
+2. Otherwise a GPU if there is one, else Debian's PoCL (``pocl-opencl-icd``; it ran the scalar
+   kernel about 1.45× faster than pip's ``pocl-binary-distribution``), else any other CPU device.
+
+The context is created lazily, on first use, and again after a fork (a PyOpenCL context must not
+cross a fork: Celery prefork workers create their own).  Programs are built once per (context,
+build options) and memoised; PoCL keeps the compiled binaries in its on-disk cache as well.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .scene import Medium, SlabScene, phase_kind, phase_table_one_minus_mu
+from .tally import NBATCH, BatchTallies
+
+__all__ = [
+    "DEVICE_ENV",
+    "OpenCLRuntime",
+    "get_runtime",
+    "list_devices",
+    "run_opencl",
+]
+
+DEVICE_ENV = "PHASECAT_OPENCL_DEVICE"
+KERNEL_PATH = Path(__file__).resolve().parent.parent / "kernels" / "photon.cl"
+
+#: Events per lane per launch; with REDUCE_EVERY launches between reductions the 32-bit per-lane
+#: fixed-point sums stay below 2^31 (kernel: MAX_EVENTS_BETWEEN_REDUCE = 1024).
+STEPS_PER_LAUNCH = 256
+MAX_EVENTS_BETWEEN_REDUCE = 1024
+#: Photons per kernel run: the kernel's 32-bit local indices need n_run < 2^31.
+MAX_RUN_PHOTONS = 1 << 30
+#: Kernel constants mirrored here (NT scalar rows, fixed-point scale).
+N_SCALAR_ROWS = 6
+FIX_SCALE = float(1 << 21)
+#: Number of 32-bit state words per lane (kernel NF + NI).
+_NF, _NI = 8, 6
+
+
+def list_devices() -> list[tuple[int, int, str]]:
+    """(platform index, device index, description) of every OpenCL device."""
+    import pyopencl as cl
+
+    out = []
+    for i, p in enumerate(cl.get_platforms()):
+        try:
+            devs = p.get_devices()
+        except cl.Error:
+            continue
+        for j, d in enumerate(devs):
+            out.append((i, j, _describe(p, d)))
+    return out
+
+
+def _describe(platform: Any, device: Any) -> str:
+    return f"{platform.name} {platform.version} | {device.name}".replace("  ", " ")
+
+
+def _choose_device() -> Any:
+    import pyopencl as cl
+
+    candidates = []
+    for i, p in enumerate(cl.get_platforms()):
+        try:
+            devs = p.get_devices()
+        except cl.Error:
+            continue
+        for j, d in enumerate(devs):
+            candidates.append((i, j, p, d))
+    if not candidates:
+        raise RuntimeError("no OpenCL device found: install pocl-opencl-icd (Debian) or pocl-binary-distribution")
+    want = os.environ.get(DEVICE_ENV, "").strip()
+    if want:
+        if ":" in want and all(part.strip().isdigit() for part in want.split(":", 1)):
+            pi, di = (int(v) for v in want.split(":", 1))
+            for i, j, _, d in candidates:
+                if (i, j) == (pi, di):
+                    return d
+            raise RuntimeError(f"{DEVICE_ENV}={want!r}: no such platform:device; available: {list_devices()}")
+        for _, _, p, d in candidates:
+            if want.lower() in _describe(p, d).lower():
+                return d
+        raise RuntimeError(f"{DEVICE_ENV}={want!r} matches no device; available: {list_devices()}")
+
+    def rank(c: tuple[int, int, Any, Any]) -> tuple[int, int, int]:
+        _, _, p, d = c
+        gpu = 0 if d.type & cl.device_type.GPU else 1
+        debian = 0 if "debian" in p.version.lower() else 1
+        return (gpu, debian, c[0])
+
+    return sorted(candidates, key=rank)[0][3]
+
+
+@dataclass
+class OpenCLRuntime:
+    """Context, queue and launch geometry of the chosen device (one per process)."""
+
+    context: Any
+    queue: Any
+    device: Any
+    description: str
+    lanes: int          # VW: photons per work-item (vector lanes)
+    work_items: int     # global size
+    pid: int
+
+    @property
+    def slots(self) -> int:
+        return self.lanes * self.work_items
+
+
+_runtime: OpenCLRuntime | None = None
+_lock = threading.Lock()
+_programs: dict[tuple[int, tuple[str, ...]], tuple[Any, Any, Any]] = {}
+
+
+def get_runtime() -> OpenCLRuntime:
+    """The process's OpenCL runtime, created on first call (never at import)."""
+    global _runtime
+    with _lock:
+        if _runtime is not None and _runtime.pid == os.getpid():
+            return _runtime
+        import pyopencl as cl
+
+        _programs.clear()
+        dev = _choose_device()
+        ctx = cl.Context([dev])
+        queue = cl.CommandQueue(ctx)
+        is_cpu = bool(dev.type & cl.device_type.CPU)
+        if is_cpu:
+            width = int(dev.native_vector_width_float or 4)
+            lanes = 16 if width >= 16 else (8 if width >= 8 else 4)
+            # Enough work-items for every compute unit, few enough that the tail (lanes that
+            # finished their share while others still run) stays short.
+            work_items = max(64, 32 * int(dev.max_compute_units))
+        else:
+            lanes = 1
+            work_items = 65536
+        work_items = -(-work_items * lanes // NBATCH) * NBATCH // lanes
+        _runtime = OpenCLRuntime(ctx, queue, dev, _describe(dev.platform, dev), lanes, work_items, os.getpid())
+        return _runtime
+
+
+def _program(rt: OpenCLRuntime, defines: dict[str, int]) -> tuple[Any, Any, Any]:
+    import pyopencl as cl
+
+    opts = tuple(f"-D{k}={v}" for k, v in sorted(defines.items())) + ("-cl-fast-relaxed-math",)
+    key = (int(rt.context.int_ptr), opts)
+    hit = _programs.get(key)
+    if hit is not None:
+        return hit
+    inc = str(Path(cl.__file__).resolve().parent / "cl")
+    prg = cl.Program(rt.context, KERNEL_PATH.read_text()).build(options=["-I", inc, *opts])
+    entry = (prg, cl.Kernel(prg, "mc_steps"), cl.Kernel(prg, "reduce_tallies"))
+    _programs[key] = entry
+    return entry
+
+
+def run_opencl(
+    scene: SlabScene,
+    medium: Medium,
+    *,
+    photons: int,
+    seed: int,
+    first_index: int = 0,
+    progress: Callable[[int], None] | None = None,
+    work_group_size: int | None = None,
+    lanes: int | None = None,
+    work_items: int | None = None,
+    lockstep_barrier: bool = False,
+    table_n: int | None = None,
+) -> BatchTallies:
+    """Trace photons ``first_index`` … ``first_index + photons − 1`` of ``medium`` in ``scene``.
+
+    Returns per-batch tally sums (weights per incident photon are obtained by dividing by the
+    photon counts).  ``progress(n)`` is called with the number of newly finished photons.
+    ``lanes``, ``work_items``, ``work_group_size``, ``lockstep_barrier`` override the launch
+    geometry (benchmarks and determinism tests); the physics never depends on them.
+    """
+    import pyopencl as cl
+
+    rt = get_runtime()
+    vw = int(lanes or rt.lanes)
+    if vw not in (1, 2, 4, 8, 16):
+        raise ValueError(f"lanes = {lanes!r} must be 1, 2, 4, 8 or 16")
+    nwi = int(work_items or (rt.work_items * rt.lanes // vw))
+    nslots = nwi * vw
+    if nslots % NBATCH:
+        raise ValueError(f"work_items × lanes = {nslots} must be a multiple of {NBATCH}")
+    if work_group_size is not None and nwi % int(work_group_size):
+        raise ValueError(f"work_items = {nwi} is not a multiple of work_group_size = {work_group_size}")
+    kind = phase_kind(medium.phase)
+    defines = {
+        "VW": vw,
+        "PHASE_KIND": kind,
+        "MATCHED": int(scene.matched),
+        "BEAM": scene.beam.code,
+        "TANK": scene.tank.code,
+        "LOCKSTEP_BARRIER": int(lockstep_barrier),
+    }
+    _, knl, red = _program(rt, defines)
+    ctx, q = rt.context, rt.queue
+    mf = cl.mem_flags
+    bins = scene.bins
+    nrows = N_SCALAR_ROWS + 3 * bins
+
+    if kind == 2:
+        tab = phase_table_one_minus_mu(medium.phase, table_n or 16385).astype(np.float32)
+    else:
+        tab = np.zeros(2, np.float32)
+    g1 = g2 = 0.0
+    lobe_w = 1.0
+    if kind == 0:
+        g1 = float(medium.phase.g)
+    elif kind == 1:
+        g1, g2, lobe_w = float(medium.phase.g1), float(medium.phase.g2), float(medium.phase.weight)
+        # Degenerate weights make the lobe split divide by zero: fold them into one lobe.
+        if lobe_w >= 1.0:
+            g2, lobe_w = g1, 0.5
+        elif lobe_w <= 0.0:
+            g1, lobe_w = g2, 0.5
+
+    fs = cl.Buffer(ctx, mf.READ_WRITE, size=_NF * nslots * 4)
+    ist = cl.Buffer(ctx, mf.READ_WRITE, size=_NI * nslots * 4)
+    tal32 = cl.Buffer(ctx, mf.READ_WRITE, size=nrows * nslots * 4)
+    tal64 = cl.Buffer(ctx, mf.READ_WRITE, size=nrows * NBATCH * 8)
+    table = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tab)
+    zero32 = np.zeros(1, np.uint32)
+    cl.enqueue_fill_buffer(q, tal32, zero32, 0, nrows * nslots * 4)
+    cl.enqueue_fill_buffer(q, tal64, np.zeros(1, np.uint64), 0, nrows * NBATCH * 8)
+
+    f32, u32 = np.float32, np.uint32
+    sigma_t = max(medium.sigma_t, 1e-20)
+    absorb_frac = (medium.sigma_t - medium.sigma_s) / medium.sigma_t if medium.sigma_t > 0 else 0.0
+    tank_a, tank_b = scene.tank.extents()
+    seed = int(seed)
+    if seed < 0 or seed >= 1 << 64:
+        raise ValueError(f"seed = {seed!r} must be in [0, 2^64)")
+    steps = STEPS_PER_LAUNCH
+    reduce_every = max(1, MAX_EVENTS_BETWEEN_REDUCE // steps)
+    local = None if work_group_size is None else (int(work_group_size),)
+    state = np.empty(2 * nslots, np.uint32)
+    slot_ids = np.arange(nslots, dtype=np.int64)
+
+    done_total = 0
+    base = int(first_index)
+    left = int(photons)
+    while left > 0:
+        n_run = min(left, MAX_RUN_PHOTONS)
+        cl.enqueue_fill_buffer(q, fs, zero32, 0, _NF * nslots * 4)
+        cl.enqueue_fill_buffer(q, ist, zero32, 0, _NI * nslots * 4)
+        knl.set_args(
+            fs, ist, tal32, table, u32(tab.size),
+            f32(scene.depth_mm), f32(sigma_t), f32(absorb_frac),
+            f32(g1), f32(g2), f32(lobe_w),
+            f32(scene.n_above), f32(scene.n_medium), f32(scene.n_below), f32(1.0 - scene.specular_reflectance),
+            f32(scene.beam.radius_mm), f32(tank_a), f32(tank_b),
+            f32(scene.r_max_mm), u32(bins),
+            u32(seed & 0xFFFFFFFF), u32(seed >> 32), u32(base & 0xFFFFFFFF), u32(base >> 32),
+            u32(n_run), u32(steps),
+        )
+        red.set_args(tal32, tal64, u32(nrows), u32(nslots), u32(NBATCH), u32(base % NBATCH))
+        launches = 0
+        chunk = 4
+        finished_run = 0
+        while True:
+            for _ in range(chunk):
+                cl.enqueue_nd_range_kernel(q, knl, (nwi,), local)
+                launches += 1
+                if launches % reduce_every == 0:
+                    cl.enqueue_nd_range_kernel(q, red, (NBATCH, nrows), None)
+            cl.enqueue_copy(q, state, ist)   # rows I_ALIVE, I_NEXT come first
+            alive = state[:nslots]
+            knext = state[nslots:].astype(np.int64)
+            pending = (alive != 0) | (slot_ids + knext * nslots < n_run)
+            finished = int(knext.sum() - np.count_nonzero(alive))
+            if progress is not None and finished > finished_run:
+                progress(finished - finished_run)
+            finished_run = finished
+            if not pending.any():
+                break
+            # Predict the launches still needed from the progress so far; finish with short chunks.
+            frac = finished / n_run
+            if frac > 0:
+                predicted = launches * (1.0 - frac) / frac
+                chunk = int(min(64, max(1, 0.8 * predicted)))
+            else:
+                chunk = min(64, chunk * 2)
+        if launches % reduce_every:
+            cl.enqueue_nd_range_kernel(q, red, (NBATCH, nrows), None)
+        done_total += n_run
+        base += n_run
+        left -= n_run
+
+    flat = np.empty(NBATCH * nrows, np.uint64)
+    cl.enqueue_copy(q, flat, tal64)
+    q.finish()
+    raw = flat.reshape(NBATCH, nrows)
+    counts = raw[:, 5].astype(np.int64)
+    if int(counts.sum()) != done_total:
+        raise RuntimeError(f"photon count mismatch: kernel finished {int(counts.sum())}, expected {done_total}")
+    weights = raw.astype(np.float64) / FIX_SCALE
+    scalars = weights[:, :5]
+    radial = weights[:, N_SCALAR_ROWS:].reshape(NBATCH, 3, bins)
+    return BatchTallies(scalars=scalars, radial=radial, photons=counts)

@@ -1,0 +1,203 @@
+"""NumPy reference tracer: the same physics as the OpenCL kernel, in float64, slow and simple.
+
+It exists to check the kernel statistically (tests/test_photon_reference.py) and as the baseline of
+the benchmark.  Photons are traced in vectorised chunks; its random numbers come from NumPy's
+Philox bit generator, so it agrees with the kernel in distribution, not photon by photon.
+MCML conventions: weights with implicit capture (absorb σa/σt of the weight at each interaction),
+Russian roulette below 1e-4 with survival chance 0.1, all-or-none Fresnel reflection at the
+surfaces, the |uz| ≈ 1 rotation special case, renormalised directions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .scene import Medium, SlabScene, phase_kind, phase_table_one_minus_mu
+from .tally import NBATCH, BatchTallies
+
+__all__ = ["run_reference", "sample_one_minus_mu"]
+
+WEIGHT_THRESHOLD = 1e-4
+ROULETTE_CHANCE = 0.1
+MAX_EVENTS = 10_000_000
+
+
+def _hg_one_minus_mu(ga: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    den = 1.0 - ga + 2.0 * ga * xi
+    t = (1.0 - ga * ga) / den
+    return (1.0 - ga) * (1.0 - xi) * (t + 1.0 - ga) / den
+
+
+def sample_one_minus_mu(medium: Medium, u: np.ndarray, table: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(1 − μ, μ) of scattering-angle samples for uniforms ``u`` (the kernel's sampling rules)."""
+    kind = phase_kind(medium.phase)
+    if kind == 2:
+        assert table is not None
+        pos = u * (table.size - 1)
+        i = np.minimum(pos.astype(np.int64), table.size - 2)
+        fr = pos - i
+        om = np.clip(table[i] * (1.0 - fr) + table[i + 1] * fr, 0.0, 2.0)
+        return om, 1.0 - om
+    if kind == 1:
+        w, g1, g2 = float(medium.phase.weight), float(medium.phase.g1), float(medium.phase.g2)
+        if w >= 1.0:
+            g, xi = np.full_like(u, g1), u
+        elif w <= 0.0:
+            g, xi = np.full_like(u, g2), u
+        else:
+            first = u < w
+            g = np.where(first, g1, g2)
+            xi = np.clip(np.where(first, u / w, (u - w) / (1.0 - w)), 0.0, 1.0)
+    else:
+        g, xi = np.full_like(u, float(medium.phase.g)), u
+    om = np.clip(_hg_one_minus_mu(np.abs(g), xi), 0.0, 2.0)
+    mu = np.where(g < 0, om - 1.0, 1.0 - om)
+    return np.where(g < 0, 2.0 - om, om), mu
+
+
+def _fresnel(n1: float, n2: np.ndarray, ca1: np.ndarray) -> np.ndarray:
+    """MCML's RFresnel (unpolarised), vectorised."""
+    sa1 = np.sqrt(np.maximum(0.0, 1.0 - ca1 * ca1))
+    sa2 = n1 * sa1 / n2
+    tir = sa2 >= 1.0
+    ca2 = np.sqrt(np.maximum(0.0, 1.0 - np.minimum(sa2, 1.0) ** 2))
+    cap = ca1 * ca2 - sa1 * sa2
+    cam = ca1 * ca2 + sa1 * sa2
+    sap = sa1 * ca2 + ca1 * sa2
+    sam = sa1 * ca2 - ca1 * sa2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = 0.5 * sam * sam * (cam * cam + cap * cap) / np.maximum(sap * sap * cam * cam, 1e-300)
+    rn = ((n2 - n1) / (n2 + n1)) ** 2
+    r = np.where(ca1 > 1.0 - 1e-12, rn, r)
+    r = np.where((ca1 < 1e-12) | tir, 1.0, r)
+    r = np.where(n2 == n1, 0.0, r)
+    return np.clip(r, 0.0, 1.0)
+
+
+def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, first_index: int = 0,
+                  chunk: int = 65536, table_n: int = 16385) -> BatchTallies:
+    """Trace ``photons`` photons (indices ``first_index`` …) in float64 NumPy; per-batch sums."""
+    rng = np.random.Generator(np.random.Philox(key=[int(seed) & 0xFFFFFFFFFFFFFFFF, int(first_index)]))
+    bins = scene.bins
+    out = BatchTallies.zeros(bins)
+    L = scene.depth_mm
+    st = medium.sigma_t
+    absorb = (st - medium.sigma_s) / st if st > 0 else 0.0
+    table = phase_table_one_minus_mu(medium.phase, table_n) if phase_kind(medium.phase) == 2 else None
+    n_med = scene.n_medium
+    tank = scene.tank.code
+    ta, tb = scene.tank.extents()
+    r_max = float(scene.r_max_mm or 0.0)
+    w0 = 1.0 - scene.specular_reflectance
+    done = 0
+    while done < photons:
+        m = min(chunk, photons - done)
+        idx = first_index + done + np.arange(m)
+        batch = idx % NBATCH
+        # entry point
+        if scene.beam.profile == "pencil":
+            x = np.zeros(m)
+            y = np.zeros(m)
+        else:
+            ub, phb = rng.random(m), 2 * math.pi * rng.random(m)
+            rb = scene.beam.radius_mm * (np.sqrt(ub) if scene.beam.profile == "tophat"
+                                         else np.sqrt(-0.5 * np.log1p(-ub)))
+            x, y = rb * np.cos(phb), rb * np.sin(phb)
+        z = np.zeros(m)
+        ux, uy, uz = np.zeros(m), np.zeros(m), np.ones(m)
+        w = np.full(m, w0)
+        nscat = np.zeros(m, dtype=np.int64)
+        events = np.zeros(m, dtype=np.int64)
+        sleft = np.zeros(m)
+        live = np.arange(m)
+        while live.size:
+            k = live.size
+            u0, u1, u2, u3 = rng.random((4, k))
+            u0 = 1.0 - u0  # (0, 1]
+            xs, ys, zs = x[live], y[live], z[live]
+            uxs, uys, uzs = ux[live], uy[live], uz[live]
+            sl = np.where(sleft[live] > 0, sleft[live], -np.log(u0))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d = sl / st if st > 0 else np.full(k, np.inf)
+                down = uzs > 0
+                dz = np.where(np.abs(uzs) > 1e-300, np.where(down, L - zs, -zs) / uzs, np.inf)
+                dz = np.maximum(dz, 0.0)
+                if tank == 1:
+                    a2 = uxs * uxs + uys * uys
+                    bq = xs * uxs + ys * uys
+                    cq = xs * xs + ys * ys - ta * ta
+                    dw = np.where(a2 > 1e-300, (-bq + np.sqrt(np.maximum(bq * bq - a2 * cq, 0.0))) / a2, np.inf)
+                    dw = np.maximum(dw, 0.0)
+                elif tank == 2:
+                    dxw = np.where(np.abs(uxs) > 1e-300, (np.where(uxs > 0, ta, -ta) - xs) / uxs, np.inf)
+                    dyw = np.where(np.abs(uys) > 1e-300, (np.where(uys > 0, tb, -tb) - ys) / uys, np.inf)
+                    dw = np.maximum(np.minimum(dxw, dyw), 0.0)
+                else:
+                    dw = np.full(k, np.inf)
+            hitz = (dz <= d) & (dz <= dw)
+            hitw = ~hitz & (dw < d)
+            inter = ~hitz & ~hitw
+            dm = np.minimum(d, np.minimum(dz, dw))
+            xs = xs + dm * uxs
+            ys = ys + dm * uys
+            zs = np.where(hitz, np.where(down, L, 0.0), np.clip(zs + dm * uzs, 0.0, L))
+            sleft[live] = np.where(inter, 0.0, np.maximum(sl - dm * st, 0.0))
+            if scene.matched:
+                refl = np.zeros(k, dtype=bool)
+            else:
+                n_out = np.where(down, scene.n_below, scene.n_above)
+                refl = u1 < _fresnel(n_med, n_out, np.abs(uzs))
+            esc = hitz & ~refl
+            uzs = np.where(hitz & refl, -uzs, uzs)
+            ws = w[live]
+            dwt = np.where(inter, ws * absorb, 0.0)
+            np.add.at(out.scalars[:, 3], batch[live], dwt)
+            ws = ws - dwt
+            # scattering
+            om, ct = sample_one_minus_mu(medium, u2, table)
+            stt = np.sqrt(np.maximum(om * (2.0 - om), 0.0))
+            phi = 2.0 * math.pi * u3
+            cp, sp = np.cos(phi), np.sin(phi)
+            tmp = np.sqrt(uxs * uxs + uys * uys)
+            along = tmp < 1e-10
+            with np.errstate(divide="ignore", invalid="ignore"):
+                itmp = 1.0 / np.maximum(tmp, 1e-300)
+                nux = stt * (uxs * uzs * cp - uys * sp) * itmp + uxs * ct
+                nuy = stt * (uys * uzs * cp + uxs * sp) * itmp + uys * ct
+            nuz = -stt * cp * tmp + uzs * ct
+            nux = np.where(along, stt * cp, nux)
+            nuy = np.where(along, stt * sp, nuy)
+            nuz = np.where(along, np.where(uzs >= 0, ct, -ct), nuz)
+            nrm = 1.0 / np.sqrt(nux * nux + nuy * nuy + nuz * nuz)
+            uxs = np.where(inter, nux * nrm, uxs)
+            uys = np.where(inter, nuy * nrm, uys)
+            uzs = np.where(inter, nuz * nrm, uzs)
+            ns = nscat[live] + inter
+            # roulette
+            rr = inter & (ws < WEIGHT_THRESHOLD)
+            ws = np.where(rr, np.where(u1 < ROULETTE_CHANCE, ws / ROULETTE_CHANCE, 0.0), ws)
+            ev = events[live] + 1
+            top = esc & ~down
+            bot = esc & down
+            b = batch[live]
+            np.add.at(out.scalars[:, 0], b[top], ws[top])
+            np.add.at(out.scalars[:, 1], b[bot & (ns == 0)], ws[bot & (ns == 0)])
+            np.add.at(out.scalars[:, 2], b[bot & (ns > 0)], ws[bot & (ns > 0)])
+            truncated = ev >= MAX_EVENTS
+            lost = hitw | (truncated & ~esc)
+            np.add.at(out.scalars[:, 4], b[lost], ws[lost])
+            r = np.hypot(xs, ys)
+            binned = bot & (r < r_max)
+            if binned.any():
+                ib = np.minimum((r[binned] * (bins / r_max)).astype(np.int64), bins - 1)
+                np.add.at(out.radial, (b[binned], np.minimum(ns[binned], 2), ib), ws[binned])
+            dead = esc | hitw | truncated | (ws <= 0.0)
+            np.add.at(out.photons, b[dead], 1)
+            x[live], y[live], z[live] = xs, ys, zs
+            ux[live], uy[live], uz[live] = uxs, uys, uzs
+            w[live], nscat[live], events[live] = ws, ns, ev
+            live = live[~dead]
+        done += m
+    return out
