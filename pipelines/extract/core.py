@@ -1,0 +1,564 @@
+"""extract_frame_set: frames → per-channel non-parametric phase functions (DESIGN.md §3–4)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from schemas import (
+    Channel,
+    ChannelCoefficients,
+    ChannelDiagnostics,
+    EstimatorMethod,
+    ExtractionOptions,
+    ExtractionResult,
+    MsCorrection,
+    MsCorrectionReport,
+    PhaseFunctionTable,
+    Provenance,
+    QualityFlag,
+    RigCalibration,
+)
+
+from . import quality
+from .binning import RadialProfile, radial_profiles
+from .center import find_beam_center
+from .coverage import Filled, fill_and_normalise, mean_cosine, output_grid, sphere_weights
+from .estimators import (
+    Estimate,
+    derivative_estimate,
+    inverse_estimate,
+    node_grid,
+    reference_shape,
+)
+from .frames import FrameInput, Mosaic, check_signal, decode, merge
+from .kernel import annulus_kernel
+
+ALGORITHM_VERSION = "extract-1.0.0"
+
+_CH_INDEX = {"R": 0, "G": 1, "B": 2}
+
+#: Fewest samples a bin needs to give a usable variance.
+MIN_BIN_COUNT = 12
+
+
+@dataclass
+class Selection:
+    """The bins of one channel that enter the estimate."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    se: np.ndarray
+    index: np.ndarray
+    r_core: float
+    halo_saturated_to: float
+
+
+@dataclass
+class ChannelOutcome:
+    table: PhaseFunctionTable
+    diagnostics: ChannelDiagnostics
+    flags: list[QualityFlag] = field(default_factory=list)
+    estimate: Estimate | None = None
+    selection: Selection | None = None
+    raw_scale_norm: float = 1.0  # sphere integral of the raw-scale estimate
+
+
+def _coefficient(coefficients: Mapping[Any, ChannelCoefficients] | None, ch: str) -> ChannelCoefficients | None:
+    if not coefficients:
+        return None
+    for k, v in coefficients.items():
+        if str(getattr(k, "value", k)) == ch:
+            return v
+    return None
+
+
+def _spot_extent_mm(calibration: RigCalibration, pitch: float) -> float:
+    # disc edge plus a few pixels of blur (screen, optics, sub-pixel centre error)
+    return float(calibration.beam_radius_mm) + 3.0 * pitch
+
+
+def select_bins(
+    prof: RadialProfile,
+    *,
+    r_core_min: float,
+    r_max: float,
+    spot_mm: float,
+) -> Selection:
+    """Usable bins: outside the core, inside r_max, enough samples, beyond every saturated bin."""
+    lo, hi = prof.edges_mm[:-1], prof.edges_mm[1:]
+    sat_bins = np.nonzero(prof.saturated > 0)[0]
+    halo_sat_to = float(hi[sat_bins[-1]]) if sat_bins.size else 0.0
+    r_core = max(r_core_min, halo_sat_to)
+    # a steep drop right outside the spot is the spot's own blur: move the core past it
+    lm = np.log(np.maximum(prof.mean, 1e-300))
+    lr = np.log(np.maximum(prof.r_mean_mm, 1e-300))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = np.gradient(lm, lr)
+    near = (lo < 3.0 * max(spot_mm, r_core)) & (lo >= r_core) & (prof.count >= MIN_BIN_COUNT)
+    steep = np.nonzero(near & (slope < -8.0))[0]
+    if steep.size:
+        r_core = max(r_core, float(hi[steep[-1]]) + float(hi[0] - lo[0]))
+    ok = (lo >= r_core - 1e-9) & (hi <= r_max + 1e-9) & (prof.count >= MIN_BIN_COUNT) & (prof.stderr > 0)
+    idx = np.nonzero(ok)[0]
+    return Selection(lo[idx], hi[idx], prof.r_mean_mm[idx], prof.mean[idx], prof.stderr[idx], idx, r_core, halo_sat_to)
+
+
+def _interp_matrix(x_from: np.ndarray, x_to: np.ndarray) -> np.ndarray:
+    """M with f(x_to) = M @ f(x_from) for linear interpolation (x_to within the range)."""
+    M = np.zeros((x_to.size, x_from.size))
+    j = np.clip(np.searchsorted(x_from, x_to) - 1, 0, x_from.size - 2)
+    f = np.clip((x_to - x_from[j]) / (x_from[j + 1] - x_from[j]), 0.0, 1.0)
+    M[np.arange(x_to.size), j] = 1.0 - f
+    M[np.arange(x_to.size), j + 1] = f
+    return M
+
+
+def estimate_channel(
+    sel: Selection,
+    *,
+    method: EstimatorMethod,
+    depth_mm: float,
+    sigma_t: float,
+    beam_radius_mm: float,
+    theta_out: np.ndarray,
+    rule: str = "evidence",
+    ms_profile: np.ndarray | None = None,
+    ms_stderr: np.ndarray | None = None,
+    reference: np.ndarray | None = None,
+    kernel: np.ndarray | None = None,
+) -> tuple[Estimate, np.ndarray, np.ndarray, np.ndarray]:
+    """Run one estimator on selected bins; map it onto ``theta_out``.
+
+    Returns (estimate, values_out, cov_or_var_out, measured_out) in the raw (profile) scale.
+    """
+    y = sel.y if ms_profile is None else sel.y - ms_profile
+    se = sel.se if ms_stderr is None else np.sqrt(sel.se**2 + ms_stderr**2)
+    th_min = math.atan2(float(sel.lo[0]), depth_mm)
+    th_max = math.atan2(float(sel.hi[-1]), depth_mm)
+    measured = (theta_out >= th_min - 1e-12) & (theta_out <= th_max + 1e-12)
+    if method in (EstimatorMethod.PAPER, EstimatorMethod.EXACT):
+        est = derivative_estimate(sel.r, y, se, depth_mm=depth_mm, kind=method.value)
+        # beam-angle grid → output grid (linear), variance interpolated
+        order = np.argsort(est.theta)
+        t, v, s = est.theta[order], est.values[order], est.sigma[order]
+        tm = theta_out[measured]
+        vals = np.interp(tm, t, v)
+        var = np.interp(tm, t, s**2)
+        out = np.zeros_like(theta_out)
+        out[measured] = vals
+        cov = np.diag(np.where(measured, 0.0, 0.0))
+        cov[np.ix_(measured, measured)] = np.diag(var)
+        return est, out, cov, measured
+    fine = output_grid(max(theta_out.size, 181))
+    nodes = node_grid(th_min, np.union1d(fine, theta_out[(theta_out > th_min) & (theta_out < math.pi / 2)]))
+    if reference is None:
+        rough = derivative_estimate(sel.r, y, se, depth_mm=depth_mm, kind="exact", half_window=5)
+        reference = reference_shape(nodes, rough, th_max)
+    est = inverse_estimate(
+        sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
+        beam_radius_mm=beam_radius_mm, reference=reference, rule=rule, kernel=kernel,
+    )
+    tm = theta_out[measured]
+    M = _interp_matrix(nodes, tm)
+    out = np.zeros_like(theta_out)
+    out[measured] = M @ est.values
+    cov = np.zeros((theta_out.size, theta_out.size))
+    assert est.cov is not None
+    cov[np.ix_(measured, measured)] = M @ est.cov @ M.T
+    return est, out, cov, measured
+
+
+def normalise(
+    theta_out: np.ndarray, raw: np.ndarray, cov: np.ndarray, measured: np.ndarray
+) -> tuple[Filled, np.ndarray, np.ndarray, float]:
+    """Fill, normalise over the sphere and propagate the uncertainty (statistics + scale).
+
+    Returns (filled, p, sigma, relative scale std).
+    """
+    sig_raw = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    filled = fill_and_normalise(theta_out, raw, sig_raw, measured)
+    N = filled.norm
+    w = sphere_weights(theta_out) * measured
+    var_stat_N = float(w @ cov @ w)
+    rel_N = math.sqrt(var_stat_N + filled.norm_model_std**2) / N
+    p = filled.values / N
+    sig = np.zeros_like(p)
+    sig[measured] = np.sqrt((sig_raw[measured] / N) ** 2 + (p[measured] * rel_N) ** 2)
+    # extrapolated samples: the spread of the alternative fill, at least 10 %
+    um = ~measured
+    alt = filled.alternative / N
+    sig[um] = np.maximum(np.abs(alt[um] - p[um]), 0.1 * p[um]) + p[um] * rel_N
+    return filled, p, sig, rel_N
+
+
+def extract_frame_set(
+    frames: Sequence[FrameInput],
+    *,
+    calibration: RigCalibration,
+    options: ExtractionOptions | None = None,
+    coefficients: Mapping[Any, ChannelCoefficients] | None = None,
+    dark: FrameInput | None = None,
+    flat: FrameInput | None = None,
+    reference: FrameInput | None = None,
+    exposure_times_s: Sequence[float] | None = None,
+    truth: Mapping[Any, Any] | None = None,
+    progress: bool = False,
+) -> ExtractionResult:
+    """Extract per-channel phase functions from one frame set (an exposure bracket of one capture).
+
+    Args:
+        frames: RAW files / bytes / decoded frames / arrays of one capture (a bracket when several).
+        calibration: rig geometry: depth L, pixel pitch, screen radius, beam radius (mm).
+        options: estimator, channels, multiple-scattering correction, grid sizes.
+        coefficients: σt, σs per channel (mm⁻¹) when known.
+        dark, flat: optional dark frame and flat field (same sensor size).
+        reference: optional clear-water frame of the same rig (same gain): σt and σs from it.
+        exposure_times_s: per frame, when the files do not carry them.
+        truth: only used by plots/benchmarks (ignored here).
+        progress: tqdm progress bars for brackets.
+
+    Raises:
+        ValueError: naming the file and problem for bad input (see docs/architecture.md).
+    """
+    del truth
+    # Small dense solves: one BLAS thread is ~50× faster than a contended pool on a shared 2-vCPU host.
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _extract(
+            frames, calibration=calibration, options=options, coefficients=coefficients, dark=dark,
+            flat=flat, reference=reference, exposure_times_s=exposure_times_s, progress=progress,
+        )
+
+
+def _extract(
+    frames: Sequence[FrameInput],
+    *,
+    calibration: RigCalibration,
+    options: ExtractionOptions | None,
+    coefficients: Mapping[Any, ChannelCoefficients] | None,
+    dark: FrameInput | None,
+    flat: FrameInput | None,
+    reference: FrameInput | None,
+    exposure_times_s: Sequence[float] | None,
+    progress: bool,
+) -> ExtractionResult:
+    opts = options or ExtractionOptions()
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    if not (calibration.depth_mm > 0 and math.isfinite(calibration.depth_mm)):
+        raise ValueError(f"calibration.depth_mm must be positive, got {calibration.depth_mm!r}")
+    chans = [c.value for c in opts.channels]
+    L = float(calibration.depth_mm)
+    pitch = float(calibration.pixel_pitch_mm)
+    margin = float(opts.saturation_margin_dn)
+    rule = str(opts.extra.get("regularisation_rule", "evidence"))
+
+    t0 = time.perf_counter()
+    decoded = decode(frames, channels=chans, exposure_times_s=exposure_times_s, progress=progress)
+    dark_f = decode([dark], channels=chans, role="dark frame")[0] if dark is not None else None
+    flat_f = decode([flat], channels=chans, role="flat field")[0] if flat is not None else None
+    ref_f = decode([reference], channels=chans, role="reference frame")[0] if reference is not None else None
+    timings["decode"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    check_signal(decoded, margin=margin)
+    h, w = decoded[0].shape
+    if calibration.beam_center_px is not None:
+        cx, cy = (float(v) for v in calibration.beam_center_px)
+        if not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
+            raise ValueError(f"beam_center_px = ({cx}, {cy}) lies outside the {w}x{h} frame")
+        center_std = 0.0
+    else:
+        bc = find_beam_center(decoded)
+        cx, cy, center_std = bc.x, bc.y, bc.std_px
+    timings["center"] = time.perf_counter() - t0
+
+    # region of interest: the screen, the requested radius, and the frame
+    far = max(math.hypot(x - cx, y - cy) for x, y in ((0, 0), (w - 1, 0), (0, h - 1), (w - 1, h - 1))) * pitch
+    r_max = far
+    for lim in (calibration.screen_radius_mm, opts.roi_radius_mm):
+        if lim is not None:
+            r_max = min(r_max, float(lim))
+    bin_mm = float(opts.radial_bin_mm) if opts.radial_bin_mm else max(2.0 * pitch, r_max / 300.0)
+    if r_max < 10 * bin_mm:
+        raise ValueError(f"region of interest radius {r_max:.3g} mm is under 10 radial bins of {bin_mm:.3g} mm")
+    rp = r_max / pitch + 1
+    box = (
+        max(0, int(math.floor(cy - rp))), min(h, int(math.ceil(cy + rp)) + 1),
+        max(0, int(math.floor(cx - rp))), min(w, int(math.ceil(cx + rp)) + 1),
+    )
+
+    t0 = time.perf_counter()
+    mosaic = merge(
+        decoded, box, channels=chans, margin=margin, dark=dark_f, flat=flat_f,
+        read_noise_dn=calibration.read_noise_dn, gain_e_per_dn=calibration.gain_e_per_dn,
+    )
+    timings["merge"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ch_idx = tuple(_CH_INDEX[c] for c in chans)
+    profiles = radial_profiles(
+        mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, bin_mm=bin_mm, r_max_mm=r_max, channels=ch_idx
+    )
+    timings["binning"] = time.perf_counter() - t0
+
+    ref_profiles = None
+    if ref_f is not None:
+        ref_profiles = _reference_profiles(ref_f, calibration, chans, margin, bin_mm, r_max)
+
+    theta_out = output_grid(opts.n_theta)
+    spot_mm = _spot_extent_mm(calibration, pitch)
+    r_core_min = max(float(opts.beam_core_radius_mm or 0.0), spot_mm, 2.0 * bin_mm)
+    tables: list[PhaseFunctionTable] = []
+    diags: list[ChannelDiagnostics] = []
+    flags: list[QualityFlag] = []
+    t_inv = 0.0
+    t_ms = 0.0
+    if center_std * pitch > max(0.5 * bin_mm, 0.25 * spot_mm):
+        flags.append(
+            QualityFlag(
+                code="beam_center_uncertain", severity="warning",
+                message=f"beam centre uncertain by {center_std:.2f} px ({center_std * pitch:.3g} mm), "
+                f"more than half a radial bin ({bin_mm:.3g} mm)",
+            )
+        )
+    for ch in chans:
+        prof = profiles[_CH_INDEX[ch]]
+        coef = _coefficient(coefficients, ch)
+        est_coef: ChannelCoefficients | None = None
+        if ref_profiles is not None:
+            est_coef = _coefficients_from_reference(prof, ref_profiles[_CH_INDEX[ch]], spot_mm=spot_mm, depth_mm=L)
+            if coef is None:
+                coef = est_coef
+        sel = select_bins(prof, r_core_min=r_core_min, r_max=r_max, spot_mm=spot_mm)
+        if sel.y.size < 10:
+            raise ValueError(
+                f"channel {ch}: only {sel.y.size} usable radial bins between {sel.r_core:.3g} mm and "
+                f"{r_max:.3g} mm (saturated halo or too small a region of interest)"
+            )
+        sigma_t = float(coef.sigma_t) if coef is not None else 0.0
+        t1 = time.perf_counter()
+        outcome = _channel(
+            ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=sigma_t,
+            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+        )
+        t_inv += time.perf_counter() - t1
+        ms_report = _ms_decision(opts.ms_correction, coef, L, outcome)
+        if ms_report is not None and ms_report.applied:
+            from .ms import correct_multiple_scattering
+
+            t1 = time.perf_counter()
+            outcome, ms_report = correct_multiple_scattering(
+                outcome, ch=ch, prof=prof, coef=coef, calibration=calibration, method=opts.method,
+                theta_out=theta_out, rule=rule, channel_fn=_channel, seed=int(opts.extra.get("ms_seed", 1)),
+                photons=int(opts.extra.get("ms_photons", 400_000)),
+                max_iterations=int(opts.extra.get("ms_max_iterations", 8)),
+            )
+            t_ms += time.perf_counter() - t1
+        outcome.diagnostics.ms_correction = ms_report
+        outcome.diagnostics.coefficients_estimated = est_coef
+        _beam_normalisation(outcome, prof, coef, spot_mm=spot_mm, depth_mm=L, calibration=calibration)
+        outcome.flags += quality.channel_flags(
+            ch, outcome.diagnostics, sel, coef=coef, depth_mm=L, ms=ms_report, spot_mm=spot_mm
+        )
+        tables.append(outcome.table)
+        diags.append(outcome.diagnostics)
+        flags += outcome.flags
+    timings["inversion"] = t_inv
+    if t_ms:
+        timings["ms_correction"] = t_ms
+    timings["total"] = time.perf_counter() - t_start
+    return ExtractionResult(
+        method=opts.method,
+        channels=tables,
+        diagnostics=diags,
+        quality_flags=flags,
+        beam_center_px=(float(cx), float(cy)),
+        beam_center_std_px=float(center_std),
+        calibration=calibration,
+        algorithm_version=ALGORITHM_VERSION,
+        timings_s={k: float(v) for k, v in timings.items()},
+        provenance=Provenance(
+            source="extraction", algorithm_version=ALGORITHM_VERSION, method=opts.method.value,
+            parameters=opts.model_dump(mode="json"), rig_id=calibration.rig_id,
+        ),
+    )
+
+
+def _channel(
+    ch: str,
+    sel: Selection,
+    prof: RadialProfile,
+    *,
+    method: EstimatorMethod,
+    depth_mm: float,
+    sigma_t: float,
+    beam_radius_mm: float,
+    theta_out: np.ndarray,
+    rule: str,
+    ms_profile: np.ndarray | None = None,
+    ms_stderr: np.ndarray | None = None,
+) -> ChannelOutcome:
+    est, raw, cov, measured = estimate_channel(
+        sel, method=method, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm,
+        theta_out=theta_out, rule=rule, ms_profile=ms_profile, ms_stderr=ms_stderr,
+    )
+    if measured.sum() < 4:
+        raise ValueError(
+            f"channel {ch}: only {int(measured.sum())} output angles fall in the measured range; raise n_theta"
+        )
+    filled, p, sig, _rel = normalise(theta_out, raw, cov, measured)
+    g = float(np.clip(mean_cosine(theta_out, p), -1.0, 1.0))
+    snr = sel.y / np.maximum(sel.se, 1e-300)
+    table = PhaseFunctionTable(
+        channel=Channel(ch),
+        theta=theta_out.tolist(),
+        values=np.clip(p, 0.0, None).tolist(),
+        sigma=sig.tolist(),
+        measured=measured.tolist(),
+        g=g,
+        fits=[f.to_schema() for f in filled.fits],
+        provenance=Provenance(source="extraction", algorithm_version=ALGORITHM_VERSION, method=method.value),
+    )
+    diag = ChannelDiagnostics(
+        channel=Channel(ch),
+        theta_min=float(theta_out[measured][0]),
+        theta_max=float(theta_out[measured][-1]),
+        n_measured=int(measured.sum()),
+        snr_median=float(max(np.median(snr), 0.0)),
+        regularisation=est.regularisation,
+        regularisation_rule=est.rule,
+        extrapolation=filled.fit.to_schema() if filled.fit else None,
+        normalisation_sphere=float(1.0 / filled.norm),
+        chi2_reduced=est.chi2_reduced,
+    )
+    return ChannelOutcome(table=table, diagnostics=diag, estimate=est, selection=sel, raw_scale_norm=filled.norm)
+
+
+def _ms_decision(
+    mode: MsCorrection, coef: ChannelCoefficients | None, depth_mm: float, outcome: ChannelOutcome
+) -> MsCorrectionReport | None:
+    """Whether to run the multiple-scattering correction, and why (or why not)."""
+    if mode == MsCorrection.OFF:
+        return MsCorrectionReport(applied=False, reason="ms_correction=off")
+    if coef is None or coef.sigma_s <= 0:
+        if mode == MsCorrection.ON:
+            raise ValueError("ms_correction=on needs sigma_t and sigma_s (coefficients or a reference frame)")
+        return MsCorrectionReport(applied=False, reason="sigma_t/sigma_s unknown: cannot simulate E_ms")
+    tau_s = coef.sigma_s * depth_mm
+    # E_ms/E1 ~ σs L / 2 for forward scattering; compare to the per-bin relative noise of the profile
+    est_fraction = 0.5 * tau_s
+    sel = outcome.selection
+    rel_noise = float(np.median(sel.se / np.maximum(np.abs(sel.y), 1e-300))) if sel is not None else 0.0
+    rel_noise_angle = rel_noise / math.sqrt(max(sel.y.size / 50.0, 1.0)) if sel is not None else rel_noise
+    if mode == MsCorrection.AUTO and est_fraction < 0.3 * rel_noise_angle:
+        return MsCorrectionReport(
+            applied=False,
+            reason=f"E_ms/E1 ≈ σs·L/2 = {est_fraction:.2g} is below the noise ({rel_noise_angle:.2g})",
+            ms_fraction=est_fraction,
+        )
+    try:
+        from pipelines import photon  # noqa: F401
+    except ImportError as exc:
+        if mode == MsCorrection.ON:
+            raise ValueError(f"ms_correction=on but the photon tracer is unavailable: {exc}") from exc
+        return MsCorrectionReport(applied=False, reason=f"photon tracer unavailable: {exc}", ms_fraction=est_fraction)
+    return MsCorrectionReport(applied=True, reason=f"σs·L = {tau_s:.3g}: E_ms/E1 ≈ {est_fraction:.2g}", ms_fraction=est_fraction)
+
+
+def _spot_power(prof: RadialProfile, spot_mm: float, halo: np.ndarray | None) -> tuple[float, float] | None:
+    """Power of the unscattered spot (profile units × mm²) and its 1σ: Σ (Ē − halo)·area over r < spot."""
+    inside = prof.edges_mm[1:] <= spot_mm + 1e-9
+    if not inside.any() or prof.saturated[inside].sum() > 0 or np.any(prof.count[inside] == 0):
+        return None
+    area = prof.area_mm2[inside]
+    tot = float(np.sum(prof.mean[inside] * area))
+    var = float(np.sum((prof.stderr[inside] * area) ** 2))
+    if halo is not None:
+        hsum = float(np.sum(halo[inside] * area))
+        tot -= hsum
+        var += (0.2 * hsum) ** 2  # the halo under the spot rests on the extrapolated forward peak
+    if not tot > 0:
+        return None
+    return tot, math.sqrt(var)
+
+
+def _beam_normalisation(
+    outcome: ChannelOutcome,
+    prof: RadialProfile,
+    coef: ChannelCoefficients | None,
+    *,
+    spot_mm: float,
+    depth_mm: float,
+    calibration: RigCalibration,
+) -> None:
+    """Absolute scale from the unscattered spot when a bracket recorded it unsaturated."""
+    if coef is None or coef.sigma_s <= 0:
+        return
+    table = outcome.table
+    theta = table.theta_array()
+    half = theta <= math.pi / 2 + 1e-12
+    nodes = theta[half]
+    if nodes[-1] < math.pi / 2:
+        nodes = np.append(nodes, math.pi / 2)
+    p = np.interp(nodes, theta, table.values_array())
+    edges = prof.edges_mm
+    n_in = int(np.searchsorted(edges, spot_mm + 1e-9))
+    if n_in < 1:
+        return
+    K = annulus_kernel(edges[: n_in + 1], nodes, depth_mm=depth_mm, sigma_t=coef.sigma_t,
+                       beam_radius_mm=float(calibration.beam_radius_mm))
+    halo_raw = np.zeros(prof.mean.size)
+    halo_raw[:n_in] = K @ p * outcome.raw_scale_norm
+    sp = _spot_power(prof, spot_mm, halo_raw)
+    if sp is None:
+        return
+    kP0 = sp[0] * math.exp(coef.sigma_t * depth_mm)
+    beam = 1.0 / (kP0 * coef.sigma_s)
+    d = outcome.diagnostics
+    d.normalisation_beam = float(beam)
+    if d.normalisation_sphere:
+        d.normalisation_disagreement = float(beam / d.normalisation_sphere - 1.0)
+
+
+def _reference_profiles(
+    ref: Any, calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float
+) -> dict[int, RadialProfile]:
+    check_signal([ref], margin=margin)
+    h, w = ref.shape
+    bc = find_beam_center([ref])
+    pitch = float(calibration.pixel_pitch_mm)
+    rp = min(r_max, 20 * bin_mm + _spot_extent_mm(calibration, pitch) * 3) / pitch + 2
+    box = (
+        max(0, int(math.floor(bc.y - rp))), min(h, int(math.ceil(bc.y + rp)) + 1),
+        max(0, int(math.floor(bc.x - rp))), min(w, int(math.ceil(bc.x + rp)) + 1),
+    )
+    mos: Mosaic = merge([ref], box, channels=chans, margin=margin)
+    return radial_profiles(
+        mos, center_xy=(bc.x, bc.y), pixel_pitch_mm=pitch, bin_mm=bin_mm,
+        r_max_mm=min(r_max, rp * pitch - pitch), channels=tuple(_CH_INDEX[c] for c in chans),
+    )
+
+
+def _coefficients_from_reference(
+    prof: RadialProfile, ref: RadialProfile, *, spot_mm: float, depth_mm: float
+) -> ChannelCoefficients | None:
+    """σt from the ratio of the unscattered spot powers; σs from the halo scale comes after the estimate."""
+    sp_ref = _spot_power(ref, spot_mm, None)
+    sp = _spot_power(prof, spot_mm, None)
+    if sp_ref is None or sp is None:
+        return None
+    ratio = sp[0] / sp_ref[0]
+    if not (0 < ratio < 1.5):
+        return None
+    sigma_t = max(-math.log(min(ratio, 1.0)) / depth_mm, 0.0)
+    rel = math.hypot(sp[1] / sp[0], sp_ref[1] / sp_ref[0])
+    return ChannelCoefficients(sigma_t=sigma_t, sigma_s=0.0, sigma_t_std=rel / depth_mm)

@@ -1,0 +1,212 @@
+"""Coverage and normalisation: fit HG / two-lobe HG to the measured range, fill the rest, ∫p dω = 1.
+
+Normalisation needs the whole sphere, the screen sees only [θmin, θmax]; the
+unmeasured range (the forward peak under the direct beam, the large angles
+beyond the screen, the whole back hemisphere) is filled by the model that fits
+the measured samples best (by AIC), and the `measured` mask says which values
+are data.  The spread between the two models' fills is the model part of the
+scale uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from schemas.phase import PhaseFit
+
+
+def hg_pdf(theta: np.ndarray, g: float) -> np.ndarray:
+    """Henyey–Greenstein p(θ), sr⁻¹, ∫p dω = 1."""
+    mu = np.cos(theta)
+    return (1.0 - g * g) / (4.0 * math.pi * np.power(1.0 + g * g - 2.0 * g * mu, 1.5))
+
+
+def two_hg_pdf(theta: np.ndarray, w: float, g1: float, g2: float) -> np.ndarray:
+    return w * hg_pdf(theta, g1) + (1.0 - w) * hg_pdf(theta, g2)
+
+
+def sphere_integral(theta: np.ndarray, values: np.ndarray) -> float:
+    """∫p dω with the trapezoid rule in μ = cosθ (the schema's own rule)."""
+    mu = np.cos(theta)
+    return float(2.0 * math.pi * np.sum(0.5 * (values[1:] + values[:-1]) * (mu[:-1] - mu[1:])))
+
+
+def sphere_weights(theta: np.ndarray) -> np.ndarray:
+    """w with ∫p dω = w @ p for the trapezoid rule in μ."""
+    mu = np.cos(theta)
+    d = mu[:-1] - mu[1:]
+    w = np.zeros_like(theta)
+    w[:-1] += 0.5 * d
+    w[1:] += 0.5 * d
+    return 2.0 * math.pi * w
+
+
+def mean_cosine(theta: np.ndarray, values: np.ndarray) -> float:
+    return sphere_integral(theta, values * np.cos(theta)) / sphere_integral(theta, values)
+
+
+def output_grid(n: int, theta_c: float = 0.02) -> np.ndarray:
+    """n angles on [0, π], refined near the forward peak: θ = θc (e^{s u} − 1), u ∈ [0, 1]."""
+    s = math.log(math.pi / theta_c + 1.0)
+    u = np.linspace(0.0, 1.0, n)
+    t = theta_c * np.expm1(s * u)
+    t[0], t[-1] = 0.0, math.pi
+    return t
+
+
+@dataclass
+class ModelFit:
+    model: str
+    params: dict[str, float]
+    scale: float
+    chi2: float
+    n: int
+    aic: float
+    residual_rms_log: float
+    theta_range: tuple[float, float]
+
+    def pdf(self, theta: np.ndarray) -> np.ndarray:
+        if self.model == "hg":
+            return self.scale * hg_pdf(theta, self.params["g"])
+        return self.scale * two_hg_pdf(theta, self.params["weight"], self.params["g1"], self.params["g2"])
+
+    def to_schema(self) -> PhaseFit:
+        return PhaseFit(
+            model=self.model,
+            params=dict(self.params),
+            theta_range=self.theta_range,
+            residual_rms_log=float(self.residual_rms_log),
+            n_points=self.n,
+        )
+
+
+def _fit(theta: np.ndarray, y: np.ndarray, rel: np.ndarray, model: str) -> ModelFit | None:
+    """Least squares of ln(scale × model) to ln y, residuals in units of the relative error ``rel``."""
+    pos = (y > 0) & np.isfinite(rel)
+    if pos.sum() < 4:
+        return None
+    th, ly, wr = theta[pos], np.log(y[pos]), 1.0 / rel[pos]
+
+    def shape(q: np.ndarray) -> np.ndarray:
+        if model == "hg":
+            return hg_pdf(th, q[0])
+        return two_hg_pdf(th, q[0], q[1], q[2])
+
+    def log_scale(ls: np.ndarray) -> float:
+        return float(np.sum(wr**2 * (ly - ls)) / np.sum(wr**2))
+
+    def resid(q: np.ndarray) -> np.ndarray:
+        ls = np.log(np.maximum(shape(q), 1e-300))
+        return (ls + log_scale(ls) - ly) * wr
+
+    if model == "hg":
+        starts = [np.array([g]) for g in (0.3, 0.7, 0.9, 0.97)]
+        lb, ub = [-0.95], [0.9995]
+    else:
+        # a backward second lobe stays modest: the back hemisphere is never measured
+        starts = [np.array(s) for s in ((0.9, 0.9, 0.3), (0.7, 0.95, 0.6), (0.9, 0.8, -0.2), (0.5, 0.98, 0.85))]
+        lb, ub = [0.0, 0.0, -0.5], [1.0, 0.9995, 0.9995]
+    best = None
+    for q0 in starts:
+        try:
+            res = least_squares(resid, q0, bounds=(lb, ub), method="trf", x_scale="jac", max_nfev=300)
+        except (ValueError, FloatingPointError):
+            continue
+        if np.isfinite(res.cost) and (best is None or res.cost < best.cost):
+            best = res
+    if best is None:
+        return None
+    q = best.x
+    ls = np.log(np.maximum(shape(q), 1e-300))
+    a = math.exp(log_scale(ls))
+    chi2 = float(2.0 * best.cost)
+    k = 2 if model == "hg" else 4
+    rms = float(np.sqrt(np.mean((ls + math.log(a) - ly) ** 2)))
+    params = {"g": float(q[0])} if model == "hg" else {"weight": float(q[0]), "g1": float(q[1]), "g2": float(q[2])}
+    return ModelFit(
+        model=model,
+        params=params,
+        scale=a,
+        chi2=chi2,
+        n=int(th.size),
+        aic=chi2 + 2 * k,
+        residual_rms_log=rms,
+        theta_range=(float(th[0]), float(th[-1])),
+    )
+
+
+def fit_models(theta: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> list[ModelFit]:
+    """HG and two-lobe HG fits (scaled, in log space) to the measured samples, best (lowest AIC) first."""
+    y = np.asarray(y, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.asarray(sigma, float) / np.abs(y)
+    rel = np.sqrt(np.nan_to_num(rel, nan=np.inf, posinf=np.inf) ** 2 + 0.02**2)  # 2 % model floor
+    fits = [f for f in (_fit(theta, y, rel, "hg"), _fit(theta, y, rel, "2hg")) if f is not None]
+    fits.sort(key=lambda f: f.aic)
+    return fits
+
+
+@dataclass
+class Filled:
+    values: np.ndarray  # unnormalised: data inside the measured range, model outside
+    measured: np.ndarray
+    fit: ModelFit | None
+    fits: list[ModelFit]
+    norm: float  # ∫ values dω
+    norm_model_std: float  # model spread of the normalisation integral
+    unmeasured: float  # ∫ over the unmeasured range
+    alternative: np.ndarray  # the runner-up fill, for the per-sample extrapolation spread
+
+
+def _matched_fill(theta: np.ndarray, values: np.ndarray, m: np.ndarray, fit: ModelFit) -> tuple[np.ndarray, list[float]]:
+    """The model outside the measured range, scaled on each side to meet the data at the boundary
+    (log-mean ratio over the nearest measured samples).  Returns (filled values, |ln ratio| per side)."""
+    model = np.clip(fit.pdf(theta), 1e-300, None)
+    idx = np.nonzero(m)[0]
+    out = np.where(m, values, model)
+    mism: list[float] = []
+    for side, near in (("fwd", idx[: max(3, idx.size // 20)]), ("tail", idx[-max(5, idx.size // 10):])):
+        good = near[values[near] > 0]
+        ratio = float(np.exp(np.mean(np.log(values[good] / model[good])))) if good.size else 1.0
+        ratio = float(np.clip(ratio, 0.1, 10.0))
+        mism.append(abs(math.log(ratio)))
+        zone = (np.arange(theta.size) < idx[0]) if side == "fwd" else (np.arange(theta.size) > idx[-1])
+        out = np.where(zone, model * ratio, out)
+    return np.clip(out, 0.0, None), mism
+
+
+def fill_and_normalise(
+    theta: np.ndarray, values: np.ndarray, sigma: np.ndarray, measured: np.ndarray
+) -> Filled:
+    """Fill the unmeasured samples from the best fit; return the sphere integral and its model spread.
+
+    Raises:
+        ValueError: when fewer than 4 measured samples are positive (nothing to fit).
+    """
+    m = measured & np.isfinite(values)
+    fits = fit_models(theta[m], values[m], sigma[m])
+    if not fits:
+        raise ValueError(
+            f"only {int(np.sum(values[m] > 0))} positive measured samples: too few to fit the unmeasured range"
+        )
+    best = fits[0]
+    out, mism = _matched_fill(theta, values, m, best)
+    norm = sphere_integral(theta, out)
+    idx = np.nonzero(m)[0]
+    w = sphere_weights(theta)
+    fwd = float(np.sum(w[: idx[0]] * out[: idx[0]]))
+    tail = float(np.sum(w[idx[-1] + 1 :] * out[idx[-1] + 1 :]))
+    unmeasured = fwd + tail
+    # honest about the fill: a model that does not meet the data at a boundary extrapolates poorly
+    side_std = math.hypot(fwd * max(0.05, mism[0]), tail * max(0.05, mism[1]))
+    alt = out
+    spread = 0.0
+    for f in fits[1:]:
+        alt, _ = _matched_fill(theta, values, m, f)
+        spread = max(spread, abs(sphere_integral(theta, alt) - norm))
+    model_std = math.hypot(side_std, spread)
+    return Filled(out, m, best, fits, norm, model_std, unmeasured, alt)

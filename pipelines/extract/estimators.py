@@ -1,0 +1,246 @@
+"""Three estimators of p(θ) from one radial profile (DESIGN.md §3).
+
+* ``paper``   — Minetomo et al. Eq. (8): p(atan(r/L)) ∝ −dΦ/dr with Φ = 2π r Ē(r).
+* ``exact``   — p(θ0) ∝ −L / cos³θ0 · d(r Ē)/dr (exact geometry, slant attenuation neglected).
+* ``inverse`` — regularised non-negative solve of the exact linear model Ē = K p
+  (slant attenuation, beam radius and annulus integration in K), smoothness prior on the
+  second differences of p / p_ref in t = ln(θ + θc), weight by maximum marginal likelihood
+  (``evidence``), or the discrepancy principle, or GCV; per-angle uncertainty from the
+  posterior covariance of the linear-Gaussian problem.
+
+All three return values in the profile's own (arbitrary) scale: the caller normalises.
+The derivative estimators use a weighted local-linear regression over a few bins
+(a Savitzky–Golay derivative) so that they are not needlessly noisy; their stated
+uncertainty is statistical only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.optimize import minimize_scalar, nnls
+
+from .coverage import fit_models
+from .kernel import annulus_kernel
+
+#: θc of the smoothness variable t = ln(θ + θc), rad: log-like above a degree, linear below.
+THETA_C = 0.02
+
+
+@dataclass
+class Estimate:
+    theta: np.ndarray  # angles of the estimate, rad
+    values: np.ndarray  # p up to a scale
+    sigma: np.ndarray  # 1σ, same scale
+    cov: np.ndarray | None = None
+    regularisation: float | None = None
+    rule: str | None = None
+    chi2_reduced: float | None = None
+    model: np.ndarray | None = None  # predicted bin means (inverse)
+    kernel: np.ndarray | None = None
+
+
+def derivative_estimate(
+    r_mm: np.ndarray, y: np.ndarray, se: np.ndarray, *, depth_mm: float, kind: str, half_window: int = 3
+) -> Estimate:
+    """``paper`` or ``exact`` from bins (mean radius, mean, standard error)."""
+    if kind not in ("paper", "exact"):
+        raise ValueError(f"kind must be 'paper' or 'exact', got {kind!r}")
+    r = np.asarray(r_mm, float)
+    if kind == "paper":
+        F = 2.0 * math.pi * r * y
+        sF = 2.0 * math.pi * r * se
+    else:
+        F = r * y
+        sF = r * se
+    n = r.size
+    if n < 2 * half_window + 1:
+        raise ValueError(f"only {n} radial bins: too few for a derivative over {2 * half_window + 1} bins")
+    wts = 1.0 / np.maximum(sF, 1e-300) ** 2
+    pad = half_window
+    idx = np.arange(n)
+    lo = np.clip(idx - pad, 0, n - 2 * pad - 1)
+    win = lo[:, None] + np.arange(2 * pad + 1)[None, :]
+    rw, Fw, ww = r[win], F[win], wts[win]
+    W = ww.sum(axis=1)
+    rbar = (ww * rw).sum(axis=1) / W
+    Fbar = (ww * Fw).sum(axis=1) / W
+    Sxx = (ww * (rw - rbar[:, None]) ** 2).sum(axis=1)
+    slope = (ww * (rw - rbar[:, None]) * (Fw - Fbar[:, None])).sum(axis=1) / Sxx
+    s_slope = 1.0 / np.sqrt(Sxx)
+    theta = np.arctan2(r, depth_mm)
+    if kind == "paper":
+        p, s = -slope, s_slope
+    else:
+        c3 = np.cos(theta) ** 3
+        p, s = -depth_mm * slope / c3, depth_mm * s_slope / c3
+    return Estimate(theta=theta, values=p, sigma=s)
+
+
+def node_grid(theta_min: float, fine: np.ndarray) -> np.ndarray:
+    """Hat-function nodes from θmin to π/2, on the points of ``fine`` in between."""
+    half = math.pi / 2
+    inner = fine[(fine > theta_min) & (fine < half)]
+    if inner.size:
+        gap = (inner[1] - inner[0]) if inner.size > 1 else inner[0] - theta_min
+        inner = inner[inner - theta_min > 0.3 * gap]
+        if inner.size and half - inner[-1] < 0.3 * (inner[-1] - (inner[-2] if inner.size > 1 else theta_min)):
+            inner = inner[:-1]
+    return np.concatenate([[theta_min], inner, [half]])
+
+
+def _second_difference(t: np.ndarray) -> np.ndarray:
+    """(n−2, n) second-derivative operator on a non-uniform grid t, scaled by the local spacing."""
+    n = t.size
+    D = np.zeros((n - 2, n))
+    h1 = t[1:-1] - t[:-2]
+    h2 = t[2:] - t[1:-1]
+    i = np.arange(n - 2)
+    D[i, i] = 2.0 / (h1 * (h1 + h2))
+    D[i, i + 1] = -2.0 / (h1 * h2)
+    D[i, i + 2] = 2.0 / (h2 * (h1 + h2))
+    # weight each row by its cell size so that the penalty approximates ∫ (z'')² dt
+    return D * np.sqrt(0.5 * (h1 + h2))[:, None]
+
+
+@dataclass
+class _Solved:
+    z: np.ndarray
+    lam: float
+    chol: tuple[np.ndarray, bool]
+    resid2: float
+    dof: float
+
+
+def _solve(A: np.ndarray, b: np.ndarray, R: np.ndarray, lam: float) -> _Solved:
+    H = A.T @ A + lam * (R.T @ R)
+    H[np.diag_indices_from(H)] += 1e-12 * np.trace(H) / H.shape[0]
+    c = cho_factor(H, lower=True, check_finite=False)
+    z = cho_solve(c, A.T @ b, check_finite=False)
+    resid2 = float(np.sum((A @ z - b) ** 2))
+    # dof = tr(A H⁻¹ Aᵀ) = ‖L⁻¹ Aᵀ‖_F²
+    Linv_At = solve_triangular(c[0], A.T, lower=True, check_finite=False)
+    dof = float(np.sum(Linv_At**2))
+    return _Solved(z, lam, c, resid2, dof)
+
+
+def _log_evidence(s: _Solved, A: np.ndarray, b: np.ndarray, R: np.ndarray, rank: int) -> float:
+    logdet = 2.0 * float(np.sum(np.log(np.diag(s.chol[0]))))
+    pen = s.lam * float(np.sum((R @ s.z) ** 2))
+    return 0.5 * rank * math.log(s.lam) - 0.5 * logdet - 0.5 * (s.resid2 + pen)
+
+
+def _choose_lambda(A: np.ndarray, b: np.ndarray, R: np.ndarray, rule: str) -> _Solved:
+    n = b.size
+    scale = float(np.trace(A.T @ A) / max(np.trace(R.T @ R), 1e-300))
+    rank = R.shape[0]
+
+    def objective(loglam: float) -> float:
+        s = _solve(A, b, R, scale * math.exp(loglam))
+        if rule == "evidence":
+            return -_log_evidence(s, A, b, R, rank)
+        if rule == "gcv":
+            return n * s.resid2 / max(n - s.dof, 1e-9) ** 2
+        if rule == "discrepancy":
+            return (s.resid2 - (n - s.dof)) ** 2 / n
+        raise ValueError(f"regularisation rule must be 'evidence', 'gcv' or 'discrepancy', got {rule!r}")
+
+    grid = np.linspace(-30.0, 12.0, 29)
+    vals = [objective(g) for g in grid]
+    k = int(np.argmin(vals))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    if hi > lo:
+        res = minimize_scalar(objective, bounds=(lo, hi), method="bounded", options={"xatol": 0.05})
+        best = float(res.x) if res.fun <= vals[k] else float(grid[k])
+    else:
+        best = float(grid[k])
+    return _solve(A, b, R, scale * math.exp(best))
+
+
+def inverse_estimate(
+    r_edges_lo: np.ndarray,
+    r_edges_hi: np.ndarray,
+    y: np.ndarray,
+    se: np.ndarray,
+    *,
+    nodes: np.ndarray,
+    depth_mm: float,
+    sigma_t: float,
+    beam_radius_mm: float,
+    reference: np.ndarray,
+    rule: str = "evidence",
+    kernel: np.ndarray | None = None,
+) -> Estimate:
+    """Solve Ē = K p on ``nodes`` (rad) for the bins [r_edges_lo, r_edges_hi] (mm).
+
+    ``reference`` is a positive smooth shape on the nodes (p_ref): the prior penalises the curvature
+    of p / p_ref in t = ln(θ + θc), so a p of the reference's shape costs nothing.
+    """
+    lo = np.asarray(r_edges_lo, float)
+    hi = np.asarray(r_edges_hi, float)
+    if kernel is None:
+        K = kernel_for_bins(lo, hi, nodes, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm)
+    else:
+        K = kernel
+    se = np.maximum(np.asarray(se, float), 1e-30)
+    ref = np.maximum(np.asarray(reference, float), 1e-300)
+    A = (K / se[:, None]) * ref[None, :]
+    b = np.asarray(y, float) / se
+    t = np.log(nodes + THETA_C)
+    R = _second_difference(t)
+    s = _choose_lambda(A, b, R, rule)
+    z = s.z
+    if np.any(z < 0):
+        # non-negativity: NNLS on the stacked system at the chosen weight
+        M = np.vstack([A, math.sqrt(s.lam) * R])
+        rhs = np.concatenate([b, np.zeros(R.shape[0])])
+        z, _ = nnls(M, rhs, maxiter=50 * M.shape[1])
+    n = b.size
+    resid2 = float(np.sum((A @ z - b) ** 2))
+    chi2r = resid2 / max(n - s.dof, 1.0)
+    Hinv = cho_solve(s.chol, np.eye(z.size), check_finite=False)
+    # a misfit larger than the noise widens the uncertainty instead of being ignored
+    Hinv *= max(1.0, chi2r)
+    cov = Hinv * ref[:, None] * ref[None, :]
+    x = z * ref
+    return Estimate(
+        theta=np.asarray(nodes, float),
+        values=x,
+        sigma=np.sqrt(np.maximum(np.diag(cov), 0.0)),
+        cov=cov,
+        regularisation=float(s.lam),
+        rule=rule,
+        chi2_reduced=float(chi2r),
+        model=K @ x,
+        kernel=K,
+    )
+
+
+def kernel_for_bins(
+    lo: np.ndarray, hi: np.ndarray, nodes: np.ndarray, *, depth_mm: float, sigma_t: float, beam_radius_mm: float
+) -> np.ndarray:
+    """Kernel rows for possibly non-contiguous bins of one uniform grid (computed on the contiguous span)."""
+    width = float(np.min(hi - lo))
+    start, stop = float(lo[0]), float(hi[-1])
+    nb = int(round((stop - start) / width))
+    edges = start + width * np.arange(nb + 1)
+    if nb <= 0 or not np.allclose(lo, edges[np.rint((lo - start) / width).astype(int)], atol=1e-6 * width):
+        edges = np.unique(np.concatenate([lo, hi]))
+    Kall = annulus_kernel(edges, nodes, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm)
+    rows = np.searchsorted(edges, lo + 1e-9 * width) - 1
+    rows = np.clip(rows, 0, Kall.shape[0] - 1)
+    return Kall[rows]
+
+
+def reference_shape(theta_nodes: np.ndarray, rough: Estimate, measured_max: float) -> np.ndarray:
+    """A positive smooth shape for the prior: the best HG / 2HG fit to a rough estimate."""
+    m = (rough.theta <= measured_max) & np.isfinite(rough.values)
+    fits = fit_models(rough.theta[m], rough.values[m], rough.sigma[m]) if m.sum() >= 6 else []
+    if fits:
+        ref = fits[0].pdf(theta_nodes)
+        if np.all(np.isfinite(ref)) and np.all(ref > 0):
+            return ref
+    return 1.0 / (theta_nodes + 0.05) ** 2

@@ -1,0 +1,318 @@
+"""Frames in, one linear HDR estimate out: decode once, validate, crop, dark/flat, bracket merge.
+
+Everything stays on the CFA mosaic (DESIGN.md §4): a :class:`Mosaic` holds
+float32 values in DN per second of exposure, with the channel index of every
+sample (RAW) or one plane per channel (linear images).  Saturated samples
+(saturated in every exposure of the bracket) are masked, never clipped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipelines.rawio import CHANNEL_INDEX, LinearFrame, RawFrame, load_frame
+
+FrameInput = str | os.PathLike[str] | bytes | bytearray | np.ndarray | RawFrame | LinearFrame
+
+#: Fraction of saturated samples above which a frame is refused as all-saturated.
+ALL_SATURATED_FRACTION = 0.9
+
+
+def frame_name(frame: object) -> str:
+    if isinstance(frame, (RawFrame, LinearFrame)):
+        return frame.source
+    if isinstance(frame, (str, os.PathLike)):
+        return os.fspath(frame)
+    if isinstance(frame, (bytes, bytearray)):
+        return "<bytes>"
+    return "<array>"
+
+
+def decode(
+    frames: Sequence[FrameInput],
+    *,
+    channels: Sequence[str],
+    exposure_times_s: Sequence[float] | None = None,
+    role: str = "frame",
+    progress: bool = False,
+) -> list[RawFrame | LinearFrame]:
+    """Decode every input once (LibRaw / OpenImageIO / arrays) and check that they form one bracket.
+
+    Raises:
+        ValueError: naming the file, for corrupt input, mismatched sizes or kinds, missing or
+            invalid exposure times in a bracket, NaN pixels.
+    """
+    if len(frames) == 0:
+        raise ValueError(f"no {role}s given")
+    if exposure_times_s is not None and len(exposure_times_s) != len(frames):
+        raise ValueError(
+            f"exposure_times_s has {len(exposure_times_s)} values for {len(frames)} {role}s"
+        )
+    iterator: Any = frames
+    if progress and len(frames) > 1:
+        from tqdm import tqdm
+
+        iterator = tqdm(frames, desc=f"decode {role}s", unit="frame")
+    out: list[RawFrame | LinearFrame] = []
+    for i, f in enumerate(iterator):
+        t = None if exposure_times_s is None else float(exposure_times_s[i])
+        if t is not None and not (math.isfinite(t) and t > 0):
+            raise ValueError(f"exposure_times_s[{i}] must be positive, got {t!r}")
+        if isinstance(f, (str, os.PathLike)) and not Path(f).is_file():
+            raise FileNotFoundError(f"{role} file not found: {os.fspath(f)!r}")
+        fr = load_frame(f, channels=list(channels), exposure_time_s=t)
+        if t is not None and fr.exposure_time_s != t:
+            fr = _with_exposure(fr, t)
+        out.append(fr)
+    first = out[0]
+    for fr in out[1:]:
+        if type(fr) is not type(first):
+            raise ValueError(f"{fr.source}: a bracket mixes RAW and linear images ({first.source} is the other kind)")
+        if fr.shape != first.shape:
+            raise ValueError(
+                f"{fr.source}: frame size {fr.shape[1]}x{fr.shape[0]} does not match "
+                f"{first.source} ({first.shape[1]}x{first.shape[0]}); a bracket must share one sensor size"
+            )
+    if len(out) > 1:
+        for fr in out:
+            if fr.exposure_time_s is None:
+                raise ValueError(
+                    f"{fr.source}: exposure time unknown; a bracket of {len(out)} frames needs one per frame "
+                    "(in the file or exposure_times_s)"
+                )
+    for fr in out:
+        if isinstance(fr, RawFrame) and isinstance(fr.cfa, np.ndarray) and fr.cfa.dtype.kind == "f":
+            if not np.isfinite(fr.cfa).all():
+                raise ValueError(f"{fr.source}: mosaic has NaN or infinite values")
+    return out
+
+
+def _with_exposure(fr: RawFrame | LinearFrame, t: float) -> RawFrame | LinearFrame:
+    import dataclasses
+
+    return dataclasses.replace(fr, exposure_time_s=t)
+
+
+@dataclass
+class Mosaic:
+    """Linear samples of the cropped region of interest.
+
+    values: float32, (h, w) for a CFA mosaic or (P, h, w) for planes; DN per second.
+    channel_map: int8 (h, w) channel of every CFA sample, or None for planes.
+    plane_channels: channel index of each plane (planes only).
+    valid: bool, same shape as values: usable samples (not saturated in every exposure, finite).
+    saturated: bool, same shape: saturated in every exposure.
+    x0, y0: pixel offset of the crop in the full frame.
+    noise_var: float32 like values or None: modelled variance per sample (DN/s)², for the spot power.
+    unsaturated_short: True when the bracket's shortest exposure has no saturated sample in the crop core.
+    """
+
+    values: np.ndarray
+    channel_map: np.ndarray | None
+    plane_channels: tuple[int, ...]
+    valid: np.ndarray
+    saturated: np.ndarray
+    x0: int
+    y0: int
+    exposure_s: tuple[float, ...]
+    white_dn_per_s: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.values.shape[-2]), int(self.values.shape[-1]))
+
+
+def preview(frame: RawFrame | LinearFrame, factor: int) -> np.ndarray:
+    """Block-summed float32 image (all channels together; a 2×2 CFA block holds one of each colour).
+
+    ``factor`` is even for a CFA mosaic so every block has the same colour mix.
+    """
+    if isinstance(frame, RawFrame):
+        data = frame.cfa
+        black = float(np.mean(frame.raw_black)) if frame.raw_black else 0.0
+    else:
+        data = frame.planes.sum(axis=2)
+        black = 0.0
+    h, w = data.shape
+    hh, ww = (h // factor) * factor, (w // factor) * factor
+    if hh == 0 or ww == 0:
+        raise ValueError(f"{frame.source}: frame {w}x{h} is too small")
+    block = data[:hh, :ww].reshape(hh // factor, factor, ww // factor, factor)
+    out = block.sum(axis=(1, 3), dtype=np.float64).astype(np.float32)
+    return out - black * factor * factor
+
+
+def check_signal(frames: Sequence[RawFrame | LinearFrame], *, margin: float) -> None:
+    """Refuse all-dark and all-saturated frames (ValueError naming the file)."""
+    for fr in frames:
+        if isinstance(fr, RawFrame):
+            # strided look: cheap on 24 MP, still ~1.5 M samples
+            step = max(1, int(math.sqrt(fr.cfa.size / 1.5e6)))
+            sub = fr.cfa[::step, ::step]
+            sat = float(np.mean(sub >= fr.white_level - margin))
+            black = float(np.max(fr.raw_black)) if fr.raw_black else 0.0
+            top = float(np.percentile(sub, 99.99)) - black
+            noise = float(np.std(sub[sub <= np.percentile(sub, 50)])) + 1.0
+        else:
+            sub = fr.planes[:: max(1, fr.shape[0] // 1000), :: max(1, fr.shape[1] // 1000)]
+            sat = float(np.mean(fr.saturated(margin)[:: max(1, fr.shape[0] // 1000)])) if fr.white_level else 0.0
+            top = float(np.percentile(sub, 99.99))
+            noise = float(np.std(sub[sub <= np.percentile(sub, 50)])) + 1e-12
+        if sat >= ALL_SATURATED_FRACTION:
+            raise ValueError(f"{fr.source}: {100 * sat:.0f} % of samples are saturated: frame is all-saturated")
+        if not top > 10.0 * noise:
+            raise ValueError(
+                f"{fr.source}: frame is all dark (brightest samples {top:.3g} above black, noise {noise:.3g})"
+            )
+
+
+def _crop_raw(fr: RawFrame, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    y0, y1, x0, x1 = box
+    cfa = fr.cfa[y0:y1, x0:x1]
+    lut = np.zeros(max(int(fr.raw_colors.max()) + 1, len(fr.raw_black)), np.float32)
+    lut[: len(fr.raw_black)] = fr.raw_black
+    black = lut[fr.raw_colors[y0:y1, x0:x1]]
+    return cfa, black, fr.channel_map[y0:y1, x0:x1]
+
+
+def merge(
+    frames: Sequence[RawFrame | LinearFrame],
+    box: tuple[int, int, int, int],
+    *,
+    channels: Sequence[str],
+    margin: float = 0.0,
+    dark: RawFrame | LinearFrame | None = None,
+    flat: RawFrame | LinearFrame | None = None,
+    read_noise_dn: float | None = None,
+    gain_e_per_dn: float | None = None,
+) -> Mosaic:
+    """Crop every frame to ``box`` (y0, y1, x0, x1), subtract dark (or black), divide by the flat,
+    and merge the bracket into DN per second.
+
+    The merge is the maximum-likelihood combination of the unsaturated exposures: weights
+    t_k² / (σ_read² + x̂·t_k/gain), which reduces to Σ DN / Σ t when read noise is negligible
+    or unknown.
+    """
+    y0, y1, x0, x1 = box
+    for extra, role in ((dark, "dark frame"), (flat, "flat field")):
+        if extra is not None and extra.shape != frames[0].shape:
+            raise ValueError(
+                f"{extra.source}: {role} size {extra.shape[1]}x{extra.shape[0]} does not match the frames "
+                f"({frames[0].shape[1]}x{frames[0].shape[0]})"
+            )
+        if extra is not None and type(extra) is not type(frames[0]):
+            raise ValueError(f"{extra.source}: {role} is not the same kind of image as the frames")
+    times = [fr.exposure_time_s or 1.0 for fr in frames]
+    order = np.argsort(times)
+    if isinstance(frames[0], RawFrame):
+        rf0 = frames[0]
+        channel_map: np.ndarray | None = rf0.channel_map[y0:y1, x0:x1]
+        plane_channels: tuple[int, ...] = ()
+        dark_dn = None
+        if dark is not None:
+            assert isinstance(dark, RawFrame)
+            dark_dn = dark.cfa[y0:y1, x0:x1].astype(np.float32)
+        flat_gain = None
+        if flat is not None:
+            assert isinstance(flat, RawFrame)
+            fc, fb, fch = _crop_raw(flat, box)
+            flat_gain = fc.astype(np.float32) - fb
+            flat_gain = _normalise_flat(flat_gain, fch, flat.source)
+        num = None
+        den = None
+        shape = (y1 - y0, x1 - x0)
+        first_x = None
+        white = min(float(fr.white_level) for fr in frames)
+        for k in order[::-1] if read_noise_dn else order:
+            fr = frames[int(k)]
+            assert isinstance(fr, RawFrame)
+            cfa, black, _ = _crop_raw(fr, box)
+            ok = cfa < (fr.white_level - margin)
+            v = cfa.astype(np.float32) - (dark_dn if dark_dn is not None else black)
+            t = float(times[int(k)])
+            if read_noise_dn and gain_e_per_dn:
+                if first_x is None:
+                    first_x = np.where(ok, v / t, 0.0).astype(np.float32)
+                wk = (t * t) / (read_noise_dn**2 + np.maximum(first_x, 0.0) * t / gain_e_per_dn)
+                wk = np.where(ok, wk, 0.0).astype(np.float32)
+                num = wk * (v / t) if num is None else num + wk * (v / t)
+                den = wk if den is None else den + wk
+            else:
+                vk = np.where(ok, v, np.float32(0.0))
+                tk = np.where(ok, np.float32(t), np.float32(0.0))
+                num = vk if num is None else num + vk
+                den = tk if den is None else den + tk
+        assert num is not None and den is not None
+        valid = den > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = np.where(valid, num / np.where(valid, den, 1.0), np.float32(0.0)).astype(np.float32)
+        if flat_gain is not None:
+            good = flat_gain > 0
+            values = np.where(good, values / np.where(good, flat_gain, 1.0), 0.0).astype(np.float32)
+            valid &= good
+        saturated = ~valid if flat_gain is None else (den <= 0)
+        if not np.isfinite(values).all():
+            raise ValueError(f"{frames[0].source}: NaN or infinite values after the bracket merge")
+        white_rate = white / float(max(times))
+        del shape
+        return Mosaic(values, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white_rate)
+
+    # linear images: one plane per requested channel
+    idx = tuple(CHANNEL_INDEX[c] for c in channels)
+    num_p = None
+    den_p = None
+    for k in order:
+        fr = frames[int(k)]
+        assert isinstance(fr, LinearFrame)
+        planes = np.stack([fr.linear(c)[y0:y1, x0:x1] for c in channels])
+        if not np.isfinite(planes).all():
+            raise ValueError(f"{fr.source}: NaN or infinite pixel values")
+        ok = np.ones(planes.shape, bool) if fr.white_level is None else planes < (fr.white_level - margin)
+        if dark is not None:
+            assert isinstance(dark, LinearFrame)
+            planes = planes - np.stack([dark.linear(c)[y0:y1, x0:x1] for c in channels])
+        t = float(times[int(k)])
+        vk = np.where(ok, planes, 0.0).astype(np.float32)
+        tk = np.where(ok, np.float32(t), np.float32(0.0))
+        num_p = vk if num_p is None else num_p + vk
+        den_p = tk if den_p is None else den_p + tk
+    assert num_p is not None and den_p is not None
+    valid = den_p > 0
+    values = np.where(valid, num_p / np.where(valid, den_p, 1.0), 0.0).astype(np.float32)
+    saturated = ~valid
+    if flat is not None:
+        assert isinstance(flat, LinearFrame)
+        fp = np.stack([flat.linear(c)[y0:y1, x0:x1] for c in channels]).astype(np.float32)
+        for i in range(fp.shape[0]):
+            m = float(np.median(fp[i][fp[i] > 0])) if np.any(fp[i] > 0) else 0.0
+            if not m > 0:
+                raise ValueError(f"{flat.source}: flat field has no positive values in channel {channels[i]}")
+            fp[i] /= m
+        good = fp > 0
+        values = np.where(good, values / np.where(good, fp, 1.0), 0.0).astype(np.float32)
+        valid &= good
+    wl = min((fr.white_level for fr in frames if isinstance(fr, LinearFrame) and fr.white_level), default=None)
+    white_rate = float(wl) / float(max(times)) if wl else math.inf
+    return Mosaic(values, None, idx, valid, saturated, x0, y0, tuple(times), white_rate)
+
+
+def _normalise_flat(gain: np.ndarray, chmap: np.ndarray, source: str) -> np.ndarray:
+    """Flat field → relative gain, mean 1 per channel over the crop."""
+    out = gain.astype(np.float32, copy=True)
+    for c in range(3):
+        m = chmap == c
+        if not np.any(m):
+            continue
+        vals = out[m]
+        pos = vals[vals > 0]
+        if pos.size == 0:
+            raise ValueError(f"{source}: flat field has no positive values in channel {'RGB'[c]}")
+        out[m] = vals / np.float32(np.median(pos))
+    return out
