@@ -16,6 +16,10 @@ from collections.abc import Sequence
 #: Sub-command modules, in the order ``phasecat --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "services.commands.synth",
+    "services.commands.agent",
+    "services.commands.worker",
+    "services.commands.status",
+    "services.commands.simulate",
 )
 
 

@@ -1,0 +1,271 @@
+"""The capture-agent's durable outbox (SQLite, one file next to the agent).
+
+A frame enters the outbox as soon as it is completely written and hashed, and
+its row is only marked done once (1) the object store has confirmed the
+checksum and (2) its frame set's messages are published. Rows survive the
+agent being killed, the store being down and the broker being down; on
+restart the agent continues where it stopped. Every state change is one
+committed transaction, so a crash loses at most the step in flight, which is
+idempotent (create-only, content-addressed upload; result keys on the worker).
+
+Frame states: ``pending`` → ``stored``. Set states: ``open`` → ``closed`` →
+``published``.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS frames (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    path TEXT NOT NULL,
+    filename TEXT NOT NULL,
+    sha256 TEXT NOT NULL,
+    size_bytes INTEGER NOT NULL,
+    mtime_ns INTEGER NOT NULL,
+    set_key TEXT NOT NULL,
+    role TEXT NOT NULL DEFAULT 'signal',
+    exposure_time_s REAL,
+    captured_at REAL NOT NULL,
+    state TEXT NOT NULL DEFAULT 'pending',
+    object_key TEXT,
+    bytes_sent INTEGER NOT NULL DEFAULT 0,
+    uploads INTEGER NOT NULL DEFAULT 0,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    last_error TEXT,
+    next_try REAL NOT NULL DEFAULT 0,
+    stored_at REAL,
+    UNIQUE (path, sha256)
+);
+CREATE INDEX IF NOT EXISTS frames_state ON frames (state, next_try);
+CREATE INDEX IF NOT EXISTS frames_set ON frames (set_key);
+CREATE TABLE IF NOT EXISTS sets (
+    set_key TEXT PRIMARY KEY,
+    frame_set_id TEXT,
+    state TEXT NOT NULL DEFAULT 'open',
+    expected INTEGER,
+    created_at REAL NOT NULL,
+    last_frame_at REAL NOT NULL,
+    closed_at REAL,
+    published_at REAL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    last_error TEXT,
+    next_try REAL NOT NULL DEFAULT 0
+);
+CREATE INDEX IF NOT EXISTS sets_state ON sets (state);
+"""
+
+
+class OutboxError(RuntimeError):
+    """The outbox cannot be written (disk full, read-only, corrupt): the agent must stop."""
+
+
+@dataclass(frozen=True)
+class OutboxFrame:
+    id: int
+    path: str
+    filename: str
+    sha256: str
+    size_bytes: int
+    set_key: str
+    role: str
+    exposure_time_s: float | None
+    captured_at: float
+    state: str
+    object_key: str | None
+    uploads: int
+    attempts: int
+    last_error: str | None
+
+
+@dataclass(frozen=True)
+class OutboxSet:
+    set_key: str
+    frame_set_id: str | None
+    state: str
+    expected: int | None
+    created_at: float
+    last_frame_at: float
+    attempts: int
+    last_error: str | None
+
+
+class Outbox:
+    """SQLite outbox; one connection per agent process (the agent is single-threaded)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None)
+            self.db.row_factory = sqlite3.Row
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")  # an entry acknowledged is an entry on disk
+            self.db.executescript(SCHEMA)
+        except (sqlite3.Error, OSError) as exc:
+            raise OutboxError(f"cannot open the outbox {self.path}: {exc}") from exc
+
+    def close(self) -> None:
+        self.db.close()
+
+    @contextmanager
+    def tx(self) -> Iterator[sqlite3.Connection]:
+        try:
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self.db
+            except BaseException:
+                self.db.execute("ROLLBACK")
+                raise
+            self.db.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            # "database or disk is full", "attempt to write a readonly database", …
+            raise OutboxError(f"cannot write the outbox {self.path}: {exc}") from exc
+
+    # -- frames
+
+    def known(self, path: str, size: int, mtime_ns: int) -> bool:
+        row = self.db.execute(
+            "SELECT 1 FROM frames WHERE path = ? AND size_bytes = ? AND mtime_ns = ? LIMIT 1", (path, size, mtime_ns)
+        ).fetchone()
+        return row is not None
+
+    def add_frame(
+        self,
+        *,
+        path: str,
+        sha256: str,
+        size: int,
+        mtime_ns: int,
+        set_key: str,
+        role: str,
+        exposure_time_s: float | None,
+        expected: int | None,
+        now: float | None = None,
+    ) -> bool:
+        """Add a frame (and open its set); False when this (path, sha256) is already in the outbox."""
+        t = time.time() if now is None else now
+        with self.tx() as db:
+            cur = db.execute(
+                "INSERT OR IGNORE INTO frames (path, filename, sha256, size_bytes, mtime_ns, set_key, role, "
+                "exposure_time_s, captured_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (path, os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t),
+            )
+            if cur.rowcount == 0:
+                return False
+            db.execute(
+                "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at) VALUES (?, 'open', ?, ?, ?) "
+                "ON CONFLICT (set_key) DO UPDATE SET last_frame_at = excluded.last_frame_at, "
+                "expected = COALESCE(excluded.expected, sets.expected)",
+                (set_key, expected, t, t),
+            )
+            return True
+
+    def due_uploads(self, now: float | None = None, limit: int = 100) -> list[OutboxFrame]:
+        t = time.time() if now is None else now
+        rows = self.db.execute(
+            "SELECT * FROM frames WHERE state = 'pending' AND next_try <= ? ORDER BY id LIMIT ?", (t, limit)
+        ).fetchall()
+        return [_frame(r) for r in rows]
+
+    def mark_stored(self, frame_id: int, *, object_key: str, bytes_sent: int) -> None:
+        with self.tx() as db:
+            db.execute(
+                "UPDATE frames SET state = 'stored', object_key = ?, bytes_sent = bytes_sent + ?, "
+                "uploads = uploads + ?, stored_at = ?, last_error = NULL WHERE id = ?",
+                (object_key, bytes_sent, 1 if bytes_sent else 0, time.time(), frame_id),
+            )
+
+    def mark_upload_failed(self, frame_id: int, error: str, retry_in_s: float) -> None:
+        with self.tx() as db:
+            db.execute(
+                "UPDATE frames SET attempts = attempts + 1, last_error = ?, next_try = ? WHERE id = ?",
+                (error[:1000], time.time() + retry_in_s, frame_id),
+            )
+
+    def frames_of(self, set_key: str) -> list[OutboxFrame]:
+        rows = self.db.execute("SELECT * FROM frames WHERE set_key = ? ORDER BY filename", (set_key,)).fetchall()
+        return [_frame(r) for r in rows]
+
+    # -- sets
+
+    def open_sets(self) -> list[OutboxSet]:
+        return [_set(r) for r in self.db.execute("SELECT * FROM sets WHERE state = 'open' ORDER BY created_at")]
+
+    def close_set(self, set_key: str, frame_set_id: str) -> None:
+        with self.tx() as db:
+            db.execute(
+                "UPDATE sets SET state = 'closed', frame_set_id = ?, closed_at = ? WHERE set_key = ? AND state = 'open'",
+                (frame_set_id, time.time(), set_key),
+            )
+
+    def due_publishes(self, now: float | None = None) -> list[OutboxSet]:
+        """Closed sets whose frames are all stored and whose next try is due."""
+        t = time.time() if now is None else now
+        rows = self.db.execute(
+            "SELECT s.* FROM sets s WHERE s.state = 'closed' AND s.next_try <= ? AND NOT EXISTS "
+            "(SELECT 1 FROM frames f WHERE f.set_key = s.set_key AND f.state != 'stored') ORDER BY s.closed_at",
+            (t,),
+        ).fetchall()
+        return [_set(r) for r in rows]
+
+    def mark_published(self, set_key: str) -> None:
+        with self.tx() as db:
+            db.execute(
+                "UPDATE sets SET state = 'published', published_at = ?, last_error = NULL WHERE set_key = ?",
+                (time.time(), set_key),
+            )
+
+    def mark_publish_failed(self, set_key: str, error: str, retry_in_s: float) -> None:
+        with self.tx() as db:
+            db.execute(
+                "UPDATE sets SET attempts = attempts + 1, last_error = ?, next_try = ? WHERE set_key = ?",
+                (error[:1000], time.time() + retry_in_s, set_key),
+            )
+
+    def published_frames(self) -> list[OutboxFrame]:
+        rows = self.db.execute(
+            "SELECT f.* FROM frames f JOIN sets s ON s.set_key = f.set_key WHERE s.state = 'published'"
+        ).fetchall()
+        return [_frame(r) for r in rows]
+
+    # -- overview
+
+    def depth(self) -> dict[str, int]:
+        """Outbox depth: frames waiting for the store, sets waiting to close or to be published."""
+        q = self.db.execute
+        return {
+            "frames_pending_upload": int(q("SELECT COUNT(*) FROM frames WHERE state = 'pending'").fetchone()[0]),
+            "sets_open": int(q("SELECT COUNT(*) FROM sets WHERE state = 'open'").fetchone()[0]),
+            "sets_pending_publish": int(q("SELECT COUNT(*) FROM sets WHERE state = 'closed'").fetchone()[0]),
+        }
+
+    def idle(self) -> bool:
+        d = self.depth()
+        return not any(d.values())
+
+    def all_frames(self) -> list[OutboxFrame]:
+        return [_frame(r) for r in self.db.execute("SELECT * FROM frames ORDER BY id")]
+
+    def all_sets(self) -> list[OutboxSet]:
+        return [_set(r) for r in self.db.execute("SELECT * FROM sets ORDER BY created_at")]
+
+
+def _frame(r: sqlite3.Row) -> OutboxFrame:
+    return OutboxFrame(**{k: r[k] for k in OutboxFrame.__dataclass_fields__})
+
+
+def _set(r: sqlite3.Row) -> OutboxSet:
+    return OutboxSet(**{k: r[k] for k in OutboxSet.__dataclass_fields__})
+
+
+def as_dicts(items: list[Any]) -> list[dict[str, Any]]:
+    return [dict(i.__dict__) for i in items]

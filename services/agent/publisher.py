@@ -1,0 +1,104 @@
+"""Publish complete, stored frame sets: one ``FrameCaptured`` per frame, then the ``ExtractionRequest``.
+
+Messages go through Celery's ``send_task`` by name, so the agent never imports
+the workers' code. Publishing is at-least-once: a set re-published after a
+crash is harmless because the worker's result key is idempotent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from datetime import UTC, datetime
+from typing import Any
+
+import schemas
+from schemas import ExtractionOptions, ExtractionRequest, FrameCaptured, FrameRef, RigCalibration
+
+from ..storage import frame_key
+from .outbox import OutboxFrame, OutboxSet
+
+log = logging.getLogger(__name__)
+
+
+def frame_set_id(campaign: str, set_key: str, frames: list[OutboxFrame]) -> str:
+    """Stable id of a set: campaign, group name and the hash of its frames' hashes."""
+    h = hashlib.sha256("".join(sorted(f.sha256 for f in frames)).encode()).hexdigest()[:12]
+    return f"{campaign}:{set_key}:{h}"
+
+
+def build_messages(
+    s: OutboxSet,
+    frames: list[OutboxFrame],
+    *,
+    rig_id: str,
+    campaign: str,
+    medium: str,
+    calibration: RigCalibration,
+    coefficients: dict[schemas.Channel, schemas.ChannelCoefficients] | None,
+    options: ExtractionOptions,
+    publish: bool,
+    agent_id: str | None,
+) -> tuple[list[FrameCaptured], ExtractionRequest]:
+    assert s.frame_set_id is not None
+    refs: dict[int, FrameRef] = {}
+    for f in frames:
+        refs[f.id] = FrameRef(
+            sha256=f.sha256,
+            object_key=f.object_key or frame_key(f.sha256),
+            size_bytes=f.size_bytes,
+            filename=f.filename,
+            exposure_time_s=f.exposure_time_s,
+            rig_id=rig_id,
+            medium=medium,
+            campaign=campaign,
+            captured_at=datetime.fromtimestamp(f.captured_at, UTC),
+            bracket_group=s.set_key,
+            role=f.role,
+        )
+    captured = [
+        FrameCaptured(
+            frame=refs[f.id], frame_set_id=s.frame_set_id, frames_in_set=len(frames), calibration=calibration,
+            coefficients=coefficients, agent_id=agent_id,
+        )
+        for f in frames
+    ]
+    by_role: dict[str, list[FrameRef]] = {}
+    for f in frames:
+        by_role.setdefault(f.role, []).append(refs[f.id])
+    signal = sorted(by_role.get("signal", []), key=lambda r: (r.exposure_time_s or 0.0, r.filename or ""))
+    if not signal:
+        raise ValueError(f"frame set {s.set_key} has no signal frame (only {sorted(by_role)})")
+
+    def one(role: str) -> FrameRef | None:
+        items = by_role.get(role, [])
+        if len(items) > 1:
+            # one dark/flat/reference per extraction: the longest exposure matches the bracket's brightest frame
+            items = sorted(items, key=lambda r: r.exposure_time_s or 0.0)
+            log.info("set %s has %d %s frames; using %s", s.set_key, len(items), role, items[-1].filename)
+        return items[-1] if items else None
+
+    request = ExtractionRequest(
+        frame_set_id=s.frame_set_id,
+        medium=medium,
+        campaign=campaign,
+        frames=signal,
+        dark_frame=one("dark"),
+        flat_frame=one("flat"),
+        reference_frame=one("reference"),
+        calibration=calibration,
+        coefficients=coefficients,
+        options=options,
+        publish=publish,
+    )
+    return captured, request
+
+
+def send(celery_app: Any, captured: list[FrameCaptured], request: ExtractionRequest) -> None:
+    """Publish the messages; raises kombu's OperationalError when the broker is unreachable."""
+    policy = {"max_retries": 1, "interval_start": 0, "interval_step": 0.5, "interval_max": 1}
+    for msg in captured:
+        celery_app.send_task("phasecat.frame_captured", args=[msg.model_dump(mode="json")], queue="extract",
+                             retry=True, retry_policy=policy)
+    celery_app.send_task("phasecat.extract", args=[request.model_dump(mode="json")], queue="extract",
+                         retry=True, retry_policy=policy)

@@ -1,0 +1,69 @@
+"""``phasecat status [--campaign C]``: each frame set's state (captured … done / failed with reason)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from datetime import UTC, datetime
+from typing import Any
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("status", help="state of each frame set (captured, uploaded, queued, extracting, "
+                              "done, failed)", description="Show the pipeline state of frame sets.")
+    p.add_argument("--campaign", help="only this campaign")
+    p.add_argument("--state", action="append", help="only sets in this state (repeatable)")
+    p.add_argument("--set", dest="frame_set", help="one frame set, in full")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--outbox", help="also summarise this capture-agent outbox (SQLite file)")
+    p.set_defaults(func=run)
+
+
+def _age(t: datetime | None) -> str:
+    if t is None:
+        return "-"
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=UTC)
+    s = (datetime.now(UTC) - t).total_seconds()
+    return f"{s:.0f}s ago" if s < 120 else f"{s / 60:.0f}m ago" if s < 7200 else f"{s / 3600:.1f}h ago"
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..jobs import STATES, JobStore
+    from ..settings import get_settings
+
+    settings = get_settings()
+    for st in args.state or []:
+        if st not in STATES:
+            raise ValueError(f"--state must be one of {', '.join(STATES)}, got {st!r}")
+    jobs = JobStore(settings.database_url)
+    if args.frame_set:
+        one = jobs.get(args.frame_set)
+        if one is None:
+            raise ValueError(f"no frame set {args.frame_set!r}")
+        sets = [one]
+    else:
+        sets = jobs.list_sets(campaign=args.campaign, states=args.state)
+    counts = jobs.counts(campaign=args.campaign)
+    outbox = None
+    if args.outbox:
+        from ..agent.outbox import Outbox
+
+        box = Outbox(args.outbox)
+        outbox = box.depth()
+        box.close()
+    if args.json:
+        print(json.dumps({"counts": counts, "frame_sets": [s.as_dict() for s in sets], "outbox": outbox}, indent=1))
+        return 0
+    summary = ", ".join(f"{n} {st}" for st in STATES if (n := counts.get(st, 0)))
+    print(f"{len(sets)} frame set(s){' in campaign ' + args.campaign if args.campaign else ''}: {summary or 'none'}")
+    if outbox is not None:
+        print("outbox: " + ", ".join(f"{k} {v}" for k, v in outbox.items()))
+    if sets:
+        width = max(len(s.frame_set_id) for s in sets)
+        print(f"{'FRAME SET':<{width}}  {'STATE':<10}  FRAMES  UPDATED     REASON")
+        for s in sets:
+            frames = f"{s.frames_uploaded}/{s.frames_expected}"
+            reason = (s.reason or "").replace("\n", " ")
+            print(f"{s.frame_set_id:<{width}}  {s.state:<10}  {frames:>6}  {_age(s.updated_at):<10}  {reason}")
+    return 0

@@ -1,0 +1,123 @@
+"""``phasecat worker --queues extract,photon,render [--concurrency N]``: a Celery worker.
+
+Prometheus multiprocess mode is set up *before* Celery or the metrics are
+imported (a fresh ``PROMETHEUS_MULTIPROC_DIR`` per run); ``--metrics-port``
+serves the merged ``/metrics`` of all pool processes plus the queue lengths.
+``--drain`` exits once the worker's queues are empty and nothing is running
+(for ``make demo`` and batch jobs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("worker", help="run a pipeline worker (Celery)",
+                              description="Run a Celery worker consuming the given queues.")
+    p.add_argument("--queues", default="extract,photon,render", help="comma-separated: extract, photon, render")
+    p.add_argument("--concurrency", type=int, default=None, help="pool processes (default: CPU count)")
+    p.add_argument("--pool", default="prefork", choices=["prefork", "solo", "threads"])
+    p.add_argument("--hostname", default=None, help="worker node name (default phasecat-QUEUES@HOST-PID)")
+    p.add_argument("--loglevel", default="INFO")
+    p.add_argument("--metrics-port", type=int, help="serve Prometheus /metrics on HOST:PORT")
+    p.add_argument("--metrics-host", default="127.0.0.1")
+    p.add_argument("--drain", "--once", dest="drain", action="store_true",
+                   help="exit once the queues are empty and no task is running")
+    p.add_argument("--drain-idle-s", type=float, default=3.0, help="idle time before --drain exits, s")
+    p.add_argument("--max-tasks-per-child", type=int, default=None)
+    p.set_defaults(func=run)
+
+
+def parse_queues(text: str) -> list[str]:
+    from ..settings import QUEUES
+
+    queues = [q.strip() for q in text.split(",") if q.strip()]
+    bad = [q for q in queues if q not in QUEUES]
+    if bad or not queues:
+        raise ValueError(f"--queues must be a comma-separated subset of {','.join(QUEUES)}, got {text!r}")
+    return queues
+
+
+def _drain_monitor(app: Any, queues: list[str], idle_s: float) -> None:
+    from celery.worker import state
+
+    from ..celery_app import queue_lengths
+
+    idle_since: float | None = None
+    while True:
+        time.sleep(0.5)
+        try:
+            waiting = sum(queue_lengths(app, tuple(queues)).values())
+        except Exception:
+            waiting = 1  # broker unreachable: not idle
+        busy = len(state.active_requests) + len(state.reserved_requests)
+        if waiting == 0 and busy == 0:
+            idle_since = idle_since or time.monotonic()
+            if time.monotonic() - idle_since >= idle_s:
+                log.warning("drain: queues %s empty and nothing running; shutting down", ",".join(queues))
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+        else:
+            idle_since = None
+
+
+def run(args: argparse.Namespace) -> int:
+    queues = parse_queues(args.queues)
+    from ..settings import get_settings
+
+    settings = get_settings()
+    os.environ["PHASECAT_WORKER_QUEUES"] = ",".join(queues)
+    if args.pool == "prefork":
+        # before any metric exists: every pool process writes its own files here
+        if "services.metrics" in sys.modules:
+            log.warning("services.metrics was imported before the worker set up multiprocess mode")
+        import shutil
+        import tempfile
+
+        base = settings.metrics_dir
+        if base is not None:
+            target = Path(base) / f"{socket.gethostname()}-{os.getpid()}"
+        else:
+            target = Path(tempfile.mkdtemp(prefix="phasecat-metrics-"))
+        shutil.rmtree(target, ignore_errors=True)
+        target.mkdir(parents=True)
+        os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(target)
+
+    from celery import signals
+
+    from .. import metrics
+    from ..celery_app import app, queue_lengths
+
+    if args.metrics_port:
+        collector = metrics.CallbackCollector(
+            "phasecat_queue_length", "Messages waiting in a broker queue", "queue",
+            lambda: {q: float(n) for q, n in queue_lengths(app).items()},
+        )
+        metrics.serve(args.metrics_port, host=args.metrics_host, collectors=[collector])
+    if args.drain:
+        def _start(**_: Any) -> None:
+            threading.Thread(target=_drain_monitor, args=(app, queues, args.drain_idle_s), daemon=True,
+                             name="phasecat-drain").start()
+
+        signals.worker_ready.connect(_start, weak=False)
+    hostname = args.hostname or f"phasecat-{'-'.join(queues)}@{socket.gethostname()}-{os.getpid()}"
+    argv = ["worker", "-Q", ",".join(queues), "-P", args.pool, "-l", args.loglevel, "-n", hostname,
+            "--without-gossip", "--without-mingle", "--without-heartbeat"]
+    if args.concurrency:
+        argv += ["-c", str(args.concurrency)]
+    if args.max_tasks_per_child:
+        argv += ["--max-tasks-per-child", str(args.max_tasks_per_child)]
+    app.worker_main(argv)
+    return 0

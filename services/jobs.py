@@ -1,0 +1,365 @@
+"""Job tracking: each frame set's state, its frames and each task's deliveries, in SQL.
+
+Tables are prefixed ``pipeline_`` and live in ``PHASECAT_DATABASE_URL`` next to
+the catalogue's (whose Alembic environment ignores them); they are created with
+``metadata.create_all``. States move forward only::
+
+    captured → uploaded → queued → extracting → done
+                                             ↘ failed (with a readable reason)
+
+so a late or duplicated message (a re-published set, a ``FrameCaptured``
+arriving after its extraction started) never moves a set backwards; ``done``
+and ``failed`` are final.
+
+Deliveries are counted per (task id, retry number): the Redis transport sets
+no ``redelivered`` flag, so this table is how a task that kills its worker is
+recognised on its next delivery and failed instead of looping (DESIGN.md §9).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    DateTime,
+    Engine,
+    Integer,
+    String,
+    Text,
+    create_engine,
+    event,
+    func,
+    select,
+    update,
+)
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
+
+STATES: tuple[str, ...] = ("captured", "uploaded", "queued", "extracting", "done", "failed")
+RANK = {"captured": 0, "uploaded": 1, "queued": 2, "extracting": 3, "done": 4, "failed": 4}
+TERMINAL = frozenset({"done", "failed"})
+#: the timestamp column each state stamps when first entered
+STAMP = {
+    "captured": "captured_at",
+    "uploaded": "uploaded_at",
+    "queued": "queued_at",
+    "extracting": "started_at",
+    "done": "finished_at",
+    "failed": "finished_at",
+}
+MAX_REASON = 2000
+
+
+def now() -> datetime:
+    return datetime.now(UTC)
+
+
+class PipelineBase(DeclarativeBase):
+    pass
+
+
+class FrameSetRow(PipelineBase):
+    __tablename__ = "pipeline_frame_sets"
+
+    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    campaign: Mapped[str] = mapped_column(String(200), index=True)
+    medium: Mapped[str] = mapped_column(String(64))
+    rig_id: Mapped[str | None] = mapped_column(String(100), nullable=True)
+    state: Mapped[str] = mapped_column(String(16), index=True)
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    frames_expected: Mapped[int] = mapped_column(Integer, default=0)
+    frames_uploaded: Mapped[int] = mapped_column(Integer, default=0)
+    result_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    result_object_key: Mapped[str | None] = mapped_column(String(300), nullable=True)
+    published: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+    captured_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    uploaded_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    queued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class FrameRow(PipelineBase):
+    __tablename__ = "pipeline_frames"
+
+    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    sha256: Mapped[str] = mapped_column(String(64), primary_key=True)
+    object_key: Mapped[str] = mapped_column(String(300))
+    filename: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    size_bytes: Mapped[int] = mapped_column(Integer, default=0)
+    recorded_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+
+
+class DeliveryRow(PipelineBase):
+    __tablename__ = "pipeline_task_deliveries"
+
+    delivery_id: Mapped[str] = mapped_column(String(200), primary_key=True)  # "<task id>:<retry number>"
+    task_name: Mapped[str] = mapped_column(String(200))
+    deliveries: Mapped[int] = mapped_column(Integer, default=0)
+    first_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+    last_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+
+
+@dataclass(frozen=True)
+class FrameSetStatus:
+    frame_set_id: str
+    campaign: str
+    medium: str
+    rig_id: str | None
+    state: str
+    reason: str | None
+    frames_expected: int
+    frames_uploaded: int
+    result_key: str | None
+    result_object_key: str | None
+    published: str | None
+    attempts: int
+    created_at: datetime
+    updated_at: datetime
+    captured_at: datetime | None
+    uploaded_at: datetime | None
+    queued_at: datetime | None
+    started_at: datetime | None
+    finished_at: datetime | None
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in self.__dataclass_fields__:
+            value = getattr(self, name)
+            out[name] = value.isoformat() if isinstance(value, datetime) else value
+        return out
+
+
+def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
+    cur = dbapi_conn.cursor()
+    # WAL lets the agent, the worker processes and `status` read and write one file concurrently.
+    cur.execute("PRAGMA journal_mode=WAL")
+    cur.execute("PRAGMA busy_timeout=30000")
+    cur.execute("PRAGMA synchronous=NORMAL")
+    cur.close()
+
+
+def normalise_url(url: str) -> str:
+    """Pick the psycopg 3 driver for plain ``postgresql://`` URLs."""
+    if url.startswith("postgresql://") or url.startswith("postgres://"):
+        return "postgresql+psycopg://" + url.split("://", 1)[1]
+    return url
+
+
+@functools.lru_cache(maxsize=8)
+def _engine(url: str) -> Engine:
+    url = normalise_url(url)
+    if url.startswith("sqlite"):
+        from .settings import sqlite_path
+
+        path = sqlite_path(url)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(url, connect_args={"timeout": 30}, pool_pre_ping=False)
+        event.listen(engine, "connect", _sqlite_pragmas)
+    else:
+        engine = create_engine(url, pool_pre_ping=True, pool_size=2, max_overflow=4)
+    PipelineBase.metadata.create_all(engine)
+    return engine
+
+
+def dispose_engines() -> None:
+    """Drop pooled connections (call in a freshly forked worker process)."""
+    for url in list(_ENGINES_SEEN):
+        _engine(url).dispose(close=False)
+
+
+_ENGINES_SEEN: set[str] = set()
+
+
+class JobStore:
+    """Reads and writes the ``pipeline_*`` tables of one database."""
+
+    def __init__(self, database_url: str) -> None:
+        self.url = database_url
+        self.engine = _engine(database_url)
+        _ENGINES_SEEN.add(database_url)
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        with Session(self.engine, expire_on_commit=False) as s:
+            with s.begin():
+                yield s
+
+    # -- frame sets
+
+    def ensure_set(
+        self,
+        frame_set_id: str,
+        *,
+        campaign: str,
+        medium: str,
+        rig_id: str | None = None,
+        frames_expected: int = 0,
+    ) -> None:
+        """Create the set in state ``captured`` unless it exists (idempotent)."""
+        try:
+            self._ensure_set(frame_set_id, campaign=campaign, medium=medium, rig_id=rig_id, frames_expected=frames_expected)
+        except IntegrityError:
+            pass  # a concurrent creator won the race; that is the same set
+
+    def _ensure_set(self, frame_set_id: str, *, campaign: str, medium: str, rig_id: str | None, frames_expected: int) -> None:
+        with self.session() as s:
+            if s.get(FrameSetRow, frame_set_id) is not None:
+                if frames_expected:
+                    s.execute(
+                        update(FrameSetRow)
+                        .where(FrameSetRow.frame_set_id == frame_set_id, FrameSetRow.frames_expected < frames_expected)
+                        .values(frames_expected=frames_expected)
+                    )
+                return
+            t = now()
+            s.add(
+                FrameSetRow(
+                    frame_set_id=frame_set_id,
+                    campaign=campaign,
+                    medium=medium,
+                    rig_id=rig_id,
+                    state="captured",
+                    frames_expected=frames_expected,
+                    frames_uploaded=0,
+                    attempts=0,
+                    created_at=t,
+                    updated_at=t,
+                    captured_at=t,
+                )
+            )
+
+    def record_frame(
+        self, frame_set_id: str, *, sha256: str, object_key: str, filename: str | None, size_bytes: int
+    ) -> None:
+        """Remember one uploaded frame of a set and count it (idempotent per (set, sha256))."""
+        try:
+            with self.session() as s:
+                if s.get(FrameRow, (frame_set_id, sha256)) is not None:
+                    return
+                s.add(
+                    FrameRow(
+                        frame_set_id=frame_set_id,
+                        sha256=sha256,
+                        object_key=object_key,
+                        filename=filename,
+                        size_bytes=size_bytes,
+                        recorded_at=now(),
+                    )
+                )
+                s.flush()
+                count = s.scalar(select(func.count()).select_from(FrameRow).where(FrameRow.frame_set_id == frame_set_id))
+                s.execute(update(FrameSetRow).where(FrameSetRow.frame_set_id == frame_set_id).values(frames_uploaded=count))
+        except IntegrityError:
+            return
+
+    def advance(self, frame_set_id: str, state: str, *, reason: str | None = None, **fields: Any) -> bool:
+        """Move a set to ``state`` unless it is already there or further; True if it moved.
+
+        ``extracting`` may be re-entered (a redelivery); ``done`` and ``failed`` are final.
+        """
+        if state not in RANK:
+            raise ValueError(f"state must be one of {STATES}, got {state!r}")
+        with self.session() as s:
+            row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+            if row is None:
+                return False
+            if row.state in TERMINAL:
+                return False
+            if RANK[state] < RANK[row.state] or (RANK[state] == RANK[row.state] and state != "extracting"):
+                return False
+            t = now()
+            row.state = state
+            row.updated_at = t
+            if reason is not None:
+                row.reason = reason[:MAX_REASON]
+            elif state == "done":
+                row.reason = None
+            stamp = STAMP[state]
+            if getattr(row, stamp) is None:
+                setattr(row, stamp, t)
+            for name, value in fields.items():
+                setattr(row, name, value)
+            return True
+
+    def note(self, frame_set_id: str, **fields: Any) -> None:
+        """Update informational fields (reason, worker, attempts…) without changing the state."""
+        if "reason" in fields and fields["reason"] is not None:
+            fields["reason"] = str(fields["reason"])[:MAX_REASON]
+        with self.session() as s:
+            s.execute(update(FrameSetRow).where(FrameSetRow.frame_set_id == frame_set_id).values(updated_at=now(), **fields))
+
+    def fail(self, frame_set_id: str, reason: str) -> bool:
+        return self.advance(frame_set_id, "failed", reason=reason)
+
+    def get(self, frame_set_id: str) -> FrameSetStatus | None:
+        with self.session() as s:
+            row = s.get(FrameSetRow, frame_set_id)
+            return _status(row) if row is not None else None
+
+    def list_sets(self, *, campaign: str | None = None, states: Sequence[str] | None = None) -> list[FrameSetStatus]:
+        with self.session() as s:
+            q = select(FrameSetRow).order_by(FrameSetRow.created_at, FrameSetRow.frame_set_id)
+            if campaign is not None:
+                q = q.where(FrameSetRow.campaign == campaign)
+            if states:
+                q = q.where(FrameSetRow.state.in_(list(states)))
+            return [_status(r) for r in s.scalars(q)]
+
+    def counts(self, *, campaign: str | None = None) -> dict[str, int]:
+        with self.session() as s:
+            q = select(FrameSetRow.state, func.count()).group_by(FrameSetRow.state)
+            if campaign is not None:
+                q = q.where(FrameSetRow.campaign == campaign)
+            return {state: int(n) for state, n in s.execute(q)}
+
+    def frames_of(self, frame_set_id: str) -> list[tuple[str, str]]:
+        with self.session() as s:
+            q = select(FrameRow.sha256, FrameRow.object_key).where(FrameRow.frame_set_id == frame_set_id)
+            return [(a, b) for a, b in s.execute(q)]
+
+    # -- deliveries
+
+    def record_delivery(self, task_id: str, retries: int, task_name: str) -> int:
+        """Count one more delivery of (task, retry); returns how many there have been, this one included."""
+        delivery_id = f"{task_id}:{retries}"
+        for _ in range(3):
+            try:
+                with self.session() as s:
+                    row = s.get(DeliveryRow, delivery_id, with_for_update=True)
+                    if row is None:
+                        s.add(DeliveryRow(delivery_id=delivery_id, task_name=task_name, deliveries=1, first_at=now(), last_at=now()))
+                        return 1
+                    row.deliveries += 1
+                    row.last_at = now()
+                    return int(row.deliveries)
+            except IntegrityError:
+                continue  # a concurrent first delivery inserted it; count again
+        raise RuntimeError(f"could not record delivery of task {task_id}")
+
+    def deliveries(self, task_id: str, retries: int = 0) -> int:
+        with self.session() as s:
+            row = s.get(DeliveryRow, f"{task_id}:{retries}")
+            return int(row.deliveries) if row is not None else 0
+
+
+def _status(row: FrameSetRow) -> FrameSetStatus:
+    return FrameSetStatus(**{name: getattr(row, name) for name in FrameSetStatus.__dataclass_fields__})
+
+
+def job_store(settings: Any | None = None) -> JobStore:
+    from .settings import get_settings
+
+    s = settings or get_settings()
+    return JobStore(s.database_url)

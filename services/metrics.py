@@ -1,0 +1,138 @@
+"""Prometheus metrics of the capture-agent and the workers (``/metrics``).
+
+Celery's prefork pool runs tasks in child processes, so the workers use
+prometheus-client's **multiprocess mode**: ``PROMETHEUS_MULTIPROC_DIR`` must
+name a fresh, empty folder *before* any metric is created
+(:func:`prepare_multiprocess_dir`, called by ``phasecat worker`` before it
+imports this module); the parent serves the merged view.  Labels are small,
+closed sets (task name, queue, outcome, failure reason, state): never a
+frame, set or task id.
+
+Task-duration buckets reach the hard time limit (the default buckets stop at
+10 s, DESIGN.md §9).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import prometheus_client
+from prometheus_client import CollectorRegistry, Counter, Histogram, values
+from prometheus_client.core import GaugeMetricFamily
+
+# A module imported before PROMETHEUS_MULTIPROC_DIR was set must not pin the
+# single-process value class: re-evaluate it now that this module is loading.
+values.ValueClass = values.get_value_class()
+
+MULTIPROCESS = bool(os.environ.get("PROMETHEUS_MULTIPROC_DIR"))
+
+
+def _duration_buckets() -> tuple[float, ...]:
+    from .settings import get_settings
+
+    try:
+        s = get_settings()
+        limits = {float(s.task_soft_time_limit_s), float(s.task_time_limit_s)}
+        top = float(s.task_time_limit_s)
+    except Exception:  # invalid settings are reported by the command that uses them
+        limits, top = {600.0}, 600.0
+    base = {0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1200.0, 1800.0, 3600.0}
+    return tuple(sorted(b for b in base | limits if b <= top)) + (float("inf"),)
+
+
+TASK_BUCKETS = _duration_buckets()
+UPLOAD_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0, float("inf"))
+
+# ---------------------------------------------------------------- agent
+
+FRAMES_UPLOADED = Counter("phasecat_agent_frames_uploaded_total", "Frames written to the object store by the agent")
+BYTES_UPLOADED = Counter("phasecat_agent_bytes_uploaded_total", "Bytes written to the object store by the agent")
+FRAMES_ALREADY_STORED = Counter(
+    "phasecat_agent_frames_already_stored_total", "Frames found already stored (a retried upload: nothing sent)"
+)
+UPLOAD_SECONDS = Histogram("phasecat_agent_upload_seconds", "Time to upload one frame", buckets=UPLOAD_BUCKETS)
+UPLOAD_ERRORS = Counter("phasecat_agent_upload_errors_total", "Failed upload attempts", ["reason"])
+SETS_PUBLISHED = Counter("phasecat_agent_frame_sets_published_total", "Frame sets published to the broker")
+PUBLISH_ERRORS = Counter("phasecat_agent_publish_errors_total", "Failed publish attempts", ["reason"])
+
+# ---------------------------------------------------------------- workers
+
+TASK_SECONDS = Histogram(
+    "phasecat_task_duration_seconds",
+    "Wall time of one task run, up to the hard time limit",
+    ["task", "outcome"],
+    buckets=TASK_BUCKETS,
+)
+TASK_FAILURES = Counter("phasecat_task_failures_total", "Tasks ended as failed", ["task", "reason"])
+TASK_RETRIES = Counter("phasecat_task_retries_total", "Transient errors retried", ["task"])
+TASK_REDELIVERIES = Counter("phasecat_task_redeliveries_total", "Deliveries after the first (worker lost)", ["task"])
+RESULTS_WRITTEN = Counter("phasecat_results_written_total", "Result objects created", ["kind"])
+RESULTS_REUSED = Counter("phasecat_results_reused_total", "Tasks that found their result already stored", ["kind"])
+
+
+class CallbackCollector:
+    """Gauges computed at scrape time (queue lengths, outbox depth) — cheap queries, no ids."""
+
+    def __init__(self, name: str, doc: str, label: str, probe: Callable[[], dict[str, float]]) -> None:
+        self.name, self.doc, self.label, self.probe = name, doc, label, probe
+
+    def collect(self) -> Iterable[GaugeMetricFamily]:
+        family = GaugeMetricFamily(self.name, self.doc, labels=[self.label])
+        try:
+            for key, value in sorted(self.probe().items()):
+                family.add_metric([key], float(value))
+        except Exception:  # a broker that is down must not break the whole scrape
+            pass
+        yield family
+
+
+def prepare_multiprocess_dir(path: str | os.PathLike[str] | None = None) -> Path:
+    """Point ``PROMETHEUS_MULTIPROC_DIR`` at a fresh, empty folder (before creating any metric)."""
+    target = Path(path) if path else Path(tempfile.mkdtemp(prefix="phasecat-metrics-"))
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(target)
+    return target
+
+
+def mark_process_dead(pid: int) -> None:
+    if MULTIPROCESS:
+        from prometheus_client import multiprocess
+
+        multiprocess.mark_process_dead(pid)
+
+
+def serve(port: int, *, host: str = "127.0.0.1", collectors: Iterable[Any] = ()) -> None:
+    """Serve ``/metrics`` on ``host:port`` in a daemon thread (merged over processes in multiprocess mode)."""
+    if MULTIPROCESS:
+        from prometheus_client import multiprocess
+
+        registry = CollectorRegistry()
+        multiprocess.MultiProcessCollector(registry)
+    else:
+        registry = prometheus_client.REGISTRY
+    for c in collectors:
+        registry.register(c)  # type: ignore[arg-type]
+    prometheus_client.start_http_server(port, addr=host, registry=registry)
+
+
+def render_text(collectors: Iterable[Any] = ()) -> str:
+    """The exposition text this process would serve (tests, ``status --metrics``)."""
+    if MULTIPROCESS:
+        from prometheus_client import multiprocess
+
+        registry = CollectorRegistry()
+        multiprocess.MultiProcessCollector(registry)
+    else:
+        registry = CollectorRegistry()
+        for c in list(prometheus_client.REGISTRY._collector_to_names):
+            registry.register(c)  # type: ignore[arg-type]
+    for c in collectors:
+        registry.register(c)  # type: ignore[arg-type]
+    return prometheus_client.generate_latest(registry).decode("utf-8")
