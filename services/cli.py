@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.commands.worker",
     "services.commands.status",
     "services.commands.simulate",
+    "services.commands.extract",
 )
 
 

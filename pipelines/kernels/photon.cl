@@ -284,13 +284,13 @@ __kernel void mc_steps(
 #if BEAM == 0
         VF x0 = 0.0f, y0 = 0.0f;
 #else
-        VU b0 = 0u, b1 = idx_lo, b2 = idx_hi, b3 = 1u;   // stream 1: entry point
-        philox10(&b0, &b1, &b2, &b3, seed_lo, seed_hi);
-        VF cpb, spb = sincos2pi_bf(u01(b1), &cpb);
+        VU e0 = 0u, e1 = idx_lo, e2 = idx_hi, e3 = 1u;   // stream 1: entry point
+        philox10(&e0, &e1, &e2, &e3, seed_lo, seed_hi);
+        VF cpb, spb = sincos2pi_bf(u01(e1), &cpb);
 #if BEAM == 1
-        VF rb0 = beam_r * sqrt(u01(b0));
+        VF rb0 = beam_r * sqrt(u01(e0));
 #else
-        VF rb0 = beam_r * sqrt(-0.5f * log_bf(u01(b0)));
+        VF rb0 = beam_r * sqrt(-0.5f * log_bf(u01(e0)));
 #endif
         VF x0 = rb0 * cpb, y0 = rb0 * spb;
 #endif

@@ -67,7 +67,8 @@ def list_devices() -> list[tuple[int, int, str]]:
 
 
 def _describe(platform: Any, device: Any) -> str:
-    return f"{platform.name} {platform.version} | {device.name}".replace("  ", " ")
+    version = " ".join(str(platform.version).split(",")[0].split())
+    return f"{platform.name} ({version}) | {device.name}"
 
 
 def _choose_device() -> Any:

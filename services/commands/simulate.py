@@ -1,0 +1,145 @@
+"""``phasecat simulate``: Monte Carlo (or analytic) light transport in the measurement tank.
+
+Writes a ``schemas.SimulationResult`` JSON (tallies with standard errors, radial screen irradiance
+by scattering order, photons, wall time, photons per second, device, seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+CHANNELS = ("R", "G", "B")
+
+
+def _photons(text: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a photon count such as 1e6, got {text!r}") from None
+    if not v >= 1 or v != int(v):
+        raise argparse.ArgumentTypeError(f"photon count must be a positive whole number, got {text!r}")
+    return int(v)
+
+
+def _coefficients(text: str) -> list[float]:
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected one number or three (R,G,B) in mm⁻¹, got {text!r}") from None
+    if len(values) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
+    return values
+
+
+def _channels(text: str) -> list[str]:
+    chans = [c.strip().upper() for c in text.split(",") if c.strip()]
+    bad = [c for c in chans if c not in CHANNELS]
+    if not chans or bad:
+        raise argparse.ArgumentTypeError(f"channels must be a comma list of R, G, B, got {text!r}")
+    if len(set(chans)) != len(chans):
+        raise argparse.ArgumentTypeError(f"channel listed twice in {text!r}")
+    return chans
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "simulate",
+        help="photon transport in the tank: reflectance, transmittance, screen profile by scattering order",
+        description="Trace photons through the liquid layer (MCML-style Monte Carlo on OpenCL, or the exact "
+        "single-scattering model) and write a SimulationResult JSON. Channels with identical coefficients "
+        "and phase function are simulated once. Units: mm and mm⁻¹.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--depth-mm", type=float, required=True, help="liquid depth L, mm")
+    p.add_argument("--sigma-t", type=_coefficients, required=True, help="extinction σt, mm⁻¹: one value or R,G,B")
+    p.add_argument("--sigma-s", type=_coefficients, required=True, help="scattering σs, mm⁻¹: one value or R,G,B")
+    p.add_argument("--phase", default="hg:0.9",
+                   help="phase function: hg:G | 2hg:W,G1,G2 | table:FILE | mie:d=…,m=…[,wl=…]")
+    p.add_argument("--photons", type=_photons, default=1_000_000,
+                   help="photons per distinct channel (first round with --target-rel-error)")
+    p.add_argument("--seed", type=int, default=1, help="RNG seed; results depend only on seed and photon index")
+    p.add_argument("--channels", type=_channels, default=list(CHANNELS), help="comma list of channels")
+    p.add_argument("--n-above", type=float, default=1.0, help="refractive index above the liquid")
+    p.add_argument("--n-medium", type=float, default=1.0, help="refractive index of the liquid")
+    p.add_argument("--n-below", type=float, default=1.0, help="refractive index below the liquid (screen side)")
+    p.add_argument("--beam-radius-mm", type=float, default=0.0, help="beam radius, mm (0: pencil beam)")
+    p.add_argument("--beam-profile", choices=("tophat", "gaussian"), default="tophat",
+                   help="finite beam profile (Gaussian: 1/e² radius)")
+    p.add_argument("--tank", choices=("slab", "cylinder", "box"), default="slab",
+                   help="lateral walls (absorbing): none, a cylinder or a square box")
+    p.add_argument("--tank-size-mm", type=float, default=None, help="cylinder radius or box half-width, mm")
+    p.add_argument("--bins", type=int, default=100, help="radial bins on the screen")
+    p.add_argument("--r-max-mm", type=float, default=None, help="outer radius of the radial tally, mm (default 2·L)")
+    p.add_argument("--engine", choices=("auto", "mc", "analytic"), default="auto",
+                   help="auto: analytic single scattering when multiple scattering is below 1 %% of it")
+    p.add_argument("--target-rel-error", type=float, default=None,
+                   help="trace more photons until Rd and Td reach this relative standard error")
+    p.add_argument("--max-photons", type=_photons, default=None, help="photon cap of adaptive runs")
+    p.add_argument("--backend", choices=("opencl", "numpy"), default="opencl",
+                   help="opencl kernel, or the slow float64 NumPy reference tracer")
+    p.add_argument("--out", type=Path, default=None, help="result JSON path (default: stdout)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=run)
+
+
+def _per_channel(values: list[float], channels: list[str], name: str) -> dict[str, float]:
+    if len(values) == 1:
+        return {c: values[0] for c in channels}
+    full = dict(zip(CHANNELS, values, strict=True))
+    return {c: full[c] for c in channels}
+
+
+def build_request(args: argparse.Namespace) -> Any:
+    from schemas import SimulationRequest
+    from schemas.messages import ChannelScene, TankGeometry
+
+    st = _per_channel(args.sigma_t, args.channels, "sigma_t")
+    ss = _per_channel(args.sigma_s, args.channels, "sigma_s")
+    for c in args.channels:
+        if ss[c] > st[c] * (1 + 1e-12):
+            raise ValueError(f"sigma_s[{c}] = {ss[c]!r} mm⁻¹ exceeds sigma_t = {st[c]!r} mm⁻¹ (albedo > 1)")
+        if st[c] < 0 or ss[c] < 0:
+            raise ValueError(f"sigma_t and sigma_s must be ≥ 0 mm⁻¹, got {st[c]!r}, {ss[c]!r} for {c}")
+    if not args.depth_mm > 0:
+        raise ValueError(f"--depth-mm = {args.depth_mm!r} must be > 0 (mm)")
+    tank: dict[str, Any] = {"shape": args.tank}
+    if args.tank != "slab":
+        if args.tank_size_mm is None:
+            raise ValueError(f"--tank {args.tank} needs --tank-size-mm")
+        tank["radius_mm" if args.tank == "cylinder" else "half_width_mm"] = args.tank_size_mm
+    try:
+        return SimulationRequest(
+            depth_mm=args.depth_mm,
+            channels=[ChannelScene(channel=c, sigma_t=st[c], sigma_s=ss[c], phase=args.phase) for c in args.channels],
+            n_above=args.n_above, n_medium=args.n_medium, n_below=args.n_below,
+            beam_radius_mm=args.beam_radius_mm,
+            beam_profile=args.beam_profile if args.beam_radius_mm > 0 else "pencil",
+            tank=TankGeometry(**tank), r_max_mm=args.r_max_mm, bins=args.bins, photons=args.photons,
+            max_photons=args.max_photons, target_rel_error=args.target_rel_error, seed=args.seed,
+            engine=args.engine,
+        )
+    except Exception as exc:  # pydantic ValidationError: one readable line
+        raise ValueError(str(exc).replace("\n", "; ")) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipelines.photon import simulate_request
+
+    request = build_request(args)
+    result = simulate_request(request, progress=not args.no_progress, backend=args.backend)
+    text = result.model_dump_json(indent=1)
+    if args.out is None:
+        sys.stdout.write(text + "\n")
+    else:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    ch = result.channels[0]
+    t = ch.tallies
+    print(f"{result.engine}: {result.photons:,} photons in {result.wall_seconds:.2f} s "
+          f"({result.photons_per_second / 1e6:.2f} M/s) on {result.device}; channel {ch.channel}: "
+          f"Rd {t.diffuse_reflectance.value:.5f}±{t.diffuse_reflectance.stderr:.5f}, "
+          f"Tt {t.unscattered_transmittance.value + t.diffuse_transmittance.value:.5f}", file=sys.stderr)
+    return 0
