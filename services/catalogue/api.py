@@ -636,7 +636,7 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
         return HTMLResponse(web.render_medium(medium, histories, links=web.LiveLinks()))
 
     app.openapi_schema = None
-    _add_problem_schema(app)
+    _add_problem_schema(app, reads_open=not settings.catalogue_read_requires_token)
     return app
 
 
@@ -649,8 +649,8 @@ def _title(status: int) -> str:
         return "Error"
 
 
-def _add_problem_schema(app: FastAPI) -> None:
-    """Register the Problem schema that error responses reference."""
+def _add_problem_schema(app: FastAPI, *, reads_open: bool) -> None:
+    """Register the Problem schema that error responses reference; mark open reads as such."""
     original = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -659,6 +659,12 @@ def _add_problem_schema(app: FastAPI) -> None:
         schema = original()
         comps = schema.setdefault("components", {}).setdefault("schemas", {})
         comps["Problem"] = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
+        if reads_open:
+            # Every GET is a read: a token is optional there ({} = anonymous allowed).
+            for item in schema.get("paths", {}).values():
+                get = item.get("get")
+                if get and get.get("security"):
+                    get["security"] = [{}, *get["security"]]
         app.openapi_schema = schema
         return schema
 

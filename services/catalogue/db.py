@@ -112,6 +112,16 @@ def ensure_migrated(url: str) -> Engine:
     return engine
 
 
+def include_object(obj: Any, name: str | None, type_: str, reflected: bool, compare_to: Any) -> bool:
+    """Alembic filter: only the catalogue's own tables (never the job tracker's ``pipeline_*``)."""
+    if type_ == "table" and name is not None:
+        return not name.startswith("pipeline_") and name != VERSION_TABLE
+    table = getattr(obj, "table", None)
+    if table is not None and str(table.name).startswith("pipeline_"):
+        return False
+    return True
+
+
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
 

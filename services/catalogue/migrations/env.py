@@ -11,21 +11,11 @@ from typing import Any
 from alembic import context
 from sqlalchemy import create_engine, pool
 
-from services.catalogue.db import VERSION_TABLE, normalise_url
+from services.catalogue.db import VERSION_TABLE, include_object, normalise_url
 from services.catalogue.models import Base
 
 config = context.config
 target_metadata = Base.metadata
-
-
-def include_object(obj: Any, name: str | None, type_: str, reflected: bool, compare_to: Any) -> bool:
-    """Ignore every table that the catalogue does not own (``pipeline_*`` above all)."""
-    if type_ == "table" and name is not None:
-        return not name.startswith("pipeline_") and name != VERSION_TABLE
-    table = getattr(obj, "table", None)
-    if table is not None and table.name.startswith("pipeline_"):
-        return False
-    return True
 
 
 def _configure(**kwargs: Any) -> None:

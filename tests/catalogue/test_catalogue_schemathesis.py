@@ -1,0 +1,83 @@
+"""Property-based tests of the API against its own OpenAPI document (Schemathesis), on both databases.
+
+Checks: no 5xx, responses conform to their documented schemas, and invalid
+requests (negative generation) are rejected with a 4xx.  One test per
+operation and database; examples are bounded (``MAX_EXAMPLES`` per mode) so
+that the whole file stays around a minute.
+
+Schemathesis' own pytest plugin (``from_fixture``/``parametrize``) does not
+run under pytest 9, so the operations are driven with Hypothesis directly.
+"""
+
+from __future__ import annotations
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from hypothesis.errors import Unsatisfiable
+from schemathesis.generation import GenerationMode
+from schemathesis.specs.openapi.checks import negative_data_rejection, response_schema_conformance
+
+from schemas import Channel
+from schemas.catalogue import MediumCreate
+from services.catalogue.api import create_app
+from services.catalogue.repository import Catalogue
+from services.catalogue.settings import CatalogueSettings
+from tests.catalogue.helpers import TOKENS, WRITE, hg_table
+
+MAX_EXAMPLES = 8
+
+# The operations, read from a throw-away app (building the OpenAPI touches no database).
+_SPEC = create_app(CatalogueSettings(database_url="sqlite://")).openapi()
+OPERATIONS = sorted(
+    (method.upper(), path) for path, item in _SPEC["paths"].items() for method in item if method in {"get", "post", "put"}
+)
+
+
+@pytest.fixture
+def seeded_schema(db_url: str) -> schemathesis.BaseSchema:
+    cat = Catalogue.from_url(db_url)
+    # Something to find: generated requests for "milk" and its channels hit real rows.
+    cat.upsert_medium("milk", MediumCreate(name="Whole milk", tags=["dairy"]))
+    cat.publish("milk", [hg_table(0.8, "R", n=181), hg_table(0.75, "G", n=181)])
+    cat.publish("milk", [hg_table(0.82, "R", n=181)])
+    cat.move_alias("milk", Channel.R, "recommended", 1, if_match=None)
+    app = create_app(CatalogueSettings(database_url=db_url, api_tokens=TOKENS), catalogue=cat)
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    schema.config.generation.update(deterministic=True, database="none")
+    return schema
+
+
+@pytest.mark.parametrize(("method", "path"), OPERATIONS, ids=[f"{m} {p}" for m, p in OPERATIONS])
+def test_operation_conforms_to_openapi(seeded_schema: schemathesis.BaseSchema, method: str, path: str) -> None:
+    operation = seeded_schema[path][method]
+    item = _SPEC["paths"][path][method.lower()]
+    # Operations whose inputs are all optional query parameters may offer nothing
+    # to negate that stays invalid on the wire; all others must yield negative cases.
+    optional_only = "requestBody" not in item and not any(p.get("required") for p in item.get("parameters", []))
+    ran = {GenerationMode.POSITIVE: 0, GenerationMode.NEGATIVE: 0}
+    for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
+
+        @given(case=operation.as_strategy(generation_mode=mode))
+        @settings(
+            max_examples=MAX_EXAMPLES,
+            deadline=None,
+            derandomize=True,
+            database=None,
+            suppress_health_check=list(HealthCheck),
+        )
+        def run(case: schemathesis.Case) -> None:
+            response = case.call(headers=WRITE)
+            assert response.status_code < 500, (
+                f"{case.method} {case.formatted_path} → {response.status_code}: {response.text[:500]}"
+            )
+            case.validate_response(response, checks=[response_schema_conformance, negative_data_rejection])
+            ran[mode] += 1
+
+        try:
+            run()
+        except Unsatisfiable:
+            if mode == GenerationMode.POSITIVE or not optional_only:
+                raise
+    assert ran[GenerationMode.POSITIVE] > 0
+    assert optional_only or ran[GenerationMode.NEGATIVE] > 0, "no invalid request was generated"
