@@ -33,6 +33,7 @@ from .estimators import (
     Estimate,
     derivative_estimate,
     inverse_estimate,
+    kernel_for_bins,
     node_grid,
     reference_shape,
 )
@@ -162,9 +163,19 @@ def estimate_channel(
     if reference is None:
         rough = derivative_estimate(sel.r, y, se, depth_mm=depth_mm, kind="exact", half_window=5)
         reference = reference_shape(nodes, rough, th_max)
+    K = kernel if kernel is not None else kernel_for_bins(
+        sel.lo, sel.hi, nodes, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm
+    )
     est = inverse_estimate(
         sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
-        beam_radius_mm=beam_radius_mm, reference=reference, rule=rule, kernel=kernel,
+        beam_radius_mm=beam_radius_mm, reference=reference, rule=rule, kernel=K,
+    )
+    # second pass: the prior's reference shape refitted to the first solution, so that the
+    # smoothness prior does not pull towards the rough estimate's shape
+    ref2 = reference_shape(nodes, est, th_max)
+    est = inverse_estimate(
+        sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
+        beam_radius_mm=beam_radius_mm, reference=ref2, rule=rule, kernel=K,
     )
     tm = theta_out[measured]
     M = _interp_matrix(nodes, tm)

@@ -1,0 +1,286 @@
+"""``phasecat extract``: RAW frames (a bracket, or archives of them) → per-channel phase functions (JSON).
+
+The result is written atomically (temporary file + rename): a failure leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tarfile
+import tempfile
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+ARCHIVE_SUFFIXES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz")
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        vals = [float(Fraction(part.strip())) for part in text.split(",") if part.strip()]
+    except (ValueError, ZeroDivisionError):
+        raise argparse.ArgumentTypeError(f"{name}: expected numbers separated by commas, got {text!r}") from None
+    if any(not math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{name}: values must be finite, got {text!r}")
+    return vals
+
+
+def _rgb(text: str) -> list[float]:
+    vals = _floats(text, "coefficient")
+    if len(vals) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
+    if any(v < 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"coefficients must be ≥ 0 mm⁻¹, got {text!r}")
+    return vals * 3 if len(vals) == 1 else vals
+
+
+def _center(text: str) -> tuple[float, float]:
+    vals = _floats(text, "center")
+    if len(vals) != 2:
+        raise argparse.ArgumentTypeError(f"center must be X,Y in pixels, got {text!r}")
+    return vals[0], vals[1]
+
+
+def _channels(text: str) -> list[str]:
+    chans = [c.strip().upper() for c in text.split(",") if c.strip()]
+    if not chans or any(c not in ("R", "G", "B") for c in chans) or len(set(chans)) != len(chans):
+        raise argparse.ArgumentTypeError(f"channels must be distinct letters of R,G,B, got {text!r}")
+    return chans
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "extract",
+        help="extract per-channel non-parametric phase functions from RAW frames",
+        description="Measure p(θ) per colour channel from camera frames of the diffusing screen: RAW files "
+        "(DNG, NEF, CR2, ARW… through LibRaw, on the CFA mosaic), linear TIFF/EXR/PNG, or .zip/.tar archives "
+        "of them. Several frames form one exposure bracket. Writes an ExtractionResult JSON (p in sr⁻¹ with "
+        "∫p dω = 1, θ in radians) atomically, and optionally a plot.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("frames", nargs="+", metavar="FRAME", help="frames of one capture (an exposure bracket), or archives")
+    p.add_argument("--depth-mm", type=float, default=None, help="liquid depth L, mm (or from --calibration)")
+    p.add_argument("--pixel-pitch-mm", type=float, default=None, help="pixel size on the screen, mm (or from --calibration)")
+    p.add_argument("--calibration", default=None, help="RigCalibration JSON; the options below override it")
+    p.add_argument("--screen-radius-mm", type=float, default=None, help="usable screen radius, mm")
+    p.add_argument("--beam-radius-mm", type=float, default=None, help="beam radius, mm (top-hat)")
+    p.add_argument("--center", type=_center, default=None, help="beam centre X,Y in pixels (default: found)")
+    p.add_argument("--dark", default=None, help="dark frame")
+    p.add_argument("--flat", default=None, help="flat field")
+    p.add_argument("--reference", default=None, help="clear-water frame of the same rig (σt, σs from it)")
+    p.add_argument("--sigma-t", type=_rgb, default=None, help="extinction σt, mm⁻¹: one value or R,G,B")
+    p.add_argument("--sigma-s", type=_rgb, default=None, help="scattering σs, mm⁻¹: one value or R,G,B")
+    p.add_argument("--method", choices=("inverse", "exact", "paper"), default="inverse", help="estimator")
+    p.add_argument("--channels", type=_channels, default=["R", "G", "B"], help="channels to extract")
+    p.add_argument("--ms-correction", choices=("auto", "on", "off"), default="auto",
+                   help="multiple-scattering correction with the photon tracer")
+    p.add_argument("--n-theta", type=int, default=181, help="samples of the output θ grid")
+    p.add_argument("--exposures", type=lambda t: _floats(t, "exposures"), default=None,
+                   help="exposure times, s, one per frame, when the files do not carry them")
+    p.add_argument("--truth", default=None, help="synthetic truth sidecar JSON (for the plot and the error report)")
+    p.add_argument("--out", required=True, help="output ExtractionResult JSON")
+    p.add_argument("--plot", default=None, help="also write a PNG plot")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _is_archive(path: str) -> bool:
+    return path.lower().endswith(ARCHIVE_SUFFIXES)
+
+
+def _archive_members(path: str, progress: bool) -> list[tuple[str, bytes]]:
+    """(name, bytes) of every regular file in a zip/tar archive, sorted by name."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"archive not found: {path!r}")
+    out: list[tuple[str, bytes]] = []
+    try:
+        if path.lower().endswith(".zip"):
+            with zipfile.ZipFile(path) as zf:
+                names = sorted(n for n in zf.namelist() if not n.endswith("/"))
+                for n in _bar(names, f"read {Path(path).name}", progress):
+                    out.append((f"{path}:{n}", zf.read(n)))
+        else:
+            with tarfile.open(path) as tf:
+                members = sorted((m for m in tf.getmembers() if m.isfile()), key=lambda m: m.name)
+                for m in _bar(members, f"read {Path(path).name}", progress):
+                    fh = tf.extractfile(m)
+                    assert fh is not None
+                    out.append((f"{path}:{m.name}", fh.read()))
+    except (zipfile.BadZipFile, tarfile.TarError, EOFError, OSError) as exc:
+        raise ValueError(f"{path}: unreadable archive: {exc}") from exc
+    if not out:
+        raise ValueError(f"{path}: archive holds no files")
+    return out
+
+
+def _bar(items: Any, desc: str, enabled: bool) -> Any:
+    if not enabled:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, unit="file", file=sys.stderr)
+
+
+def _load_inputs(paths: list[str], progress: bool, exposures: list[float] | None, sidecar: dict[str, Any] | None) -> list[Any]:
+    """Frames as paths or decoded frames (archive members are decoded from memory)."""
+    from pipelines.rawio import load_frame, read_raw
+
+    frames: list[Any] = []
+    for path in paths:
+        if _is_archive(path):
+            for name, data in _archive_members(path, progress):
+                suffix = Path(name).suffix.lower()
+                if suffix in (".json", ".txt", ".md"):
+                    continue
+                if suffix in (".tif", ".tiff", ".exr", ".png", ".hdr", ".pfm"):
+                    with tempfile.NamedTemporaryFile(suffix=suffix) as tmp:
+                        tmp.write(data)
+                        tmp.flush()
+                        frames.append(load_frame(tmp.name))
+                    continue
+                fr = read_raw(data, sidecar=sidecar)
+                frames.append(_renamed(fr, name))
+        else:
+            if sidecar is not None and Path(path).suffix.lower() not in (".tif", ".tiff", ".exr", ".png"):
+                if not Path(path).is_file():
+                    raise FileNotFoundError(f"frame file not found: {path!r}")
+                frames.append(read_raw(path, sidecar=sidecar))
+            else:
+                frames.append(path)
+    if exposures is not None and len(exposures) != len(frames):
+        raise ValueError(f"--exposures has {len(exposures)} values for {len(frames)} frames")
+    return frames
+
+
+def _renamed(fr: Any, name: str) -> Any:
+    import dataclasses
+
+    return dataclasses.replace(fr, source=name)
+
+
+@contextmanager
+def _atomic(path: str) -> Iterator[str]:
+    """A temporary path next to ``path``; renamed over it only when the block succeeds."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix or ".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        yield tmp
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
+    from pipelines.phase import TabulatedPhase
+
+    out: dict[str, Any] = {}
+    for ch, table in (sidecar.get("phase") or {}).items():
+        out[ch] = TabulatedPhase(table["theta"], table["values"])
+    return out
+
+
+def _calibration(args: argparse.Namespace) -> Any:
+    from schemas import RigCalibration
+
+    base: dict[str, Any] = {"rig_id": "cli"}
+    if args.calibration:
+        try:
+            base = json.loads(Path(args.calibration).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"--calibration {args.calibration!r} is not readable JSON: {exc}") from exc
+        base = dict(base.get("calibration", base)) if isinstance(base, dict) else {}
+    for key, val in (
+        ("depth_mm", args.depth_mm), ("pixel_pitch_mm", args.pixel_pitch_mm),
+        ("screen_radius_mm", args.screen_radius_mm), ("beam_radius_mm", args.beam_radius_mm),
+        ("beam_center_px", args.center),
+    ):
+        if val is not None:
+            base[key] = val
+    for key, flag in (("depth_mm", "--depth-mm"), ("pixel_pitch_mm", "--pixel-pitch-mm")):
+        if key not in base:
+            raise ValueError(f"{flag} is required (or give it in --calibration)")
+        v = base[key]
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{flag} must be a positive number of millimetres, got {v!r}")
+    return RigCalibration.model_validate(base)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from pipelines.extract import extract_frame_set, plot_extraction
+    from schemas import Channel, ChannelCoefficients, ExtractionOptions
+
+    progress = not args.no_progress
+    calibration = _calibration(args)
+    if (args.sigma_t is None) != (args.sigma_s is None):
+        raise ValueError("give --sigma-t and --sigma-s together")
+    coefficients = None
+    if args.sigma_t is not None:
+        coefficients = {
+            Channel(c): ChannelCoefficients(sigma_t=st, sigma_s=ss)
+            for c, st, ss in zip("RGB", args.sigma_t, args.sigma_s, strict=True)
+        }
+    sidecar = None
+    if args.truth:
+        try:
+            sidecar = json.loads(Path(args.truth).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"--truth {args.truth!r} is not readable JSON: {exc}") from exc
+    frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)
+    options = ExtractionOptions(
+        method=args.method, channels=args.channels, ms_correction=args.ms_correction, n_theta=args.n_theta
+    )
+    result = extract_frame_set(
+        frames, calibration=calibration, options=options, coefficients=coefficients, dark=args.dark,
+        flat=args.flat, reference=args.reference, exposure_times_s=args.exposures, progress=progress,
+    )
+    truth = _truth_models(sidecar) if sidecar else None
+    summary: dict[str, Any] = {
+        "out": args.out,
+        "method": result.method.value,
+        "beam_center_px": result.beam_center_px,
+        "channels": {},
+        "quality_flags": [f.code + (f"[{f.channel.value}]" if f.channel else "") for f in result.quality_flags],
+        "timings_s": result.timings_s,
+    }
+    for t in result.channels:
+        entry: dict[str, Any] = {"g": t.g}
+        if truth and t.channel.value in truth:
+            th = t.theta_array()
+            m = np.asarray(t.measured, bool)
+            tv = truth[t.channel.value].pdf(th)
+            entry["rms_rel_error_measured"] = float(np.sqrt(np.mean((t.values_array()[m] / tv[m] - 1) ** 2)))
+        summary["channels"][t.channel.value] = entry
+    plot_tmp = None
+    if args.plot:
+        with _atomic(args.plot) as tmp:
+            plot_extraction(result, tmp, truth=truth)
+            plot_tmp = tmp
+    try:
+        with _atomic(args.out) as tmp:
+            Path(tmp).write_text(result.model_dump_json(indent=1) + "\n", encoding="utf-8")
+            os.replace(tmp, args.out)
+    except BaseException:
+        if plot_tmp:
+            Path(plot_tmp).unlink(missing_ok=True)
+        raise
+    if plot_tmp:
+        os.replace(plot_tmp, args.plot)
+    json.dump(summary, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
