@@ -245,16 +245,34 @@ def _q_disc(theta: FloatArray, r: float, a: float, L: float, st: float) -> Float
     q = np.zeros_like(theta)
     if r < a:  # full circles up to a − r
         q += 2.0 * math.pi * _neg_expm1_over(k, np.minimum(u, a - r))
-    sel = u > lo
-    if np.any(sel) and r > 0:
+    if r > 0:
         t, wt = _t_rule()
-        v = np.minimum(u[sel], hi)
-        half = 0.5 * (v - lo)
-        delta = half[:, None] * (1.0 - np.cos(t))[None, :]
-        jac = half[:, None] * np.sin(t)[None, :]
-        f = _alpha_delta(delta, r, a) * np.exp(-k[sel][:, None] * (lo + delta)) * jac
-        q[sel] += f @ wt
+        q += _overlap_integral(u, k, lo, hi, t, wt, lambda d: _alpha_delta(d, r, a))
     return q
+
+
+def _overlap_integral(
+    u: FloatArray, k: FloatArray, lo: float, hi: float, t: FloatArray, wt: FloatArray, weight: Any
+) -> FloatArray:
+    """∫_lo^{min(u, hi)} weight(s − lo) e^{−k s} ds (0 where u ≤ lo), by s = lo + (v − lo)(1 − cos t)/2.
+
+    Where u ≥ hi the nodes do not depend on u: the weight function is evaluated once for all θ.
+    """
+    out = np.zeros_like(u)
+    full = u >= hi
+    part = (u > lo) & ~full
+    half = 0.5 * (hi - lo)
+    if np.any(full):
+        delta = half * (1.0 - np.cos(t))
+        fw = weight(delta) * half * np.sin(t) * wt
+        kf = k[full]
+        out[full] = np.exp(-kf * lo) * (np.exp(-kf[:, None] * delta[None, :]) @ fw)
+    if np.any(part):
+        hp = 0.5 * (u[part] - lo)
+        delta = hp[:, None] * (1.0 - np.cos(t))[None, :]
+        jac = hp[:, None] * np.sin(t)[None, :]
+        out[part] = (weight(delta) * np.exp(-k[part][:, None] * (lo + delta)) * jac) @ wt
+    return out
 
 
 def _e1_disc(r: float, a: float, model: PhaseModel, L: float, st: float) -> float:
@@ -366,16 +384,8 @@ def _h_edge(u: FloatArray, k: FloatArray, R: float, a: float) -> FloatArray:
     lo, hi = abs(R - a), R + a
     f0 = 1.0 if R >= a else (R / a) ** 2
     h = f0 * _neg_expm1_over(k, np.minimum(u, lo))
-    sel = u > lo
-    if np.any(sel):
-        t, wt = _gl(24)
-        t = math.pi * t
-        wt = math.pi * wt
-        v = np.minimum(u[sel], hi)
-        half = 0.5 * (v - lo)
-        delta = half[:, None] * (1.0 - np.cos(t))[None, :]
-        jac = half[:, None] * np.sin(t)[None, :]
-        h[sel] += (_lens_fraction(delta, R, a) * np.exp(-k[sel][:, None] * (lo + delta)) * jac) @ wt
+    t, wt = _gl(24)
+    h += _overlap_integral(u, k, lo, hi, math.pi * t, math.pi * wt, lambda d: _lens_fraction(d, R, a))
     return h
 
 

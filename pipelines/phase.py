@@ -1121,15 +1121,15 @@ def fit_two_lobe_hg(
         return resid_params(*unpack(z))
 
     starts = []
-    for g1 in (0.3, 0.6, 0.8, 0.9, 0.95, 0.98, 0.995):
-        for g2 in (-0.6, -0.3, 0.0, 0.3, 0.6):
+    for g1 in (0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.995):
+        for g2 in (-0.7, -0.4, -0.1, 0.2, 0.5, 0.7, 0.85, 0.93):
             if g2 >= g1:
                 continue
-            for w in (0.3, 0.6, 0.85, 0.97):
+            for w in (0.1, 0.3, 0.6, 0.85, 0.97):
                 starts.append((float(np.sum(resid_params(w, g1, g2, cached=True) ** 2)), w, g1, g2))
     starts.sort()
     best = None
-    for _, w, g1, g2 in starts[:4]:
+    for _, w, g1, g2 in starts[:6]:
         z0 = np.array([math.log(w / (1 - w)), _q_of(g1), _q_of(g2)])
         sol = least_squares(resid, x0=z0, method="trf", xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=2000)
         if best is None or sol.cost < best.cost:
