@@ -19,7 +19,9 @@ def _race_threads(cat: Catalogue, rounds: int, publishers: int, *, identical: bo
         out: list[Any] = [None] * publishers
         errors: list[BaseException] = []
 
-        def work(i: int, r: int = r, barrier: threading.Barrier = barrier, out: list[Any] = out) -> None:
+        def work(
+            i: int, r: int = r, barrier: threading.Barrier = barrier, out: list[Any] = out, errors: list[BaseException] = errors
+        ) -> None:
             table = hg_table(0.8, seed=1000 * r + (0 if identical else i))
             try:
                 barrier.wait(timeout=30)

@@ -72,7 +72,7 @@ def test_operation_conforms_to_openapi(seeded_schema: schemathesis.BaseSchema, m
                 f"{case.method} {case.formatted_path} → {response.status_code}: {response.text[:500]}"
             )
             case.validate_response(response, checks=[response_schema_conformance, negative_data_rejection])
-            ran[mode] += 1
+            ran[case.meta.generation.mode if case.meta else GenerationMode.POSITIVE] += 1
 
         try:
             run()
