@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.commands.status",
     "services.commands.simulate",
     "services.commands.extract",
+    "services.commands.catalogue",
 )
 
 
