@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .phase import PhaseModel, parse_phase_spec
+from .phase import PhaseModel, TabulatedPhase, parse_phase_spec
 
 __all__ = [
     "paper_eq6_flux",
@@ -139,6 +139,40 @@ def _unit_rule() -> tuple[FloatArray, FloatArray]:
     return _composite(np.concatenate([[0.0], _GRADE, _UNIFORM]))
 
 
+#: A tabulated phase has kinks at its nodes; up to this many below π/2 become panel breaks (finer
+#: tables have kinks too small to matter: E1 within ~5e-8 of the exact interpolant integral).
+_KINK_MAX = 512
+#: The same for the finite-beam E1, whose inner integral makes every θ node dearer.
+_KINK_MAX_DISC = 96
+_KINK_ORDER = 6
+
+
+def _model_kinks(model: PhaseModel, limit: int = _KINK_MAX) -> FloatArray:
+    """Angles in (0, π/2) where the pdf's derivative jumps (the nodes of a TabulatedPhase)."""
+    if isinstance(model, TabulatedPhase):
+        th = np.asarray(model.theta)
+        k = th[(th > 0) & (th < HALF_PI)]
+        if k.size <= limit:
+            return k
+    return np.empty(0)
+
+
+def _rows_rule(lo: FloatArray, kinks: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Rows of θ nodes and weights on [lo_i, π/2]: panels graded from lo_i, split at ``kinks``."""
+    span = HALF_PI - lo
+    if kinks.size == 0:
+        tau, omega = _unit_rule()
+        return lo[:, None] + span[:, None] * tau[None, :], span[:, None] * omega[None, :]
+    unit = np.unique(np.concatenate([[0.0], _GRADE, _UNIFORM]))
+    b = np.concatenate([lo[:, None] + span[:, None] * unit[None, :],
+                        np.clip(kinks[None, :], lo[:, None], HALF_PI)], axis=1)
+    b.sort(axis=1)
+    x, w = _gl(_KINK_ORDER)
+    width = np.diff(b, axis=1)
+    th = (b[:, :-1, None] + width[..., None] * x).reshape(lo.size, -1)
+    return th, (width[..., None] * w).reshape(lo.size, -1)
+
+
 def _neg_expm1_over(k: FloatArray, v: FloatArray) -> FloatArray:
     """∫₀^v e^{−k s} ds = −expm1(−k v)/k, exact as k → 0."""
     kv = k * v
@@ -189,16 +223,14 @@ def single_scattering_irradiance(
 
 def _e1_pencil(r: FloatArray, model: PhaseModel, L: float, st: float) -> FloatArray:
     """E1 / (σs P0) for a pencil beam at radii r > 0."""
-    tau, omega = _unit_rule()
+    kinks = _model_kinks(model)
     out = np.empty(r.size)
-    step = max(1, _CHUNK // tau.size)
+    step = max(1, _CHUNK // (_unit_rule()[0].size + _KINK_ORDER * kinks.size))
     for i in range(0, r.size, step):
         rr = r[i : i + step]
-        th0 = np.arctan2(rr, L)
-        span = HALF_PI - th0
-        th = th0[:, None] + span[:, None] * tau[None, :]
+        th, w = _rows_rule(np.arctan2(rr, L), kinks)
         f = model.pdf(th) * np.cos(th) * np.exp(-st * (L + rr[:, None] * np.tan(0.5 * th)))
-        out[i : i + step] = span * (f @ omega) / rr
+        out[i : i + step] = np.sum(f * w, axis=1) / rr
     return out
 
 
@@ -285,6 +317,7 @@ def _e1_disc(r: float, a: float, model: PhaseModel, L: float, st: float) -> floa
         if th_start < b < HALF_PI:
             breaks.append(b - (b - th_start) * _GRADE[::2])
             breaks.append(b + (HALF_PI - b) * _GRADE[::2])
+    breaks.append(_model_kinks(model, _KINK_MAX_DISC))
     th, w = _composite(np.clip(np.concatenate(breaks), th_start, HALF_PI))
     f = model.pdf(th) * np.cos(th) * _q_disc(th, r, a, L, st)
     return float(math.exp(-st * L) * (f @ w) / (math.pi * a * a))
@@ -322,6 +355,8 @@ def single_scattering_irradiance_depth_integral(
 
         th0 = math.atan2(ri, L)
         ladder = np.geomspace(max(th0, 1e-7), HALF_PI, 60)[1:-1]
+        # and the kinks of a tabulated phase, wherever they fall
+        ladder = np.concatenate([ladder, _model_kinks(model, 10**9)])
         pts = ri / np.tan(ladder)
         pts = np.sort(pts[(pts > 0) & (pts < L)])
         val, _ = quad(f, 0.0, L, points=pts, epsabs=0.0, epsrel=epsrel, limit=50 * (pts.size + 1))
@@ -349,15 +384,14 @@ def paper_eq6_flux(
     L, st, ss, P = _medium(depth_mm, sigma_t, sigma_s, power)
     r = _radii(r_mm, 0.0)
     model = _phase(phase)
-    tau, omega = _unit_rule()
+    kinks = _model_kinks(model)
     flat = r.ravel()
     u0 = np.minimum(flat / L, HALF_PI)
-    span = HALF_PI - u0
     out = np.empty(flat.size)
-    step = max(1, _CHUNK // tau.size)
+    step = max(1, _CHUNK // (_unit_rule()[0].size + _KINK_ORDER * kinks.size))
     for i in range(0, flat.size, step):
-        th = u0[i : i + step, None] + span[i : i + step, None] * tau[None, :]
-        out[i : i + step] = span[i : i + step] * (model.pdf(th) @ omega)
+        th, w = _rows_rule(u0[i : i + step], kinks)
+        out[i : i + step] = np.sum(model.pdf(th) * w, axis=1)
     return (ss * P * math.exp(-st * L) * out / flat).reshape(r.shape)
 
 

@@ -17,7 +17,7 @@ from pipelines.forward import (
     single_scattering_kernel,
     unscattered_power,
 )
-from pipelines.phase import HenyeyGreenstein, MiePhase, PhaseModel, TwoLobeHG
+from pipelines.phase import HenyeyGreenstein, MiePhase, PhaseModel, TwoLobeHG, phase_grid
 
 L = 50.0  # mm
 SIGMA_T = 0.5 / L  # σt L = 0.5
@@ -33,6 +33,8 @@ PHASES: dict[str, PhaseModel] = {
     "2hg": TwoLobeHG(0.85, 0.95, -0.3),
     "mie": MiePhase(1.2, 550.0, 1.0),
     "mie-lognormal": MiePhase(1.1, 460.0, 2.0, sigma_ln=0.3, n_sizes=16),
+    # a coarse table: its interpolant has kinks at the nodes, which both quadratures must respect
+    "table-181": HenyeyGreenstein(0.9).to_table(phase_grid(0.9, 181)),
 }
 
 
