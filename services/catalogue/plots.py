@@ -84,6 +84,8 @@ def _draw(fig: Figure, versions: Sequence[PhaseFunctionVersionPublic], title: st
         pax.set_rmin(lowest)
     pax.set_title("log₁₀ p(θ), forward →", fontsize=9)
     pax.set_theta_zero_location("E")
+    pax.set_rlabel_position(112)
+    pax.tick_params(labelsize=7)
 
 
 def plot_png(versions: Sequence[PhaseFunctionVersionPublic], *, title: str = "", dpi: int = 90) -> bytes:

@@ -88,7 +88,10 @@ def render_medium(
 ) -> str:
     has_latest = any("latest" in c.aliases for c in medium.channels)
     coeffs: list[dict[str, Any]] = []
-    for ch, c in sorted(medium.coefficients.items()):
+    for ch in Channel:
+        c = medium.coefficients.get(ch)
+        if c is None:
+            continue
         coeffs.append({"channel": ch.value, "sigma_t": c.sigma_t, "sigma_s": c.sigma_s, "albedo": c.albedo})
     return _env.get_template("medium.html").render(
         medium=medium,

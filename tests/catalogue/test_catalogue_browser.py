@@ -1,0 +1,140 @@
+"""The catalogue page in headless Chromium (Debian's /usr/bin/chromium driven by Playwright; nothing downloaded).
+
+Search finds a medium, its plot image loads, the download links return the
+files.  ``PHASECAT_UPDATE_SCREENSHOT=1`` also writes ``docs/catalogue.png``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from schemas import ChannelCoefficients
+from schemas.catalogue import MediumCreate
+from services.catalogue import exports
+from services.catalogue.api import create_app
+from services.catalogue.repository import Catalogue, MeasurementInput
+from services.catalogue.settings import CatalogueSettings
+from services.catalogue.snapshot import write_static_snapshot
+from tests.catalogue.helpers import TOKENS, LiveServer, hg_table
+from tests.conftest import require
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+SCREENSHOT = Path(__file__).resolve().parents[2] / "docs" / "catalogue.png"
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
+    require(path is not None, "chromium not found (apt-get install chromium)")
+    assert path is not None
+    return path
+
+
+def _seed(url: str) -> None:
+    cat = Catalogue.from_url(url)
+    coeff = {c: ChannelCoefficients(sigma_t=s, sigma_s=0.97 * s) for c, s in (("R", 0.021), ("G", 0.026), ("B", 0.033))}
+    cat.upsert_medium(
+        "whole-milk",
+        MediumCreate(name="Whole milk", description="3.5 % fat, diluted 1:400 in water", tags=["dairy"], coefficients=coeff),
+    )
+    cat.upsert_medium("orange-juice", MediumCreate(name="Orange juice", tags=["juice"]))
+    cat.upsert_medium("red-wine", MediumCreate(name="Red wine", tags=["wine"]))
+    m = MeasurementInput(campaign="winter-2026", rig_id="rig-a")
+    cat.publish("whole-milk", [hg_table(0.86, "R"), hg_table(0.88, "G"), hg_table(0.9, "B")], measurement=m)
+    cat.publish("whole-milk", [hg_table(0.87, "R", seed=2)], measurement=m)
+    cat.publish("whole-milk", [hg_table(0.875, "R", seed=3)], status="draft", measurement=m)
+    cat.publish("orange-juice", [hg_table(0.7, "R"), hg_table(0.72, "G"), hg_table(0.75, "B")])
+
+
+@pytest.fixture
+def browser() -> Iterator[Any]:
+    exe = _chromium()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def test_page_search_plot_and_downloads(sqlite_url: str, browser: Any, tmp_path: Path) -> None:
+    _seed(sqlite_url)
+    app = create_app(CatalogueSettings(database_url=sqlite_url, api_tokens=TOKENS))
+    with LiveServer(app) as srv:
+        page = browser.new_page(viewport={"width": 1200, "height": 900})
+        page.goto(srv.url + "/")
+        assert page.locator("tr.medium-row").count() == 3
+        page.fill("#search", "milk")
+        page.click("#search-button")
+        page.wait_for_url("**/?q=milk")
+        rows = page.locator("tr.medium-row")
+        assert rows.count() == 1 and "Whole milk" in rows.inner_text()
+
+        page.click("a.medium-link")
+        page.wait_for_url("**/media/whole-milk")
+        assert page.inner_text("#medium-name") == "Whole milk"
+        img = page.locator("img#plot")
+        img.wait_for()
+        page.wait_for_function("document.getElementById('plot').complete")
+        width = page.evaluate("document.getElementById('plot').naturalWidth")
+        assert width > 400, f"plot image did not load (naturalWidth {width})"
+        page.evaluate("window.scrollTo(0, 0)")
+        shot = tmp_path / "catalogue.png"
+        page.screenshot(path=str(shot), full_page=False)
+        assert shot.stat().st_size > 30_000
+        if os.environ.get("PHASECAT_UPDATE_SCREENSHOT") == "1":
+            shutil.copyfile(shot, SCREENSHOT)
+        assert page.locator("#channel-R tr[id^=v-R-]").count() == 3
+        assert page.locator(".preview").count() == 5, "a preview slot per version"
+
+        links = page.locator("a.download")
+        hrefs = [links.nth(i).get_attribute("href") for i in range(links.count())]
+        assert len(hrefs) == 5 * 5
+        with httpx.Client(base_url=srv.url) as http:
+            for href in hrefs:
+                r = http.get(str(href))
+                assert r.status_code == 200 and "attachment" in r.headers["content-disposition"], href
+                if "format=mitsuba" in str(href):
+                    assert len(exports.read_mitsuba(r.content)) == exports.MITSUBA_DEFAULT_N
+        # A real browser download through the page, too.
+        with page.expect_download() as info:
+            page.click("#v-G-1 a.download[data-format=csv]")
+        saved = tmp_path / info.value.suggested_filename
+        info.value.save_as(saved)
+        assert saved.name == "whole-milk_G_v1.csv" and exports.read_csv(saved.read_bytes())["values"].size == 721
+
+        page.close()
+
+
+def test_static_snapshot_search_works_offline(sqlite_url: str, browser: Any, tmp_path: Path) -> None:
+    _seed(sqlite_url)
+    index = write_static_snapshot(sqlite_url, tmp_path / "snap")
+    page = browser.new_page()
+    page.goto(index.as_uri())
+    page.fill("#search", "juice")
+    page.click("#search-button")
+    visible = page.locator("tr.medium-row:not([hidden])")
+    assert visible.count() == 1 and "Orange juice" in visible.inner_text()
+    page.click("tr.medium-row:not([hidden]) a.medium-link")
+    page.wait_for_function("document.getElementById('plot') && document.getElementById('plot').complete")
+    assert page.evaluate("document.getElementById('plot').naturalWidth") > 400
+    page.close()
