@@ -87,6 +87,8 @@ def celery_config(settings: PipelineSettings) -> dict[str, Any]:
         "worker_send_task_events": False,
         "worker_task_log_format": "[%(asctime)s: %(levelname)s/%(processName)s] %(task_name)s[%(task_id)s]: %(message)s",
         "broker_channel_error_retry": True,
+        # on a broker blip let running tasks finish: they cannot ack, are redelivered, and find their result
+        "worker_cancel_long_running_tasks_on_connection_loss": False,
         "database_engine_options": {"connect_args": {"timeout": 30}}
         if settings.result_backend.startswith("db+sqlite")
         else {},

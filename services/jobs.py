@@ -124,6 +124,8 @@ class FrameSetStatus:
     result_object_key: str | None
     published: str | None
     attempts: int
+    worker: str | None
+    worker_pid: int | None
     created_at: datetime
     updated_at: datetime
     captured_at: datetime | None

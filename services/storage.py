@@ -358,7 +358,7 @@ class S3Store(ObjectStore):
         if isinstance(exc, StoreError):
             return exc
         if isinstance(exc, S3Error):
-            if exc.code in {"NoSuchKey", "NoSuchObject"}:
+            if exc.code in {"NoSuchKey", "NoSuchObject", "NoSuchBucket"}:
                 return NotFound(key or "?", self.where)
             if exc.code in {"BadDigest", "XAmzContentChecksumMismatch", "InvalidDigest"}:
                 return ChecksumMismatch(f"{self.where} refused {key!r}: {exc.code} (checksum did not match the bytes)")
@@ -544,7 +544,7 @@ class S3Store(ObjectStore):
             resp.release_conn()
 
     def list_keys(self, prefix: str = "") -> Iterator[str]:
-        full = self._k(prefix) if prefix else (self.loc.prefix + "/" if self.loc.prefix else "")
+        full = f"{self.loc.prefix}/{prefix}" if self.loc.prefix else prefix
         strip = len(self.loc.prefix) + 1 if self.loc.prefix else 0
         objects = self._call(None, lambda: list(self.client.list_objects(self.loc.bucket, prefix=full, recursive=True)))
         return iter(sorted(o.object_name[strip:] for o in objects if o.object_name))

@@ -329,7 +329,9 @@ def run_extraction(
                 exposure_times_s=known if len(known) == len(exposures) else None,
             )
         except ValueError as exc:
-            raise PermanentError(f"extraction of frame set {req.frame_set_id} failed: {exc}") from exc
+            # the temporary folder means nothing to the reader; the file name is what they look for
+            detail = str(exc).replace(f"{tmp}{os.sep}", "")
+            raise PermanentError(f"extraction of frame set {req.frame_set_id} failed: {detail}") from exc
     timings = dict(result.timings_s)
     timings["fetch_frames"] = round(t_fetch, 6)
     result = result.model_copy(

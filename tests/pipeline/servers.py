@@ -194,3 +194,21 @@ def worker_ready(p: Process) -> bool:
     if not p.alive():
         raise RuntimeError(f"worker exited:\n{p.output()[-3000:]}")
     return "ready." in p.output()
+
+
+def settings_for(env: dict[str, str]) -> Any:
+    """The PipelineSettings a subprocess started with ``env`` sees."""
+    from services.settings import PipelineSettings
+
+    return PipelineSettings(
+        data_dir=Path(env["PHASECAT_DATA_DIR"]), broker_url=env["PHASECAT_BROKER_URL"],
+        result_backend=env["PHASECAT_RESULT_BACKEND"], store_url=env["PHASECAT_STORE_URL"],
+        database_url=env["PHASECAT_DATABASE_URL"], publish=env.get("PHASECAT_PUBLISH", "off"),
+    )
+
+
+def http_get(url: str, timeout: float = 5.0) -> str:
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=timeout) as resp:
+        return resp.read().decode("utf-8")

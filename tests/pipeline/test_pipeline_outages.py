@@ -1,0 +1,143 @@
+"""Outages around the capture-agent: the S3 server down, the broker down, the agent itself killed.
+
+In every case each frame must reach the store exactly once with its checksum
+verified, and every frame set must be extracted exactly once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import signal
+from pathlib import Path
+
+import pytest
+
+from services.agent.outbox import Outbox
+from services.jobs import JobStore
+from services.storage import frame_key, open_store
+from tests.pipeline.servers import (
+    Process,
+    RedisServer,
+    VersityGW,
+    agent_argv,
+    settings_for,
+    wait_for,
+    worker,
+    worker_ready,
+)
+from tests.pipeline.synthetic import FrameFactory, WrittenSet
+
+pytestmark = [pytest.mark.integration]
+
+
+def _agent(tmp_path: Path, env: dict[str, str], incoming: Path, cal: Path, name: str = "agent") -> Process:
+    return Process(agent_argv("watch", [str(incoming)], extra=["--calibration", str(cal), "--settle-s", "0.3",
+                                                               "--poll-s", "0.2"]),
+                   log=tmp_path / f"{name}.log", env=env).start()
+
+
+def _outbox(env: dict[str, str]) -> Outbox:
+    return Outbox(Path(env["PHASECAT_DATA_DIR"]) / "agent" / "outbox-rig-1.sqlite")
+
+
+def _check_exactly_once(env: dict[str, str], written: list[WrittenSet]) -> None:
+    s = settings_for(env)
+    store = open_store(s.store_url)
+    files = [p for ws in written for p in ws.frames]
+    keys = list(store.list_keys("frames/"))
+    assert len(keys) == len(files), f"{len(keys)} stored objects for {len(files)} frames"
+    for p in files:
+        data = p.read_bytes()
+        sha = hashlib.sha256(data).hexdigest()
+        assert store.get_verified(frame_key(sha), sha) == data
+        assert store.stat(frame_key(sha)).sha256 == sha
+    box = _outbox(env)
+    rows = box.all_frames()
+    assert len(rows) == len(files), "one outbox entry per frame"
+    assert all(r.state == "stored" for r in rows)
+    assert [r.uploads for r in rows] == [1] * len(files), "each frame's bytes were sent once"
+    assert all(s_.state == "published" for s_ in box.all_sets())
+    box.close()
+    results = list(store.list_keys("results/extraction/"))
+    assert len(results) == len(written)
+
+
+def _wait_done(env: dict[str, str], n: int, *procs: Process) -> None:
+    jobs = JobStore(settings_for(env).database_url)
+    logs = "\n".join(p.output()[-2000:] for p in procs)
+    wait_for(lambda: jobs.counts(campaign="c1").get("done", 0) == n, timeout=90, what=f"{n} sets done\n{logs}")
+
+
+def test_s3_down_while_frames_arrive(tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW,
+                                     frame_factory: FrameFactory) -> None:
+    incoming = tmp_path / "in"
+    incoming.mkdir()
+    cal = frame_factory.write_calibration(tmp_path / "rig.json")
+    w = worker(distributed_env, tmp_path / "worker.log", concurrency=2)
+    agent = _agent(tmp_path, distributed_env, incoming, cal)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        s3_server.stop()
+        written = [frame_factory.write_set(incoming, f"s{i}", seed=40 + i) for i in range(3)]
+        box = _outbox(distributed_env)
+        wait_for(lambda: len(box.all_frames()) == 6 and any(f.attempts > 0 for f in box.all_frames()), timeout=30,
+                 what=f"uploads to fail while the store is down\n{agent.output()[-2000:]}")
+        assert all(f.state == "pending" for f in box.all_frames())
+        box.close()
+        s3_server.start()
+        _wait_done(distributed_env, 3, agent, w)
+        _check_exactly_once(distributed_env, written)
+    finally:
+        agent.stop()
+        w.stop()
+
+
+def test_broker_down_while_frames_arrive(tmp_path: Path, distributed_env: dict[str, str], redis_server: RedisServer,
+                                         frame_factory: FrameFactory) -> None:
+    incoming = tmp_path / "in"
+    incoming.mkdir()
+    cal = frame_factory.write_calibration(tmp_path / "rig.json")
+    w = worker(distributed_env, tmp_path / "worker.log", concurrency=2)
+    agent = _agent(tmp_path, distributed_env, incoming, cal)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        redis_server.stop()
+        written = [frame_factory.write_set(incoming, f"b{i}", seed=50 + i) for i in range(3)]
+        box = _outbox(distributed_env)
+        wait_for(lambda: any(s.attempts > 0 for s in box.all_sets()), timeout=30,
+                 what=f"publishing to fail while the broker is down\n{agent.output()[-2000:]}")
+        assert all(f.state == "stored" for f in box.all_frames()), "the store is up: frames are uploaded meanwhile"
+        assert not any(s.state == "published" for s in box.all_sets())
+        box.close()
+        redis_server.start()
+        _wait_done(distributed_env, 3, agent, w)
+        _check_exactly_once(distributed_env, written)
+    finally:
+        agent.stop()
+        w.stop()
+
+
+def test_agent_killed_with_frames_in_outbox(tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW,
+                                            frame_factory: FrameFactory) -> None:
+    incoming = tmp_path / "in"
+    incoming.mkdir()
+    cal = frame_factory.write_calibration(tmp_path / "rig.json")
+    w = worker(distributed_env, tmp_path / "worker.log", concurrency=2)
+    s3_server.stop()
+    agent = _agent(tmp_path, distributed_env, incoming, cal)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        written = [frame_factory.write_set(incoming, f"k{i}", seed=60 + i) for i in range(2)]
+        box = _outbox(distributed_env)
+        wait_for(lambda: len(box.all_frames()) == 4, timeout=30, what=f"frames in the outbox\n{agent.output()[-2000:]}")
+        box.close()
+        agent.stop(signal.SIGKILL)
+        # one more set arrives while the agent is dead
+        written.append(frame_factory.write_set(incoming, "k2", seed=62))
+        s3_server.start()
+        agent = _agent(tmp_path, distributed_env, incoming, cal, name="agent2")
+        _wait_done(distributed_env, 3, agent, w)
+        _check_exactly_once(distributed_env, written)
+    finally:
+        agent.stop()
+        w.stop()
