@@ -319,6 +319,16 @@ class RenderRequest(PhasecatModel):
     samples: int = Field(default=64, ge=1, le=1_000_000)
     seed: int = Field(default=0, ge=0)
     target_rel_noise: PositiveFloat | None = None
+    max_samples: int | None = Field(default=None, ge=1, le=16_777_216, description="cap of adaptive sampling")
+    noise_metric: Literal["pixel", "mean"] = Field(
+        default="pixel", description="'pixel': rms pixel standard error / image mean; 'mean': of the image mean"
+    )
+    coefficients: dict[Channel, ChannelCoefficients] | None = Field(
+        default=None, description="σt, σs per channel (mm⁻¹); the catalogue's medium record if None"
+    )
+    ior: PositiveFloat = Field(default=1.33, description="refractive index of the liquid")
+    density_scale: PositiveFloat = Field(default=1.0, description="multiplies σt and σs (concentrated or diluted)")
+    attach_preview: bool = Field(default=True, description="attach the image to the catalogue versions rendered")
 
 
 class RenderResult(PhasecatModel):
@@ -334,6 +344,18 @@ class RenderResult(PhasecatModel):
     wall_seconds: NonNegativeFloat
     rel_noise: NonNegativeFloat | None = None
     renderer: str
+    scene: str | None = None
+    noise_metric: str | None = None
+    converged: bool | None = Field(default=None, description="target_rel_noise reached (None without a target)")
+    channel_groups: list[list[Channel]] = Field(
+        default_factory=list, description="channels rendered together (one render per group)"
+    )
+    coefficients: dict[Channel, ChannelCoefficients] = Field(default_factory=dict, description="as rendered, mm⁻¹")
+    notes: list[str] = Field(default_factory=list, description="what was skipped, shared, filled in or approximated")
+    attached: dict[Channel, int] = Field(
+        default_factory=dict, description="catalogue versions the preview was attached to"
+    )
+    result_key: str | None = None
 
 
 __all__ = [

@@ -102,7 +102,7 @@ def make_app(settings: PipelineSettings | None = None) -> Celery:
         from kombu.transport import sqlalchemy as kombu_sqla
 
         kombu_sqla.Transport.polling_interval = settings.broker_polling_interval_s
-    app = Celery("phasecat", include=["services.tasks", *settings.task_modules])
+    app = Celery("phasecat", include=["services.tasks", "services.render_worker", *settings.task_modules])
     app.conf.update(celery_config(settings))
     app.conf.phasecat_settings = settings
     return app

@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.commands.simulate",
     "services.commands.extract",
     "services.commands.catalogue",
+    "services.commands.render",
 )
 
 
