@@ -275,25 +275,54 @@ class JobStore:
             raise ValueError(f"state must be one of {STATES}, got {state!r}")
         with self.session() as s:
             row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
-            if row is None:
-                return False
-            if row.state in TERMINAL:
-                return False
-            if RANK[state] < RANK[row.state] or (RANK[state] == RANK[row.state] and state != "extracting"):
-                return False
-            t = now()
-            row.state = state
-            row.updated_at = t
-            if reason is not None:
-                row.reason = reason[:MAX_REASON]
-            elif state == "done":
-                row.reason = None
-            stamp = STAMP[state]
-            if getattr(row, stamp) is None:
-                setattr(row, stamp, t)
-            for name, value in fields.items():
-                setattr(row, name, value)
-            return True
+            return row is not None and _advance_row(row, state, reason, fields)
+
+    def record_captured(
+        self, frame_set_id: str, *, campaign: str, medium: str, rig_id: str | None, frames_expected: int,
+        sha256: str, object_key: str, filename: str | None, size_bytes: int,
+    ) -> None:
+        """One FrameCaptured message, in one transaction: the set, the frame, the count, ``uploaded`` when all in."""
+        for _ in range(3):
+            try:
+                with self.session() as s:
+                    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+                    if row is None:
+                        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
+                        s.add(row)
+                    row.frames_expected = max(row.frames_expected or 0, frames_expected)
+                    if s.get(FrameRow, (frame_set_id, sha256)) is None:
+                        s.add(FrameRow(frame_set_id=frame_set_id, sha256=sha256, object_key=object_key,
+                                       filename=filename, size_bytes=size_bytes, recorded_at=now()))
+                        s.flush()
+                    count = int(s.scalar(select(func.count()).select_from(FrameRow)
+                                         .where(FrameRow.frame_set_id == frame_set_id)) or 0)
+                    row.frames_uploaded = count
+                    if count >= row.frames_expected:
+                        _advance_row(row, "uploaded", None, {})
+                return
+            except IntegrityError:
+                continue  # a concurrent message created the set or the frame first; go again
+
+    def begin_extraction(
+        self, frame_set_id: str, *, campaign: str, medium: str, rig_id: str | None, frames_expected: int,
+        **fields: Any,
+    ) -> FrameSetStatus:
+        """Create the set if needed and enter ``extracting`` (attempts + 1); returns the state *before*."""
+        for _ in range(3):
+            try:
+                with self.session() as s:
+                    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+                    if row is None:
+                        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
+                        s.add(row)
+                        s.flush()
+                    before = _status(row)
+                    if _advance_row(row, "extracting", None, fields):
+                        row.attempts = (row.attempts or 0) + 1
+                    return before
+            except IntegrityError:
+                continue
+        raise RuntimeError(f"could not record the start of {frame_set_id}")
 
     def note(self, frame_set_id: str, **fields: Any) -> None:
         """Update informational fields (reason, worker, attempts…) without changing the state."""
@@ -354,6 +383,34 @@ class JobStore:
         with self.session() as s:
             row = s.get(DeliveryRow, f"{task_id}:{retries}")
             return int(row.deliveries) if row is not None else 0
+
+
+def _new_set(frame_set_id: str, campaign: str, medium: str, rig_id: str | None, frames_expected: int) -> FrameSetRow:
+    t = now()
+    return FrameSetRow(frame_set_id=frame_set_id, campaign=campaign, medium=medium, rig_id=rig_id, state="captured",
+                       frames_expected=frames_expected, frames_uploaded=0, attempts=0, created_at=t, updated_at=t,
+                       captured_at=t)
+
+
+def _advance_row(row: FrameSetRow, state: str, reason: str | None, fields: dict[str, Any]) -> bool:
+    """The forward-only state rule (see the module docstring), applied to one row."""
+    if row.state in TERMINAL:
+        return False
+    if RANK[state] < RANK[row.state] or (RANK[state] == RANK[row.state] and state != "extracting"):
+        return False
+    t = now()
+    row.state = state
+    row.updated_at = t
+    if reason is not None:
+        row.reason = reason[:MAX_REASON]
+    elif state in ("done", "extracting"):
+        row.reason = None
+    stamp = STAMP[state]
+    if getattr(row, stamp) is None:
+        setattr(row, stamp, t)
+    for name, value in fields.items():
+        setattr(row, name, value)
+    return True
 
 
 def _status(row: FrameSetRow) -> FrameSetStatus:

@@ -261,12 +261,8 @@ def _publish(result: ExtractionResult, settings: PipelineSettings) -> str | None
         logger.warning("services.catalogue.publish is not available; result not published")
         return None
     out = publish_extraction_result(result, database_url=settings.database_url, status=settings.publish)
-    return settings.publish if out is None else f"{settings.publish}: {_short(out)}"
-
-
-def _short(value: Any) -> str:
-    text = str(value)
-    return text if len(text) <= 150 else text[:147] + "…"
+    versions = ", ".join(f"{v.channel.value} v{v.version}" for v in out)
+    return f"{result.medium} {settings.publish}: {versions}"[:200]
 
 
 #: hook for observers and fault-injection tests: called with the request after a set enters ``extracting``
@@ -286,23 +282,21 @@ def run_extraction(
 
     key = req.result_key(ALGORITHM_VERSION)
     obj = result_object_key(key)
-    jobs.ensure_set(
-        req.frame_set_id, campaign=req.campaign, medium=req.medium, rig_id=req.calibration.rig_id,
-        frames_expected=len(req.frames),
-    )
-    current = jobs.get(req.frame_set_id)
     if store.exists(obj):
         # A previous delivery (or an identical request) finished the work: finish the bookkeeping only.
         metrics.RESULTS_REUSED.labels("extraction").inc()
+        jobs.ensure_set(req.frame_set_id, campaign=req.campaign, medium=req.medium, rig_id=req.calibration.rig_id,
+                        frames_expected=len(req.frames))
+        current = jobs.get(req.frame_set_id)
         published = current.published if current else None
-        if req.publish and not published:
+        if req.publish:  # the catalogue's publish is idempotent: finish what a lost delivery may not have
             published = _publish(ExtractionResult.model_validate_json(store.get_bytes(obj)), settings)
         jobs.advance(req.frame_set_id, "done", result_key=key, result_object_key=obj, published=published)
         return ExtractionOutcome(req.frame_set_id, key, obj, created=False, published=published)
 
-    jobs.advance(
-        req.frame_set_id, "extracting", worker=worker, worker_pid=os.getpid(),
-        attempts=(current.attempts if current else 0) + 1, result_key=key,
+    jobs.begin_extraction(
+        req.frame_set_id, campaign=req.campaign, medium=req.medium, rig_id=req.calibration.rig_id,
+        frames_expected=len(req.frames), worker=worker, worker_pid=os.getpid(), result_key=key,
     )
     for hook in extraction_started_hooks:
         hook(req)
@@ -385,18 +379,11 @@ def extract(self: PipelineTask, request: dict[str, Any]) -> dict[str, Any]:
 def frame_captured(self: PipelineTask, message: dict[str, Any]) -> dict[str, Any]:
     """Record a FrameCaptured message in the job tables (state ``uploaded`` once all frames are in)."""
     msg = FrameCaptured.model_validate(message)
-    jobs = self.jobs
-    jobs.ensure_set(
+    self.jobs.record_captured(
         msg.frame_set_id, campaign=msg.frame.campaign, medium=msg.frame.medium, rig_id=msg.frame.rig_id,
-        frames_expected=msg.frames_in_set,
-    )
-    jobs.record_frame(
-        msg.frame_set_id, sha256=msg.frame.sha256, object_key=msg.frame.object_key,
+        frames_expected=msg.frames_in_set, sha256=msg.frame.sha256, object_key=msg.frame.object_key,
         filename=msg.frame.filename, size_bytes=msg.frame.size_bytes,
     )
-    status = jobs.get(msg.frame_set_id)
-    if status is not None and status.frames_uploaded >= msg.frames_in_set:
-        jobs.advance(msg.frame_set_id, "uploaded")
     return {"frame_set_id": msg.frame_set_id, "sha256": msg.frame.sha256}
 
 

@@ -41,7 +41,7 @@ def _metric(text: str, name: str, labels: str = "") -> float:
     return total
 
 
-def _run_campaign(tmp_path: Path, env: dict[str, str], frame_factory: FrameFactory, n_sets: int) -> None:
+def _run_campaign(tmp_path: Path, env: dict[str, str], frame_factory: FrameFactory, n_sets: int) -> list:
     incoming = tmp_path / "incoming"
     incoming.mkdir()
     cal = frame_factory.write_calibration(tmp_path / "rig.json")
@@ -101,6 +101,7 @@ def _run_campaign(tmp_path: Path, env: dict[str, str], frame_factory: FrameFacto
         w.stop()
     # nothing was deleted from the rig's folder
     assert len(list(incoming.glob("*.dng"))) == 2 * n_sets
+    return sets
 
 
 def test_end_to_end_s3_and_redis(tmp_path: Path, distributed_env: dict[str, str], frame_factory: FrameFactory) -> None:
@@ -108,8 +109,18 @@ def test_end_to_end_s3_and_redis(tmp_path: Path, distributed_env: dict[str, str]
 
 
 def test_end_to_end_embedded(tmp_path: Path, embedded_env: dict[str, str], frame_factory: FrameFactory) -> None:
-    assert settings_for(embedded_env).embedded
-    _run_campaign(tmp_path, embedded_env, frame_factory, n_sets=3)
+    env = dict(embedded_env, PHASECAT_PUBLISH="draft")
+    assert settings_for(env).embedded
+    sets = _run_campaign(tmp_path, env, frame_factory, n_sets=3)
+    # each result went into the catalogue as a draft version of the medium, per channel
+    from services.catalogue.publish import publish_extraction_result
+
+    for st in sets:
+        assert st.published and st.published.startswith("test-milk draft: R v"), st.published
+    store = open_store(settings_for(env).store_url)
+    again = publish_extraction_result(ExtractionResult.model_validate_json(store.get_bytes(sets[0].result_object_key)),
+                                      database_url=settings_for(env).database_url, status="draft")
+    assert [v.created for v in again] == [False, False, False], "already published by the worker"
 
 
 def test_status_command_lists_states(tmp_path: Path, embedded_env: dict[str, str]) -> None:
