@@ -1,10 +1,13 @@
 """Exports of a catalogue version: JSON, CSV, NPZ, Mitsuba 3 ``tabphase``, MCX ``invcdf``.
 
 Every export is normalised to ∫ p dω = 1 (sr⁻¹; the paper's 4π convention is
-p_paper = 4π · p) and says so in its header.  Between the stored samples a
-table is linear in μ = cosθ — the same rule Mitsuba's ``tabphase`` uses — so
-resampling onto a regular μ grid and back only loses what falls between grid
-points.  Each export has a reader here; the tests read every one back.
+p_paper = 4π · p) and says so in its header.  JSON, CSV and NPZ carry the
+stored samples exactly.  The Mitsuba and MCX exports resample the continuous
+function the samples stand for — ``pipelines.phase.TabulatedPhase``,
+log-linear in μ = cosθ between samples, which keeps forward peaks accurate on
+refined grids — onto a regular μ grid (Mitsuba, which then interpolates
+linearly) or into an exact inverse CDF (MCX).  Each export has a reader here;
+the tests read every one back.
 """
 
 from __future__ import annotations
@@ -13,11 +16,14 @@ import csv
 import io
 import json
 import math
+import threading
+from collections import OrderedDict
 from typing import Any
 from xml.etree import ElementTree
 
 import numpy as np
 
+from pipelines.phase import TabulatedPhase
 from schemas.catalogue import PhaseFunctionVersionPublic
 
 FORMATS: dict[str, tuple[str, str]] = {
@@ -48,72 +54,52 @@ def export_name(version: PhaseFunctionVersionPublic, fmt: str) -> str:
 
 # ---------------------------------------------------------------- numerics
 
-
-def _mu_ascending(version: PhaseFunctionVersionPublic) -> tuple[np.ndarray, np.ndarray]:
-    """(μ, p) with μ ascending (θ descending), float64."""
-    theta = np.asarray(version.table.theta, dtype=np.float64)
-    values = np.asarray(version.table.values, dtype=np.float64)
-    return np.cos(theta)[::-1].copy(), values[::-1].copy()
+_phases: OrderedDict[str, TabulatedPhase] = OrderedDict()
+_phases_lock = threading.Lock()
 
 
-def resample_mu(mu_table: np.ndarray, p_table: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """p at ``mu`` by linear interpolation in μ; constant beyond the table's ends."""
-    return np.interp(np.asarray(mu, dtype=np.float64), mu_table, p_table)
+def phase_model(version: PhaseFunctionVersionPublic) -> TabulatedPhase:
+    """The continuous phase function a version's samples stand for (cached by content hash).
+
+    ``pipelines.phase.TabulatedPhase``: log-linear in μ between samples,
+    constant beyond the table's ends, normalised exactly — the same
+    interpolant the photon tracer samples from.
+    """
+    key = version.content_sha256
+    with _phases_lock:
+        found = _phases.get(key)
+        if found is not None:
+            _phases.move_to_end(key)
+            return found
+    model = TabulatedPhase(version.table.theta, version.table.values)
+    with _phases_lock:
+        _phases[key] = model
+        while len(_phases) > 64:
+            _phases.popitem(last=False)
+    return model
+
+
+def _check_grid(n: int) -> int:
+    if not 2 <= n <= MAX_N:
+        raise ValueError(f"n = {n} must lie in [2, {MAX_N}]")
+    return n
 
 
 def regular_mu_values(version: PhaseFunctionVersionPublic, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(μ, p) on ``n`` regular μ samples from −1 (backward) to +1 (forward)."""
-    if not 2 <= n <= MAX_N:
-        raise ValueError(f"n = {n} must lie in [2, {MAX_N}]")
-    mu_t, p_t = _mu_ascending(version)
-    mu = np.linspace(-1.0, 1.0, n)
-    return mu, resample_mu(mu_t, p_t, mu)
+    """(μ, p) on ``n`` regular μ samples from −1 (backward) to +1 (forward), p in sr⁻¹."""
+    mu = np.linspace(-1.0, 1.0, _check_grid(n))
+    return mu, phase_model(version).pdf_mu(mu)
 
 
-def inverse_cdf_mu(mu_table: np.ndarray, p_table: np.ndarray, n: int) -> np.ndarray:
-    """μ = F⁻¹(u) at u = linspace(0, 1, n) for p piecewise linear in μ (exact per segment).
-
-    Within a segment p(μ_a + x) = p_a + s·x, so the mass up to x is
-    p_a·x + s·x²/2 and x = 2Δ / (p_a + √(p_a² + 2sΔ)) — the form without
-    cancellation.  The result is increasing and within [−1, 1].
-    """
-    if not 2 <= n <= MAX_N:
-        raise ValueError(f"n = {n} must lie in [2, {MAX_N}]")
-    mu = np.concatenate(([-1.0], mu_table, [1.0]))
-    p = np.concatenate(([p_table[0]], p_table, [p_table[-1]]))
-    keep = np.concatenate(([True], np.diff(mu) > 0))
-    mu, p = mu[keep], p[keep]
-    dmu = np.diff(mu)
-    mass = 0.5 * (p[1:] + p[:-1]) * dmu
-    cdf = np.concatenate(([0.0], np.cumsum(mass)))
-    total = cdf[-1]
-    if not total > 0:
-        raise ValueError("phase function has no mass; cannot build an inverse CDF")
-    u = np.linspace(0.0, 1.0, n) * total
-    k = np.clip(np.searchsorted(cdf, u, side="right") - 1, 0, len(dmu) - 1)
-    delta = u - cdf[k]
-    pa = p[k]
-    slope = (p[k + 1] - p[k]) / dmu[k]
-    disc = np.maximum(pa * pa + 2.0 * slope * delta, 0.0)
-    denom = pa + np.sqrt(disc)
-    x = np.divide(2.0 * delta, denom, out=np.zeros_like(delta), where=denom > 0)
-    out = np.clip(mu[k] + np.minimum(x, dmu[k]), -1.0, 1.0)
-    out[0], out[-1] = mu[0], mu[-1]
-    return np.maximum.accumulate(out)
+def inverse_cdf(version: PhaseFunctionVersionPublic, n: int) -> np.ndarray:
+    """μ = F⁻¹(u) at u = linspace(0, 1, n): increasing, first −1, last +1."""
+    return np.asarray(phase_model(version).sampling_table(_check_grid(n)), dtype=np.float64)
 
 
 def cdf_from_inverse(invcdf: np.ndarray, mu: np.ndarray) -> np.ndarray:
     """F(μ) from an inverse-CDF table at u = linspace(0, 1, n) (for round-trip checks)."""
     u = np.linspace(0.0, 1.0, len(invcdf))
     return np.interp(mu, invcdf, u)
-
-
-def cdf_mu(mu_table: np.ndarray, p_table: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """F(μ) = ∫_{−1}^{μ} p dμ' / ∫_{−1}^{1} p dμ' for p piecewise linear in μ."""
-    grid = np.union1d(np.concatenate(([-1.0], mu_table, [1.0])), mu)
-    pg = resample_mu(mu_table, p_table, grid)
-    c = np.concatenate(([0.0], np.cumsum(0.5 * (pg[1:] + pg[:-1]) * np.diff(grid))))
-    return np.interp(mu, grid, c / c[-1])
 
 
 # ---------------------------------------------------------------- writers
@@ -194,8 +180,7 @@ def to_mitsuba(version: PhaseFunctionVersionPublic, *, n: int = MITSUBA_DEFAULT_
 
 def to_mcx(version: PhaseFunctionVersionPublic, *, n: int = MCX_DEFAULT_N) -> bytes:
     """MCX's ``invcdf``: μ = F⁻¹(u) at u = linspace(0, 1, n), increasing, within [−1, 1]."""
-    mu_t, p_t = _mu_ascending(version)
-    inv = inverse_cdf_mu(mu_t, p_t, n)
+    inv = inverse_cdf(version, n)
     doc = {
         "medium": version.medium,
         "channel": version.channel.value,

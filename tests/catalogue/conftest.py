@@ -1,7 +1,7 @@
 """Fixtures of the catalogue tests: SQLite files, a real PostgreSQL server, a live HTTP server.
 
 PostgreSQL comes from Debian's binaries (``/usr/lib/postgresql/<v>/bin``) and is
-started by pytest-postgresql's executor.  PostgreSQL refuses to run as root
+started by pytest-postgresql's executor (``helpers.postgres_server``).  PostgreSQL refuses to run as root
 (CI runs as root), so under root every ``pg_ctl`` call goes through a small
 wrapper that runs it as the unprivileged ``postgres`` user, in a data
 directory that user owns.
@@ -9,12 +9,9 @@ directory that user owns.
 
 from __future__ import annotations
 
-import glob
 import os
 import pwd
 import shutil
-import stat
-import tempfile
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,65 +19,26 @@ from pathlib import Path
 import pytest
 
 from services.catalogue import db as catalogue_db
-from tests.catalogue.helpers import free_port
+from tests.catalogue.helpers import PG_BIN_GLOB, create_database, pg_ctl_path, postgres_server
 from tests.conftest import require
 
-PG_BIN_GLOB = "/usr/lib/postgresql/*/bin"
-
-
 # ---------------------------------------------------------------- PostgreSQL
-
-
-def _pg_ctl() -> str | None:
-    found = sorted(glob.glob(f"{PG_BIN_GLOB}/pg_ctl"))
-    return found[-1] if found else None
 
 
 @pytest.fixture(scope="session")
 def pg_server() -> Iterator[tuple[str, int]]:
     """A PostgreSQL server for the session: (host, port), superuser ``postgres``, trust auth on loopback."""
-    pg_ctl = _pg_ctl()
-    require(pg_ctl is not None, f"PostgreSQL server binaries not found ({PG_BIN_GLOB}/pg_ctl; apt-get install postgresql)")
-    assert pg_ctl is not None
-    from pytest_postgresql.executors import PostgreSQLExecutor
-
-    base = Path(tempfile.mkdtemp(prefix="phasecat-pg-"))
-    executable = pg_ctl
+    require(pg_ctl_path() is not None, f"PostgreSQL server binaries not found ({PG_BIN_GLOB}/pg_ctl; apt-get install postgresql)")
     if os.geteuid() == 0:
         try:
-            pg_user = pwd.getpwnam("postgres")
+            pwd.getpwnam("postgres")
+            has_user = True
         except KeyError:
-            pg_user = None
-        require(pg_user is not None and shutil.which("runuser") is not None,
+            has_user = False
+        require(has_user and shutil.which("runuser") is not None,
                 "running as root needs the 'postgres' user and runuser to start PostgreSQL unprivileged")
-        assert pg_user is not None
-        os.chown(base, pg_user.pw_uid, pg_user.pw_gid)
-        wrapper = Path(tempfile.mkdtemp(prefix="phasecat-pgbin-")) / "pg_ctl"
-        wrapper.write_text(f'#!/bin/sh\nexec runuser -u postgres -- "{pg_ctl}" "$@"\n')
-        wrapper.chmod(stat.S_IRWXU | stat.S_IRGRP | stat.S_IXGRP | stat.S_IROTH | stat.S_IXOTH)
-        executable = str(wrapper)
-    port = free_port()
-    executor = PostgreSQLExecutor(
-        executable=executable,
-        host="127.0.0.1",
-        port=port,
-        datadir=str(base / "data"),
-        unixsocketdir=str(base),
-        logfile=str(base / "postgresql.log"),
-        startparams="-w",
-        dbname="phasecat",
-        user="postgres",
-        # A throw-away server: durability is not what these tests measure.
-        postgres_options="-c fsync=off -c synchronous_commit=off -c full_page_writes=off -c max_connections=200",
-    )
-    executor.start()
-    try:
-        yield ("127.0.0.1", port)
-    finally:
-        executor.stop()
-        shutil.rmtree(base, ignore_errors=True)
-        if executable != pg_ctl:
-            shutil.rmtree(Path(executable).parent, ignore_errors=True)
+    with postgres_server() as server:
+        yield server
 
 
 @pytest.fixture
@@ -90,10 +48,7 @@ def pg_url(pg_server: tuple[str, int]) -> Iterator[str]:
 
     host, port = pg_server
     name = "t_" + uuid.uuid4().hex[:12]
-    with psycopg.connect(host=host, port=port, user="postgres", dbname="postgres", autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    url = f"postgresql://postgres@{host}:{port}/{name}"
-    yield url
+    yield create_database(host, port, name)
     catalogue_db.dispose_engines()
     with psycopg.connect(host=host, port=port, user="postgres", dbname="postgres", autocommit=True) as conn:
         conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')

@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+import glob
 import math
+import os
+import shutil
 import socket
+import stat
+import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
@@ -70,3 +78,85 @@ class LiveServer:
     def __exit__(self, *exc: object) -> None:
         self.server.should_exit = True
         self.thread.join(timeout=15)
+
+
+# ---------------------------------------------------------------- PostgreSQL
+
+PG_BIN_GLOB = "/usr/lib/postgresql/*/bin"
+
+
+def pg_ctl_path() -> str | None:
+    found = sorted(glob.glob(f"{PG_BIN_GLOB}/pg_ctl"))
+    return found[-1] if found else None
+
+
+@contextmanager
+def postgres_server() -> Iterator[tuple[str, int]]:
+    """Start a throw-away PostgreSQL server with pytest-postgresql's executor; yields (host, port).
+
+    PostgreSQL refuses to run as root: under root, ``pg_ctl`` runs through a
+    wrapper as the ``postgres`` user, in a data directory that user owns.
+    """
+    pg_ctl = pg_ctl_path()
+    if pg_ctl is None:
+        raise RuntimeError(f"PostgreSQL server binaries not found ({PG_BIN_GLOB}/pg_ctl)")
+    import pwd
+
+    from pytest_postgresql.executors import PostgreSQLExecutor
+
+    base = Path(tempfile.mkdtemp(prefix="phasecat-pg-"))
+    executable = pg_ctl
+    if os.geteuid() == 0:
+        pg_user = pwd.getpwnam("postgres")
+        os.chown(base, pg_user.pw_uid, pg_user.pw_gid)
+        wrapper = Path(tempfile.mkdtemp(prefix="phasecat-pgbin-")) / "pg_ctl"
+        wrapper.write_text(f'#!/bin/sh\nexec runuser -u postgres -- "{pg_ctl}" "$@"\n')
+        wrapper.chmod(stat.S_IRWXU | stat.S_IRGRP | stat.S_IXGRP | stat.S_IROTH | stat.S_IXOTH)
+        executable = str(wrapper)
+    port = free_port()
+    executor = PostgreSQLExecutor(
+        executable=executable,
+        host="127.0.0.1",
+        port=port,
+        datadir=str(base / "data"),
+        unixsocketdir=str(base),
+        logfile=str(base / "postgresql.log"),
+        startparams="-w",
+        dbname="phasecat",
+        user="postgres",
+        # A throw-away server: durability is not what the tests measure.
+        postgres_options="-c fsync=off -c synchronous_commit=off -c full_page_writes=off -c max_connections=200",
+    )
+    executor.start()
+    try:
+        _wait_until_ready("127.0.0.1", port)
+        yield ("127.0.0.1", port)
+    finally:
+        executor.stop()
+        shutil.rmtree(base, ignore_errors=True)
+        if executable != pg_ctl:
+            shutil.rmtree(Path(executable).parent, ignore_errors=True)
+
+
+def _wait_until_ready(host: str, port: int, timeout_s: float = 60.0) -> None:
+    """The port opens before the server accepts sessions ("the database system is starting up")."""
+    import psycopg
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with psycopg.connect(host=host, port=port, user="postgres", dbname="postgres", connect_timeout=5):
+                return
+        except psycopg.OperationalError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def create_database(host: str, port: int, name: str) -> str:
+    """Create an empty database; returns its URL."""
+    import psycopg
+
+    with psycopg.connect(host=host, port=port, user="postgres", dbname="postgres", autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    return f"postgresql://postgres@{host}:{port}/{name}"

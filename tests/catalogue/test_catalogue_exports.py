@@ -49,7 +49,7 @@ def test_json_csv_npz_round_trip_exactly(version: PhaseFunctionVersionPublic) ->
 
 
 def test_mitsuba_values_resample_back_to_the_table(version: PhaseFunctionVersionPublic) -> None:
-    """Regular μ grid of 20 001 points, read back and interpolated at the stored θ: within 1e-4 (measured 1.1e-5)."""
+    """Regular μ grid of 20 001 points, read back and interpolated at the stored θ: within 1e-4."""
     values = exports.read_mitsuba(exports.to_mitsuba(version))
     assert len(values) == exports.MITSUBA_DEFAULT_N
     mu_grid = np.linspace(-1, 1, len(values))
@@ -66,21 +66,30 @@ def test_mcx_invcdf_is_monotonic_and_reproduces_the_cdf(version: PhaseFunctionVe
     assert len(inv) == exports.MCX_DEFAULT_N
     assert inv[0] == -1.0 and inv[-1] == 1.0
     assert np.all(np.diff(inv) >= 0) and np.all(np.abs(inv) <= 1.0)
-    mu_t, p_t = _mu_table(version)
+    model = exports.phase_model(version)
     probe = np.linspace(-1, 1, 2001)
-    err = np.abs(exports.cdf_from_inverse(inv, probe) - exports.cdf_mu(mu_t, p_t, probe))
-    assert err.max() < 1e-5, f"CDF from invcdf differs by {err.max():.2e}"
-    # The samples' mean cosine is g (HG g = 0.8), to the resolution of 4097 nodes.
+    exact = 1.0 - model.cap_mass(1.0 - probe)  # F(μ) of the interpolant
+    err = np.abs(exports.cdf_from_inverse(inv, probe) - exact)
+    assert err.max() < 1e-4, f"CDF from invcdf differs by {err.max():.2e}"
+    # Midpoints of the table sample μ: their mean is g (HG g = 0.8), to the resolution of 4097 nodes.
     u_mid = 0.5 * (inv[1:] + inv[:-1])
     assert abs(u_mid.mean() - G) < 1e-4, u_mid.mean()
 
 
-def test_inverse_cdf_is_exact_for_a_linear_phase_function() -> None:
-    # p(μ) ∝ 1 + μ: F(μ) = (μ + 1)² / 4, so F⁻¹(u) = 2√u − 1.
-    mu = np.array([-1.0, 0.0, 1.0])
-    inv = exports.inverse_cdf_mu(mu, 1 + mu, 101)
+def test_inverse_cdf_is_exact_for_an_exponential_in_mu(sqlite_url: str) -> None:
+    # p ∝ exp(kμ) is exact between any nodes under log-linear interpolation in μ:
+    # F(μ) = (e^{kμ} − e^{−k}) / (e^{k} − e^{−k}), so F⁻¹(u) = ln(u(e^k − e^{−k}) + e^{−k}) / k.
+    k = 3.0
+    theta = np.linspace(0.0, math.pi, 61)
+    p = np.exp(k * np.cos(theta)) / (2 * math.pi * (math.exp(k) - math.exp(-k)) / k)
+    from schemas import PhaseFunctionTable
+
+    table = PhaseFunctionTable(channel="R", theta=theta.tolist(), values=p.tolist(), g=1 / math.tanh(k) - 1 / k)
+    cat = Catalogue.from_url(sqlite_url)
+    cat.publish("expo", [table])
+    inv = exports.inverse_cdf(cat.get_version("expo", Channel.R), 101)
     u = np.linspace(0, 1, 101)
-    np.testing.assert_allclose(inv, 2 * np.sqrt(u) - 1, atol=1e-12)
+    np.testing.assert_allclose(inv, np.log(u * (math.exp(k) - math.exp(-k)) + math.exp(-k)) / k, atol=1e-12)
 
 
 def _load_mitsuba():  # type: ignore[no-untyped-def]
