@@ -1,14 +1,22 @@
 """``make demo``: a whole synthetic measurement campaign on one machine, no servers.
 
-Two media — a milk-like Mie suspension and a juice-like medium with a two-lobe HG phase function per
-channel — are photographed by a simulated rig (DNG exposure brackets with a dark frame), and the truth
-curves are drawn.  Everything lands in ``--out`` (default ``demo-output/``).
+1. Two media — a milk-like Mie suspension and a juice-like medium with a two-lobe HG phase function per
+   channel — are photographed by a simulated rig: DNG exposure brackets with a dark frame.
+2. The frames go through the embedded pipeline exactly as in production: the capture-agent's outbox, the
+   local object store, the SQLite broker, a real Celery worker process running the extraction, and the
+   catalogue (SQLite), which publishes a version per medium and channel.
+3. The results are compared with the truth — and with the paper's estimator on the same frames — as plots
+   and a table; the catalogue is written as a static site; a Mitsuba preview of each measured medium is
+   rendered with its measured phase functions.
+
+Everything lands in ``--out`` (default ``demo-output/``); ``demo-output/README.md`` says what is where.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -32,6 +40,7 @@ class DemoMedium:
     sigma_t: tuple[float, float, float]  # mm⁻¹ per R, G, B
     sigma_s: tuple[float, float, float]
     description: str
+    preview_concentration: float  # preview strength relative to the measured (diluted) sample
 
 
 #: Diluted so that σt·L stays well below 1 at L = 50 mm, as the method requires.
@@ -44,6 +53,7 @@ DEMO_MEDIA: tuple[DemoMedium, ...] = (
         sigma_t=(0.0040, 0.0046, 0.0054),
         sigma_s=(0.0039, 0.0045, 0.0053),
         description="Milk-like Mie suspension (log-normal fat globules, d ≈ 1 µm, m = 1.098)",
+        preview_concentration=40.0,
     ),
     DemoMedium(
         slug="apple-juice-diluted",
@@ -52,6 +62,7 @@ DEMO_MEDIA: tuple[DemoMedium, ...] = (
         sigma_t=(0.0030, 0.0050, 0.0090),
         sigma_s=(0.0026, 0.0036, 0.0040),
         description="Juice-like medium: two-lobe Henyey–Greenstein per channel",
+        preview_concentration=20.0,
     ),
 )
 
@@ -115,6 +126,113 @@ def truth_table(media: tuple[DemoMedium, ...] = DEMO_MEDIA) -> str:
     return "\n".join(rows)
 
 
+def measured_error(result: Any, truth: dict[str, Any]) -> dict[str, float]:
+    """Relative rms error of p over each channel's measured angles, against the truth models."""
+    errors = {}
+    for table in result.channels:
+        theta, values = table.theta_array(), table.values_array()
+        measured = np.asarray(table.measured, dtype=bool) if table.measured is not None else np.ones_like(theta, bool)
+        true = truth[table.channel.value].pdf(theta[measured])
+        errors[table.channel.value] = float(np.sqrt(np.mean((values[measured] / true - 1.0) ** 2)))
+    return errors
+
+
+def run_pipeline(out: Path, written: dict[str, Any]) -> dict[str, Any]:
+    """Push every medium's frames through capture-agent → queue → worker → catalogue (embedded mode)."""
+    import schemas
+    from services.pipeline_runner import run_embedded_campaign
+
+    data_dir = out / "phasecat-data"
+    runs = {}
+    for m in DEMO_MEDIA:
+        truth = written[m.slug]["truth"]
+        calibration = schemas.RigCalibration.model_validate(truth["calibration"])
+        coefficients = {
+            schemas.Channel(c): schemas.ChannelCoefficients(sigma_t=m.sigma_t[i], sigma_s=m.sigma_s[i])
+            for i, c in enumerate(CHANNELS)
+        }
+        run = run_embedded_campaign(
+            out / "frames" / m.slug,
+            rig_id=RIG["rig_id"],
+            campaign="demo-campaign",
+            medium=m.slug,
+            calibration=calibration,
+            coefficients=coefficients,
+            data_dir=data_dir,
+            publish="published",
+        )
+        if run.failed or not run.done:
+            reasons = "; ".join(f"{s.frame_set_id}: {s.reason}" for s in run.failed) or "no frame set finished"
+            raise RuntimeError(f"pipeline failed for {m.slug}: {reasons} (worker log: {run.worker_log})")
+        runs[m.slug] = run
+        print(f"  {m.slug}: {len(run.done)} frame set(s) extracted by the worker in {run.wall_s:.0f} s")
+    return runs
+
+
+def compare(out: Path, written: dict[str, Any], runs: dict[str, Any]) -> str:
+    """Plots of each extraction against the truth, and the error table (ours vs the paper's estimator)."""
+    import schemas
+    from pipelines.extract import extract_frame_set, plot_extraction
+
+    rows = [
+        "| medium | channel | measured θ range (°) | g measured | g true | rel. rms error, inverse (ours) "
+        "| rel. rms error, paper Eq. 8 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in DEMO_MEDIA:
+        result = own_result(runs[m.slug], m.slug)
+        truth = truth_models(m)
+        plot_extraction(result, out / f"extracted_{m.slug}.png", truth=truth)
+        (out / f"extracted_{m.slug}.json").write_text(result.model_dump_json(indent=1), encoding="utf-8")
+        files = written[m.slug]["files"]
+        paper = extract_frame_set(
+            files.frames,
+            calibration=result.calibration,
+            options=schemas.ExtractionOptions(method="paper", ms_correction="off"),
+            dark=files.darks[-1] if files.darks else None,
+        )
+        ours, theirs = measured_error(result, truth), measured_error(paper, truth)
+        diag = {d.channel.value: d for d in result.diagnostics}
+        for table in result.channels:
+            c = table.channel.value
+            d = diag.get(c)
+            span = f"{math.degrees(d.theta_min):.1f}–{math.degrees(d.theta_max):.1f}" if d else "?"
+            rows.append(
+                f"| {m.slug} | {c} | {span} | {table.g:.4f} | {truth[c].mean_cosine():.4f} | "
+                f"{100 * ours[c]:.1f} % | {100 * theirs[c]:.1f} % |"
+            )
+    return "\n".join(rows)
+
+
+def own_result(run: Any, slug: str) -> Any:
+    """The extraction of medium ``slug`` (one rig's outbox lists every set it ever captured)."""
+    for outcome in run.done:
+        if outcome.result is not None and outcome.result.medium == slug:
+            return outcome.result
+    raise RuntimeError(f"no finished extraction for {slug}")
+
+
+def render_previews(out: Path, runs: dict[str, Any]) -> list[Path]:
+    """A Mitsuba preview of each medium, undiluted, with the measured per-channel phase functions."""
+    from pipelines.render import render_preview
+
+    paths = []
+    for m in DEMO_MEDIA:
+        result = own_result(runs[m.slug], m.slug)
+        media = {t.channel.value: (t, m.sigma_t[i], m.sigma_s[i]) for i, t in enumerate(result.channels)}
+        # The rig measures a diluted sample; the preview shows it more concentrated, closer to the
+        # liquid as poured (full strength would need thousands of bounces per path for a preview).
+        preview = render_preview(
+            media, scene="glass", width=160, height=160, samples=48, max_depth=256,
+            density_scale=m.preview_concentration,
+        )
+        path = out / f"preview_{m.slug}.png"
+        path.write_bytes(preview.png)
+        paths.append(path)
+        print(f"  preview {path.name}: {preview.samples} spp in {preview.seconds:.1f} s ({preview.renderer})")
+    return paths
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.demo", description=__doc__)
     parser.add_argument("--out", default="demo-output", help="output folder")
@@ -124,22 +242,52 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
 
-    print("1/2 synthesising RAW frames (DNG brackets + dark frames)…")
+    print("1/5 synthesising RAW frames (DNG brackets + dark frames)…")
     written = synthesise(out, seed=args.seed)
-    print("2/2 drawing the true phase functions…")
     plots = plot_truth(out)
     table = truth_table()
     (out / "truth.md").write_text(table + "\n", encoding="utf-8")
+    print("2/5 capture-agent → object store → queue → extraction worker → catalogue (embedded mode)…")
+    runs = run_pipeline(out, written)
+    print("3/5 comparing with the truth and with the paper's estimator…")
+    errors = compare(out, written, runs)
+    (out / "errors.md").write_text(errors + "\n", encoding="utf-8")
+    print("4/5 writing the catalogue as a static site…")
+    from services.catalogue.snapshot import write_static_snapshot
+
+    index = write_static_snapshot(f"sqlite:///{(out / 'phasecat-data' / 'catalogue.sqlite').absolute()}", out / "catalogue")
+    print("5/5 rendering previews with the measured phase functions…")
+    previews = render_previews(out, runs)
     summary = {
         "media": [m.slug for m in DEMO_MEDIA],
         "frames": {slug: [str(p) for p in w["files"].frames] for slug, w in written.items()},
         "truth_plots": [str(p) for p in plots],
+        "results": {slug: own_result(r, slug).result_key for slug, r in runs.items()},
+        "catalogue": str(index),
+        "previews": [str(p) for p in previews],
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    (out / "README.md").write_text(DEMO_README, encoding="utf-8")
     print()
     print(table)
-    print(f"\ndemo finished in {time.perf_counter() - started:.0f} s; see {out}/ (truth_*.png, summary.json)")
+    print()
+    print(errors)
+    print(f"\ndemo finished in {time.perf_counter() - started:.0f} s; open {index} for the catalogue; see {out}/README.md")
     return 0
+
+
+DEMO_README = """# Phasecat demo output
+
+- `frames/<medium>/` — the synthetic DNG brackets, dark frames and the truth sidecar (`<medium>.json`).
+- `truth_<medium>.png`, `truth.md` — the true phase functions (log scale and polar).
+- `extracted_<medium>.png` / `.json` — what the pipeline's worker extracted (`ExtractionResult`), with its
+  uncertainty band, the measured range solid and the extrapolation dotted, truth dashed.
+- `errors.md` — relative rms error over the measured angles: Phasecat's inverse estimator vs the paper's Eq. 8.
+- `catalogue/index.html` — the catalogue as a static site (media, curves, versions, downloads).
+- `preview_<medium>.png` — Mitsuba 3 renders of the liquid in a glass (20–40× the measured concentration),
+  with the measured per-channel p(θ).
+- `phasecat-data/` — the embedded deployment's state: object store, SQLite broker, catalogue, logs.
+"""
 
 
 if __name__ == "__main__":
