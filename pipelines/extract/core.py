@@ -70,6 +70,7 @@ class ChannelOutcome:
     estimate: Estimate | None = None
     selection: Selection | None = None
     raw_scale_norm: float = 1.0  # sphere integral of the raw-scale estimate
+    scale_rel_std: float = 0.0  # relative 1σ of that integral
 
 
 def _coefficient(coefficients: Mapping[Any, ChannelCoefficients] | None, ch: str) -> ChannelCoefficients | None:
@@ -135,6 +136,7 @@ def estimate_channel(
     ms_stderr: np.ndarray | None = None,
     reference: np.ndarray | None = None,
     kernel: np.ndarray | None = None,
+    previous: Estimate | None = None,
 ) -> tuple[Estimate, np.ndarray, np.ndarray, np.ndarray]:
     """Run one estimator on selected bins; map it onto ``theta_out``.
 
@@ -166,16 +168,20 @@ def estimate_channel(
     K = kernel if kernel is not None else kernel_for_bins(
         sel.lo, sel.hi, nodes, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm
     )
-    est = inverse_estimate(
-        sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
-        beam_radius_mm=beam_radius_mm, reference=reference, rule=rule, kernel=K,
-    )
+    if previous is None or previous.reference is None or previous.theta.size != nodes.size:
+        est = inverse_estimate(
+            sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
+            beam_radius_mm=beam_radius_mm, reference=reference, rule=rule, kernel=K,
+        )
+        lam_hint = None
+    else:
+        est, lam_hint = previous, previous.regularisation
     # second pass: the prior's reference shape refitted to the first solution, so that the
     # smoothness prior does not pull towards the rough estimate's shape
     ref2 = reference_shape(nodes, est, th_max)
     est = inverse_estimate(
         sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
-        beam_radius_mm=beam_radius_mm, reference=ref2, rule=rule, kernel=K,
+        beam_radius_mm=beam_radius_mm, reference=ref2, rule=rule, kernel=K, lam_hint=lam_hint,
     )
     tm = theta_out[measured]
     M = _interp_matrix(nodes, tm)
@@ -345,22 +351,36 @@ def _extract(
         prof = profiles[_CH_INDEX[ch]]
         coef = _coefficient(coefficients, ch)
         est_coef: ChannelCoefficients | None = None
+        sigma_t_guess = 0.0
         if ref_profiles is not None:
-            est_coef = _coefficients_from_reference(prof, ref_profiles[_CH_INDEX[ch]], spot_mm=spot_mm, depth_mm=L)
-            if coef is None:
-                coef = est_coef
+            raw_ref = _spot_power(ref_profiles[_CH_INDEX[ch]], spot_mm, None)
+            raw_smp = _spot_power(prof, spot_mm, None)
+            if raw_ref and raw_smp and 0 < raw_smp[0] < raw_ref[0]:
+                sigma_t_guess = -math.log(raw_smp[0] / raw_ref[0]) / L
         sel = select_bins(prof, r_core_min=r_core_min, r_max=r_max, spot_mm=spot_mm)
         if sel.y.size < 10:
             raise ValueError(
                 f"channel {ch}: only {sel.y.size} usable radial bins between {sel.r_core:.3g} mm and "
                 f"{r_max:.3g} mm (saturated halo or too small a region of interest)"
             )
-        sigma_t = float(coef.sigma_t) if coef is not None else 0.0
+        sigma_t = float(coef.sigma_t) if coef is not None else sigma_t_guess
         t1 = time.perf_counter()
         outcome = _channel(
             ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=sigma_t,
             beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
         )
+        if ref_profiles is not None:
+            est_coef = _coefficients_from_reference(
+                outcome, prof, ref_profiles[_CH_INDEX[ch]], sigma_t_guess=sigma_t, spot_mm=spot_mm,
+                depth_mm=L, calibration=calibration,
+            )
+            if coef is None and est_coef is not None:
+                coef = est_coef
+                # the slant attenuation now uses the measured σt
+                outcome = _channel(
+                    ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=float(coef.sigma_t),
+                    beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+                )
         t_inv += time.perf_counter() - t1
         ms_report = _ms_decision(opts.ms_correction, coef, L, outcome)
         if ms_report is not None and ms_report.applied:
@@ -371,7 +391,7 @@ def _extract(
                 outcome, ch=ch, prof=prof, coef=coef, calibration=calibration, method=opts.method,
                 theta_out=theta_out, rule=rule, channel_fn=_channel, seed=int(opts.extra.get("ms_seed", 1)),
                 photons=int(opts.extra.get("ms_photons", 400_000)),
-                max_iterations=int(opts.extra.get("ms_max_iterations", 8)),
+                max_iterations=int(opts.extra.get("ms_max_iterations", 16)),
             )
             t_ms += time.perf_counter() - t1
         outcome.diagnostics.ms_correction = ms_report
@@ -417,16 +437,17 @@ def _channel(
     rule: str,
     ms_profile: np.ndarray | None = None,
     ms_stderr: np.ndarray | None = None,
+    previous: Estimate | None = None,
 ) -> ChannelOutcome:
     est, raw, cov, measured = estimate_channel(
         sel, method=method, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm,
-        theta_out=theta_out, rule=rule, ms_profile=ms_profile, ms_stderr=ms_stderr,
+        theta_out=theta_out, rule=rule, ms_profile=ms_profile, ms_stderr=ms_stderr, previous=previous,
     )
     if measured.sum() < 4:
         raise ValueError(
             f"channel {ch}: only {int(measured.sum())} output angles fall in the measured range; raise n_theta"
         )
-    filled, p, sig, _rel = normalise(theta_out, raw, cov, measured)
+    filled, p, sig, rel_n = normalise(theta_out, raw, cov, measured)
     g = float(np.clip(mean_cosine(theta_out, p), -1.0, 1.0))
     snr = sel.y / np.maximum(sel.se, 1e-300)
     table = PhaseFunctionTable(
@@ -451,7 +472,9 @@ def _channel(
         normalisation_sphere=float(1.0 / filled.norm),
         chi2_reduced=est.chi2_reduced,
     )
-    return ChannelOutcome(table=table, diagnostics=diag, estimate=est, selection=sel, raw_scale_norm=filled.norm)
+    return ChannelOutcome(
+        table=table, diagnostics=diag, estimate=est, selection=sel, raw_scale_norm=filled.norm, scale_rel_std=rel_n
+    )
 
 
 def _ms_decision(
@@ -502,6 +525,28 @@ def _spot_power(prof: RadialProfile, spot_mm: float, halo: np.ndarray | None) ->
     return tot, math.sqrt(var)
 
 
+def _halo_under_spot(
+    outcome: ChannelOutcome, prof: RadialProfile, *, sigma_t: float, spot_mm: float, depth_mm: float,
+    calibration: RigCalibration,
+) -> np.ndarray | None:
+    """Model single-scattering halo (profile units) in the bins inside the spot, from the filled estimate."""
+    table = outcome.table
+    theta = table.theta_array()
+    nodes = theta[theta <= math.pi / 2 + 1e-12]
+    if nodes[-1] < math.pi / 2:
+        nodes = np.append(nodes, math.pi / 2)
+    p = np.interp(nodes, theta, table.values_array())
+    edges = prof.edges_mm
+    n_in = int(np.searchsorted(edges, spot_mm + 1e-9))
+    if n_in < 1:
+        return None
+    K = annulus_kernel(edges[: n_in + 1], nodes, depth_mm=depth_mm, sigma_t=sigma_t,
+                       beam_radius_mm=float(calibration.beam_radius_mm))
+    halo = np.zeros(prof.mean.size)
+    halo[:n_in] = K @ p * outcome.raw_scale_norm
+    return halo
+
+
 def _beam_normalisation(
     outcome: ChannelOutcome,
     prof: RadialProfile,
@@ -514,22 +559,9 @@ def _beam_normalisation(
     """Absolute scale from the unscattered spot when a bracket recorded it unsaturated."""
     if coef is None or coef.sigma_s <= 0:
         return
-    table = outcome.table
-    theta = table.theta_array()
-    half = theta <= math.pi / 2 + 1e-12
-    nodes = theta[half]
-    if nodes[-1] < math.pi / 2:
-        nodes = np.append(nodes, math.pi / 2)
-    p = np.interp(nodes, theta, table.values_array())
-    edges = prof.edges_mm
-    n_in = int(np.searchsorted(edges, spot_mm + 1e-9))
-    if n_in < 1:
-        return
-    K = annulus_kernel(edges[: n_in + 1], nodes, depth_mm=depth_mm, sigma_t=coef.sigma_t,
-                       beam_radius_mm=float(calibration.beam_radius_mm))
-    halo_raw = np.zeros(prof.mean.size)
-    halo_raw[:n_in] = K @ p * outcome.raw_scale_norm
-    sp = _spot_power(prof, spot_mm, halo_raw)
+    halo = _halo_under_spot(outcome, prof, sigma_t=coef.sigma_t, spot_mm=spot_mm, depth_mm=depth_mm,
+                            calibration=calibration)
+    sp = _spot_power(prof, spot_mm, halo)
     if sp is None:
         return
     kP0 = sp[0] * math.exp(coef.sigma_t * depth_mm)
@@ -560,16 +592,32 @@ def _reference_profiles(
 
 
 def _coefficients_from_reference(
-    prof: RadialProfile, ref: RadialProfile, *, spot_mm: float, depth_mm: float
+    outcome: ChannelOutcome,
+    prof: RadialProfile,
+    ref: RadialProfile,
+    *,
+    sigma_t_guess: float,
+    spot_mm: float,
+    depth_mm: float,
+    calibration: RigCalibration,
 ) -> ChannelCoefficients | None:
-    """σt from the ratio of the unscattered spot powers; σs from the halo scale comes after the estimate."""
+    """σt from the ratio of the unscattered spot powers (sample / clear water, the sample's halo under
+    the spot removed with the estimate), σs from the estimate's scale: ∫x dω = k·P0·σs with k·P0 the
+    reference spot power.  Standard deviations from the bins' noise and a 20 % halo-model error."""
     sp_ref = _spot_power(ref, spot_mm, None)
-    sp = _spot_power(prof, spot_mm, None)
+    halo = _halo_under_spot(outcome, prof, sigma_t=sigma_t_guess, spot_mm=spot_mm, depth_mm=depth_mm,
+                            calibration=calibration)
+    sp = _spot_power(prof, spot_mm, halo)
     if sp_ref is None or sp is None:
         return None
     ratio = sp[0] / sp_ref[0]
     if not (0 < ratio < 1.5):
         return None
     sigma_t = max(-math.log(min(ratio, 1.0)) / depth_mm, 0.0)
-    rel = math.hypot(sp[1] / sp[0], sp_ref[1] / sp_ref[0])
-    return ChannelCoefficients(sigma_t=sigma_t, sigma_s=0.0, sigma_t_std=rel / depth_mm)
+    rel_t = math.hypot(sp[1] / sp[0], sp_ref[1] / sp_ref[0])
+    sigma_s = outcome.raw_scale_norm / sp_ref[0]
+    rel_s = math.hypot(sp_ref[1] / sp_ref[0], outcome.scale_rel_std)
+    sigma_s = min(sigma_s, sigma_t)
+    return ChannelCoefficients(
+        sigma_t=sigma_t, sigma_s=sigma_s, sigma_t_std=rel_t / depth_mm, sigma_s_std=rel_s * sigma_s
+    )

@@ -194,7 +194,14 @@ def fill_and_normalise(
             f"only {int(np.sum(values[m] > 0))} positive measured samples: too few to fit the unmeasured range"
         )
     best = fits[0]
-    out, mism = _matched_fill(theta, values, m, best)
+    # Akaike-weighted average of the fills: a continuous function of the data (a hard switch between
+    # models would make iterations such as the multiple-scattering correction jump)
+    aic = np.array([f.aic for f in fits])
+    wts = np.exp(-0.5 * np.clip(aic - aic.min(), 0.0, 700.0))
+    wts /= wts.sum()
+    fills = [_matched_fill(theta, values, m, f) for f in fits]
+    out = np.sum([w_ * f_[0] for w_, f_ in zip(wts, fills, strict=True)], axis=0)
+    mism = [float(np.sum([w_ * f_[1][k] for w_, f_ in zip(wts, fills, strict=True)])) for k in range(2)]
     norm = sphere_integral(theta, out)
     idx = np.nonzero(m)[0]
     w = sphere_weights(theta)
@@ -205,8 +212,9 @@ def fill_and_normalise(
     side_std = math.hypot(fwd * max(0.05, mism[0]), tail * max(0.05, mism[1]))
     alt = out
     spread = 0.0
-    for f in fits[1:]:
-        alt, _ = _matched_fill(theta, values, m, f)
-        spread = max(spread, abs(sphere_integral(theta, alt) - norm))
+    for f_vals, _ in fills:
+        d = abs(sphere_integral(theta, f_vals) - norm)
+        if d >= spread:
+            spread, alt = d, f_vals
     model_std = math.hypot(side_std, spread)
     return Filled(out, m, best, fits, norm, model_std, unmeasured, alt)

@@ -41,6 +41,7 @@ class Estimate:
     chi2_reduced: float | None = None
     model: np.ndarray | None = None  # predicted bin means (inverse)
     kernel: np.ndarray | None = None
+    reference: np.ndarray | None = None  # prior reference shape on the nodes (inverse)
 
 
 def derivative_estimate(
@@ -133,7 +134,9 @@ def _log_evidence(s: _Solved, A: np.ndarray, b: np.ndarray, R: np.ndarray, rank:
     return 0.5 * rank * math.log(s.lam) - 0.5 * logdet - 0.5 * (s.resid2 + pen)
 
 
-def _choose_lambda(A: np.ndarray, b: np.ndarray, R: np.ndarray, rule: str) -> _Solved:
+def _choose_lambda(
+    A: np.ndarray, b: np.ndarray, R: np.ndarray, rule: str, hint: float | None = None
+) -> _Solved:
     n = b.size
     scale = float(np.trace(A.T @ A) / max(np.trace(R.T @ R), 1e-300))
     rank = R.shape[0]
@@ -148,7 +151,12 @@ def _choose_lambda(A: np.ndarray, b: np.ndarray, R: np.ndarray, rule: str) -> _S
             return (s.resid2 - (n - s.dof)) ** 2 / n
         raise ValueError(f"regularisation rule must be 'evidence', 'gcv' or 'discrepancy', got {rule!r}")
 
-    grid = np.linspace(-30.0, 12.0, 29)
+    if hint is not None and hint > 0:
+        # continuation (an iteration such as the ms correction): stay near the previous weight
+        c = math.log(hint / scale)
+        grid = np.linspace(c - 2.5, c + 2.5, 11)
+    else:
+        grid = np.linspace(-30.0, 12.0, 29)
     vals = [objective(g) for g in grid]
     k = int(np.argmin(vals))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
@@ -173,6 +181,7 @@ def inverse_estimate(
     reference: np.ndarray,
     rule: str = "evidence",
     kernel: np.ndarray | None = None,
+    lam_hint: float | None = None,
 ) -> Estimate:
     """Solve Ē = K p on ``nodes`` (rad) for the bins [r_edges_lo, r_edges_hi] (mm).
 
@@ -191,7 +200,7 @@ def inverse_estimate(
     b = np.asarray(y, float) / se
     t = np.log(nodes + THETA_C)
     R = _second_difference(t)
-    s = _choose_lambda(A, b, R, rule)
+    s = _choose_lambda(A, b, R, rule, lam_hint)
     z = s.z
     if np.any(z < 0):
         # non-negativity: NNLS on the stacked system at the chosen weight
@@ -216,6 +225,7 @@ def inverse_estimate(
         chi2_reduced=float(chi2r),
         model=K @ x,
         kernel=K,
+        reference=ref,
     )
 
 
@@ -240,7 +250,10 @@ def reference_shape(theta_nodes: np.ndarray, rough: Estimate, measured_max: floa
     m = (rough.theta <= measured_max) & np.isfinite(rough.values)
     fits = fit_models(rough.theta[m], rough.values[m], rough.sigma[m]) if m.sum() >= 6 else []
     if fits:
-        ref = fits[0].pdf(theta_nodes)
+        # Akaike-weighted mixture: continuous in the data (no hard switch between HG and 2HG)
+        aic = np.array([f.aic for f in fits])
+        w = np.exp(-0.5 * np.clip(aic - aic.min(), 0.0, 700.0))
+        ref = np.sum([wi / w.sum() * f.pdf(theta_nodes) for wi, f in zip(w, fits, strict=True)], axis=0)
         if np.all(np.isfinite(ref)) and np.all(ref > 0):
             return ref
     return 1.0 / (theta_nodes + 0.05) ** 2

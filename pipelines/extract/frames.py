@@ -227,9 +227,8 @@ def merge(
             flat_gain = _normalise_flat(flat_gain, fch, flat.source)
         num = None
         den = None
-        shape = (y1 - y0, x1 - x0)
         first_x = None
-        white = min(float(fr.white_level) for fr in frames)
+        white = min(float(fr.white_level or 0.0) for fr in frames)
         for k in order[::-1] if read_noise_dn else order:
             fr = frames[int(k)]
             assert isinstance(fr, RawFrame)
@@ -257,11 +256,10 @@ def merge(
             good = flat_gain > 0
             values = np.where(good, values / np.where(good, flat_gain, 1.0), 0.0).astype(np.float32)
             valid &= good
-        saturated = ~valid if flat_gain is None else (den <= 0)
+        saturated = den <= 0  # saturated in every exposure
         if not np.isfinite(values).all():
             raise ValueError(f"{frames[0].source}: NaN or infinite values after the bracket merge")
         white_rate = white / float(max(times))
-        del shape
         return Mosaic(values, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white_rate)
 
     # linear images: one plane per requested channel

@@ -23,9 +23,12 @@ import numpy as np
 from schemas import ChannelCoefficients, EstimatorMethod, MsCorrectionReport, RigCalibration
 
 from .binning import RadialProfile
+from .estimators import kernel_for_bins
 
 #: Stop when max |Δp| / σ over the measured range falls below this.
 TOLERANCE_SIGMA = 0.5
+#: ... and the rms relative change below this.
+MAX_REL_CHANGE = 0.01
 
 
 def _smooth(values: np.ndarray, stderr: np.ndarray, rel_width: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
@@ -39,7 +42,31 @@ def _smooth(values: np.ndarray, stderr: np.ndarray, rel_width: float = 0.04) -> 
     lo = np.clip(i - half, 0, n)
     hi = np.clip(i + half + 1, 0, n)
     cnt = hi - lo
-    return (c[hi] - c[lo]) / cnt, np.sqrt((c2[hi] - c2[lo])) / cnt
+    return (c[hi] - c[lo]) / cnt, np.sqrt(c2[hi] - c2[lo]) / cnt
+
+
+def _forward_anchored(theta: np.ndarray, values: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """The first guess for the tracer: multiple scattering contaminates the estimate most at large
+    angles (E_ms/E1 grows with r), so beyond the middle of the measured range use the HG fitted to
+    its forward half, scaled to meet the data there."""
+    from .coverage import fit_models
+
+    idx = np.nonzero(measured)[0]
+    if idx.size < 12:
+        return values
+    cut = float(np.sqrt(theta[idx[0]] * theta[idx[-1]]))  # geometric middle
+    fwd = idx[theta[idx] <= cut]
+    fits = [f for f in fit_models(theta[fwd], values[fwd], 0.02 * np.abs(values[fwd]) + 1e-300) if f.model == "hg"]
+    if not fits or values[fwd[-1]] <= 0:
+        return values
+    model = fits[0].pdf(theta)
+    ratio = values[fwd[-1]] / model[fwd[-1]]
+    return np.where(theta > theta[fwd[-1]], model * ratio, values)
+
+
+def _positive_fraction(outcome: Any) -> float:
+    t = outcome.table
+    return float(np.mean(np.asarray(t.values)[np.asarray(t.measured, bool)] > 0))
 
 
 def simulate_ms_profile(
@@ -85,8 +112,9 @@ def correct_multiple_scattering(
     channel_fn: Callable[..., Any],
     seed: int = 1,
     photons: int = 400_000,
-    max_iterations: int = 8,
+    max_iterations: int = 16,
     tolerance: float = TOLERANCE_SIGMA,
+    relaxation: float = 0.7,
 ) -> tuple[Any, MsCorrectionReport]:
     """Iterate the correction from ``outcome`` (the uncorrected estimate of one channel).
 
@@ -103,39 +131,90 @@ def correct_multiple_scattering(
     converged = False
     total_photons = 0
     diverging = False
+    failed = False
+    p_last_change = outcome.table.values_array()
+    ms_y_prev: np.ndarray | None = None
+    scale_prev: float | None = None
+    theta0 = outcome.table.theta_array()
+    nodes = np.append(theta0[theta0 < math.pi / 2], math.pi / 2)
+    K = kernel_for_bins(sel.lo, sel.hi, nodes, depth_mm=L, sigma_t=float(coef.sigma_t),
+                        beam_radius_mm=float(calibration.beam_radius_mm))
     for _it in range(max_iterations):
         table = current.table
         theta = table.theta_array()
+        values = table.values_array()
+        if _it == 0:
+            values = _forward_anchored(theta, values, np.asarray(table.measured, bool))
         e_ms, e_ms_se = simulate_ms_profile(
-            theta, table.values_array(), channel=ch, coef=coef, calibration=calibration, edges_mm=edges,
+            theta, values, channel=ch, coef=coef, calibration=calibration, edges_mm=edges,
             photons=photons, seed=seed,
         )
         total_photons += photons
-        scale = current.raw_scale_norm / float(coef.sigma_s)  # profile units per unit beam power
-        ms_y = scale * e_ms[sel.index]
-        ms_se = scale * e_ms_se[sel.index]
-        new = channel_fn(
-            ch, sel, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-            ms_profile=ms_y, ms_stderr=ms_se,
-        )
+        # profile units per unit beam power: the scale that fits E1(p) + E_ms(p) to the data (robust even
+        # when the fill of an early, contaminated estimate puts far too much mass at large angles)
+        p_nodes = np.interp(nodes, theta, table.values_array())
+        model = float(coef.sigma_s) * (K @ p_nodes) + e_ms[sel.index]
+        wts = 1.0 / np.maximum(sel.se, 1e-300) ** 2
+        scale_new = float(np.sum(wts * model * sel.y) / np.sum(wts * model * model))
+        if not (math.isfinite(scale_new) and scale_new > 0):
+            failed = True
+            break
+        new = None
+        step = relaxation
+        for _try in range(4):
+            # under-relaxed fixed point: an early estimate still carries multiple scattering in its tails
+            # (too much back-scatter in the fill, so too large a scale and too broad an E_ms), and the
+            # scale rests on that fill: a full step would overshoot.  Halve the step when it fails.
+            scale = scale_new if scale_prev is None else scale_prev * (scale_new / scale_prev) ** step
+            target = scale * e_ms[sel.index]
+            ms_y = target if ms_y_prev is None else ms_y_prev + step * (target - ms_y_prev)
+            if ms_y_prev is None and _try > 0:
+                ms_y = target * step / relaxation
+            ms_se = scale * e_ms_se[sel.index]
+            try:
+                cand = channel_fn(
+                    ch, sel, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
+                    beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+                    ms_profile=ms_y, ms_stderr=ms_se, previous=current.estimate if _it > 0 else None,
+                )
+            except ValueError:
+                cand = None
+            if cand is not None and _positive_fraction(cand) >= min(0.9, _positive_fraction(current)) - 0.05:
+                new = cand
+                break
+            step *= 0.5
+        if new is None:
+            failed = True
+            break
+        ms_y_prev, scale_prev = ms_y, scale
         m = np.asarray(new.table.measured, bool)
-        p_new = new.table.values_array()
         p_old = current.table.values_array()
-        s_new = np.maximum(np.asarray(new.table.sigma, float), 1e-300)
-        change_sigma = float(np.max(np.abs(p_new[m] - p_old[m]) / s_new[m]))
-        rel = float(np.sqrt(np.mean(((p_new[m] - p_old[m]) / np.maximum(p_new[m], 1e-300)) ** 2)))
+        p_last_change = p_old
+        # compare in the data's own scale (p·∫x dω): the fill of the unmeasured range may move the
+        # normalisation without the measured curve changing, and that is no reason to iterate
+        x_new = new.table.values_array() * new.raw_scale_norm
+        x_old = p_old * current.raw_scale_norm
+        s_new = np.maximum(np.asarray(new.table.sigma, float) * new.raw_scale_norm, 1e-300)
+        change_sigma = float(np.max(np.abs(x_new[m] - x_old[m]) / s_new[m]))
+        denom = np.maximum(np.maximum(x_new[m], x_old[m]), 1e-12 * float(np.max(x_new[m])) + 1e-300)
+        rel = float(np.sqrt(np.mean(((x_new[m] - x_old[m]) / denom) ** 2)))
         history.append(rel)
         fractions.append(float(np.median(ms_y / np.maximum(np.abs(sel.y - ms_y), 1e-300))))
         current = new
-        if change_sigma < tolerance:
+        # below the noise, and small in itself (a huge σ must not make any change look small)
+        if len(history) >= 2 and change_sigma < tolerance and rel < MAX_REL_CHANGE:
             converged = True
             break
-        if len(history) >= 3 and history[-1] > 0.9 * history[-2] and history[-2] > 0.9 * history[-3]:
+        if len(history) >= 2:
+            # a line search on the relaxation: back off when the change grew, speed up while it shrinks
+            relaxation = max(0.15, 0.5 * relaxation) if history[-1] > history[-2] else min(0.85, 1.2 * relaxation)
+        if len(history) >= 5 and min(history[-3:]) > 0.95 * min(history[:-3]):
             diverging = True
             break
     reason = f"σs·L = {coef.sigma_s * L:.3g}: E_ms simulated with the current estimate and subtracted"
-    if diverging:
+    if failed:
+        reason += "; a step left no positive single-scattering signal (E_ms exceeds the data): stopped"
+    elif diverging:
         reason += "; the iteration stopped shrinking (fixed point unstable or absent)"
     elif not converged:
         reason += f"; no convergence within {max_iterations} iterations"
@@ -152,7 +231,9 @@ def correct_multiple_scattering(
         # do not hand out a confident curve: widen the measured uncertainty by the last change
         t = current.table
         p = t.values_array()
-        prev = np.asarray(p_old)
-        sig = np.sqrt(np.asarray(t.sigma, float) ** 2 + (p - prev) ** 2 * 4.0)
+        if history:
+            sig = np.sqrt(np.asarray(t.sigma, float) ** 2 + 4.0 * (p - p_last_change) ** 2)
+        else:  # no step succeeded: the curve still holds all of the multiple scattering
+            sig = np.maximum(np.asarray(t.sigma, float), p)
         current = replace(current, table=t.model_copy(update={"sigma": sig.tolist()}))
     return current, report
