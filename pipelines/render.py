@@ -21,10 +21,11 @@ cut flat at 8 grid cells and its excess mass f treated as unscattered light (del
 σs(1 − f), σt′ = σt − σs f, which keeps the transport coefficient σs(1 − g)).  Catalogue tables are used
 as stored, extrapolated parts (``measured`` False) included: they are what fills the sphere.
 
-Colour.  ``tabphase`` is monochrome, so channels are grouped by phase function and every group is
-rendered once, with its channels' own coefficients (Mitsuba's RGB volumetric path tracer handles
-chromatic σt and albedo); the other planes of that render are discarded.  Channels that do not scatter
-(σs = 0) join any group, since their phase function never enters.  Three equal channels cost one render.
+Colour.  ``tabphase`` is monochrome, so each distinct channel — its σt, σs and phase table — is rendered
+on its own with grey coefficients and keeps its plane of the image; channels that are identical are
+rendered once (for σs = 0 only σt counts: the phase function never enters).  Three equal channels cost one
+render.  Rendering channels that share only the phase function together, with chromatic coefficients
+(``channel_grouping="phase"``), is offered but measured to be less efficient (bench/bench_render.py).
 
 Noise.  Samples are taken in passes of equal size with different seeds; the pass-to-pass variance gives
 each pixel's standard error.  ``rel_noise`` is either the relative standard error of the image mean
@@ -83,6 +84,9 @@ TAB_N_MIN = 1025
 TAB_N_MAX = 262145
 #: width of the flat top of a truncated forward peak, in grid cells
 _TRUNCATION_CELLS = 8
+#: an adaptive render stops no earlier than this many passes: fewer miss the rare bright paths of a
+#: heavy-tailed pixel distribution and underestimate the noise (bench/bench_render.py)
+MIN_ADAPTIVE_PASSES = 16
 #: index of the glass of the ``glass`` scene
 GLASS_IOR = 1.5
 
@@ -122,10 +126,11 @@ def _mi() -> Any:
         return mi
 
 
-def renderer_name(max_depth: int) -> str:
+def renderer_name(max_depth: int, rr_depth: int | None = None) -> str:
     import mitsuba as mi
 
-    return f"mitsuba {mi.__version__} {mitsuba_variant()} volpath max_depth={max_depth} (phasecat render {RENDERER_VERSION})"
+    rr = "" if rr_depth is None else f" rr_depth={rr_depth}"
+    return f"mitsuba {mi.__version__} {mitsuba_variant()} volpath max_depth={max_depth}{rr} (phasecat render {RENDERER_VERSION})"
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,7 +257,7 @@ class _Channel:
 
 @dataclass(frozen=True)
 class PhaseGroup:
-    """Channels rendered together in one Mitsuba render (they share a phase function, or do not scatter)."""
+    """Channels rendered together in one Mitsuba render (identical channels, see :func:`_group`)."""
 
     channels: tuple[str, ...]
     table_points: int  #: size of the tabphase grid (0: no scattering in this group)
@@ -311,8 +316,27 @@ def _parse_media(media: Mapping[Any, Any], density_scale: float, tolerance: floa
     return out
 
 
-def _group(channels: list[_Channel]) -> tuple[list[list[_Channel]], list[str]]:
-    """Channels sharing a phase table render together; non-scattering channels join the first group."""
+def _group(channels: list[_Channel], mode: str) -> tuple[list[list[_Channel]], list[str]]:
+    """Which channels share one render.
+
+    ``identical`` (default): channels with the same σt, σs and phase table (σs = 0: the same σt; the phase
+    never enters) — each group is rendered with grey coefficients.  ``phase``: channels with the same phase
+    table, rendered with chromatic σt and albedo; non-scattering channels join the first group.  Measured
+    in bench/bench_render.py: Mitsuba's chromatic media cost more per sample and are noisier, so
+    ``phase`` is never more efficient than separate grey renders (1.1× to 3× less).
+    """
+    notes: list[str] = []
+    if mode == "identical":
+        by_key: dict[tuple[float, float, bytes], list[_Channel]] = {}
+        for ch in channels:
+            key = (ch.sigma_t, ch.sigma_s, b"" if ch.tab is None else ch.tab.key())
+            by_key.setdefault(key, []).append(ch)
+        out = list(by_key.values())
+        for grp in out:
+            if len(grp) > 1:
+                what = "σt (no scattering)" if grp[0].tab is None else "σt, σs and phase function"
+                notes.append(f"channels {', '.join(c.name for c in grp)} have the same {what}: rendered once")
+        return out, notes
     groups: dict[bytes, list[_Channel]] = {}
     passive: list[_Channel] = []
     for ch in channels:
@@ -321,7 +345,6 @@ def _group(channels: list[_Channel]) -> tuple[list[list[_Channel]], list[str]]:
         else:
             groups.setdefault(ch.tab.key(), []).append(ch)
     out = list(groups.values())
-    notes: list[str] = []
     if not out:
         out = [passive]
         notes.append("no channel scatters (σs = 0): one render, phase functions unused")
@@ -334,12 +357,7 @@ def _group(channels: list[_Channel]) -> tuple[list[list[_Channel]], list[str]]:
         )
     for grp in out:
         if len(grp) > 1 and all(c.tab is not None for c in grp):
-            same = all(c.sigma_t == grp[0].sigma_t and c.sigma_s == grp[0].sigma_s for c in grp)
-            notes.append(
-                f"channels {', '.join(c.name for c in grp)} share one phase function"
-                + (" and coefficients" if same else "")
-                + ": rendered once"
-            )
+            notes.append(f"channels {', '.join(c.name for c in grp)} share one phase function: rendered once")
     return out, notes
 
 
@@ -469,6 +487,7 @@ def _scene_dict(
     max_depth: int,
     spp: int,
     mesh_dir: Path,
+    rr_depth: int | None = None,
 ) -> dict[str, Any]:
     T = mi.ScalarTransform4f
 
@@ -480,7 +499,11 @@ def _scene_dict(
         "type": "scene",
         # No Russian roulette: at albedo ≈ 1 a walk needs hundreds of steps to leave a dense liquid, and
         # Mitsuba's 5 % kill per step past rr_depth makes those rare survivors fireflies (10× the variance).
-        "integrator": {"type": "volpath", "max_depth": int(max_depth), "rr_depth": int(max_depth)},
+        "integrator": {
+            "type": "volpath",
+            "max_depth": int(max_depth),
+            "rr_depth": int(max_depth if rr_depth is None else rr_depth),
+        },
         "sensor": {
             "type": "perspective",
             "fov": 30.0,
@@ -707,7 +730,9 @@ def render_preview(
     density_scale: float = 1.0,
     exposure: float = 0.0,
     max_depth: int = 1024,
+    rr_depth: int | None = None,
     phase_tolerance: float = 1e-3,
+    channel_grouping: Literal["identical", "phase"] = "identical",
 ) -> RenderOutput:
     """Render a preview of a homogeneous medium with its per-channel phase functions.
 
@@ -718,7 +743,9 @@ def render_preview(
     ``target_rel_noise``: keep adding passes until the ``noise_metric`` reaches it or ``max_samples``
     (default 64 × ``samples``, at most 65 536) is spent.  ``ior``: refractive index of the liquid.
     ``density_scale`` multiplies σt and σs (a concentrated or diluted preview).  ``exposure``: EV for the
-    PNG only.  ``max_depth``: longest path.  ``phase_tolerance``: see :func:`tabulate_phase`.
+    PNG only.  ``max_depth``: longest path.  ``rr_depth``: path length from which Mitsuba's Russian
+    roulette starts (default: never; see the integrator's comment).  ``phase_tolerance``: see
+    :func:`tabulate_phase`.  ``channel_grouping``: which channels share a render (see :func:`_group`).
     """
     t0 = time.perf_counter()
     if scene not in SCENES:
@@ -728,6 +755,10 @@ def render_preview(
     samples = _check_int("samples", samples, 1, 1 << 20)
     seed = _check_int("seed", seed, 0, 2**63 - 1)
     max_depth = _check_int("max_depth", max_depth, 1, 100_000)
+    if rr_depth is not None:
+        rr_depth = _check_int("rr_depth", rr_depth, 1, 100_000)
+    if channel_grouping not in ("identical", "phase"):
+        raise ValueError(f"channel_grouping = {channel_grouping!r} must be 'identical' or 'phase'")
     if noise_metric not in ("pixel", "mean"):
         raise ValueError(f"noise_metric = {noise_metric!r} must be 'pixel' or 'mean'")
     if target_rel_noise is not None:
@@ -742,7 +773,7 @@ def render_preview(
         raise ValueError(f"exposure = {exposure!r} must be finite")
 
     channels = _parse_media(media, float(density_scale), phase_tolerance)
-    groups, notes = _group(channels)
+    groups, notes = _group(channels, channel_grouping)
     mi = _mi()
 
     passes0 = min(8, samples)
@@ -766,7 +797,7 @@ def render_preview(
             medium, st, ss = _medium_dict(grp, None if tab is None else tab.values)
             d = _scene_dict(
                 mi, scene, width=width, height=height, medium=medium, ior=float(ior),
-                max_depth=max_depth, spp=spp_pass, mesh_dir=Path(tmp),
+                max_depth=max_depth, spp=spp_pass, mesh_dir=Path(tmp), rr_depth=rr_depth,
             )
             scenes.append(mi.load_dict(d))
             infos.append(
@@ -816,9 +847,9 @@ def render_preview(
     if target_rel_noise is not None:
         tr = float(target_rel_noise)
         max_passes = max(passes0, cap // spp_pass)
-        while cur is not None and cur > tr and k < max_passes:
+        while cur is not None and (cur > tr or k < MIN_ADAPTIVE_PASSES) and k < max_passes:
             # noise ∝ 1/√passes: aim a little past the prediction, at most doubling per step
-            need = math.ceil(k * (cur / tr) ** 2 * 1.1)
+            need = max(math.ceil(k * (cur / tr) ** 2 * 1.1), MIN_ADAPTIVE_PASSES)
             batch = max(1, min(need - k, k, max_passes - k))
             for _ in range(batch):
                 run_pass(k)
@@ -834,7 +865,7 @@ def render_preview(
 
     image = acc.mean().astype(np.float32)
     mean_noise, pixel_noise = acc.noise()
-    renderer = renderer_name(max_depth)
+    renderer = renderer_name(max_depth, rr_depth)
     text = {
         "Software": renderer,
         "Description": json.dumps(

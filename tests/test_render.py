@@ -185,14 +185,30 @@ def test_identical_channels_rendered_once_and_grey():
     assert np.array_equal(out.image[..., 0], out.image[..., 1]) and np.array_equal(out.image[..., 1], out.image[..., 2])
 
 
-def test_distinct_phases_rendered_per_channel_and_passive_channel_joins():
-    media = {"R": (HG0, 0.05, 0.04), "G": (HG9, 0.05, 0.04), "B": (TwoLobeHG(0.7, 0.9, -0.4), 0.05, 0.04)}
+def test_distinct_channels_rendered_separately_identical_ones_once():
+    two = TwoLobeHG(0.7, 0.9, -0.4)
+    media = {"R": (HG0, 0.05, 0.04), "G": (HG9, 0.05, 0.04), "B": (two, 0.05, 0.04)}
     out = render_preview(media, width=12, height=12, samples=2)
     assert sorted(g.channels for g in out.groups) == [("B",), ("G",), ("R",)]
-    media["B"] = (TwoLobeHG(0.7, 0.9, -0.4), 0.05, 0.0)  # absorbs only: its phase never matters
+    # same phase, different σ: still separate (grey renders are the efficient way)
+    media = {"R": (HG9, 0.05, 0.04), "G": (HG9, 0.06, 0.04), "B": (HG9, 0.05, 0.04)}
     out = render_preview(media, width=12, height=12, samples=2)
-    assert [g.channels for g in out.groups] == [("R", "B"), ("G",)]
+    assert sorted(g.channels for g in out.groups) == [("G",), ("R", "B")]
+    # absorbers with the same σt: their phase functions never enter, so one render
+    media = {"R": (HG0, 0.05, 0.0), "G": (HG9, 0.05, 0.04), "B": (two, 0.05, 0.0)}
+    out = render_preview(media, width=12, height=12, samples=2)
+    assert sorted(g.channels for g in out.groups) == [("G",), ("R", "B")]
+    assert any("no scattering" in n for n in out.notes), out.notes
+
+
+def test_phase_grouping_renders_chromatic_coefficients_together():
+    media = {"R": (HG9, 0.05, 0.04), "G": (HG9, 0.08, 0.07), "B": (HG0, 0.05, 0.0)}
+    out = render_preview(media, width=12, height=12, samples=2, channel_grouping="phase")
+    assert [g.channels for g in out.groups] == [("R", "G", "B")]
+    assert out.groups[0].sigma_t == {"R": 0.05, "G": 0.08, "B": 0.05}
     assert any("does not scatter" in n for n in out.notes), out.notes
+    with pytest.raises(ValueError, match="channel_grouping"):
+        render_preview(media, width=8, height=8, samples=1, channel_grouping="colour")
 
 
 def test_channel_keys_may_be_enums_and_tables():
@@ -200,8 +216,8 @@ def test_channel_keys_may_be_enums_and_tables():
     assert isinstance(tab, TabulatedPhase)
     media = {Channel.R: (tab, 0.05, 0.04), Channel.G: (tab, 0.05, 0.04), Channel.B: (tab, 0.07, 0.04)}
     out = render_preview(media, width=12, height=12, samples=2)
-    assert [g.channels for g in out.groups] == [("R", "G", "B")]
-    assert out.groups[0].sigma_t == {"R": 0.05, "G": 0.05, "B": 0.07}
+    assert [g.channels for g in out.groups] == [("R", "G"), ("B",)]
+    assert out.groups[1].sigma_t == {"B": 0.07}
 
 
 def test_noise_falls_as_inverse_sqrt_samples_and_estimate_is_honest():
@@ -266,3 +282,45 @@ def test_unresolvable_peak_renders_with_a_note():
     out = render_preview(grey(HenyeyGreenstein(0.999), 0.05, 0.04), width=8, height=8, samples=2)
     assert out.groups[0].truncated_fraction > 0
     assert out.groups[0].sigma_s["R"] < 0.04 and any("unscattered" in n for n in out.notes), out.notes
+
+
+# ---------------------------------------------------------------- phasecat render
+
+
+def test_cli_renders_a_model_and_an_extraction(tmp_path, capsys):
+    import json
+
+    from PIL import Image
+
+    from schemas import ChannelCoefficients, ChannelDiagnostics, ExtractionResult
+    from services.cli import main
+
+    out = tmp_path / "model.png"
+    rc = main(["render", "--phase", "hg:0.9", "--sigma-t", "0.05,0.06,0.08", "--sigma-s", "0.04",
+               "--size", "16x16", "--samples", "2", "--scene", "sphere", "--out", str(out),
+               "--linear", str(tmp_path / "lin.npy")])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert Image.open(out).size == (16, 16) and summary["samples"] == 2
+    assert np.load(tmp_path / "lin.npy").shape == (16, 16, 3)
+    assert [g["channels"] for g in summary["groups"]] == [["R"], ["G"], ["B"]]
+
+    theta = phase_grid(0.85, 257)
+    table = PhaseFunctionTable(channel=Channel.G, theta=theta.tolist(), values=HenyeyGreenstein(0.85).pdf(theta).tolist(), g=0.85)
+    diag = ChannelDiagnostics(channel=Channel.G, theta_min=0.05, theta_max=0.7, n_measured=100,
+                              coefficients_estimated=ChannelCoefficients(sigma_t=0.05, sigma_s=0.045))
+    res = ExtractionResult(method="inverse", channels=[table], diagnostics=[diag], algorithm_version="test")
+    path = tmp_path / "result.json"
+    path.write_text(res.model_dump_json())
+    # only G was extracted and only G's coefficients are known: σ must be given
+    assert main(["render", "--extraction", str(path), "--size", "16x16", "--samples", "1", "--out", str(out)]) == 2
+    assert "--sigma-t" in capsys.readouterr().err
+    rc = main(["render", "--extraction", str(path), "--sigma-t", "0.05", "--sigma-s", "0.045",
+               "--size", "16x16", "--samples", "2", "--out", str(out)])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert [g["channels"] for g in summary["groups"]] == [["R", "G", "B"]]
+    assert any("channel R is not in result.json" in n for n in summary["notes"]), summary["notes"]
+    assert main(["render", "--phase", "hg:0.9", "--sigma-t", "0.1", "--sigma-s", "0.2", "--size", "16x16",
+                 "--out", str(out)]) == 2
+    assert "sigma_s" in capsys.readouterr().err

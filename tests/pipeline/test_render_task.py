@@ -91,11 +91,13 @@ def test_missing_coefficients_refused_and_request_coefficients_used(tmp_path: Pa
 
 def test_missing_channel_borrows_the_nearest_table(tmp_path: Path) -> None:
     cat = make_catalogue(f"sqlite:///{tmp_path}/cat.sqlite", channels="RG")
-    res = run_render(RenderRequest(medium="test-milk", attach_preview=False, **SMALL),
+    same = ChannelCoefficients(sigma_t=0.06, sigma_s=0.04)
+    coeffs = {Channel.R: ChannelCoefficients(sigma_t=0.05, sigma_s=0.04), Channel.G: same, Channel.B: same}
+    res = run_render(RenderRequest(medium="test-milk", attach_preview=False, coefficients=coeffs, **SMALL),
                      store=LocalStore(tmp_path / "objects"), catalogue=cat)
     assert any("channel B has no version" in n and "G's table" in n for n in res.notes), res.notes
     assert res.versions == {Channel.R: 1, Channel.G: 1}
-    assert [sorted(g) for g in sorted(res.channel_groups)] == [["B", "G"], ["R"]]
+    assert sorted(sorted(g) for g in res.channel_groups) == [["B", "G"], ["R"]], "B is G's twin: one render"
     assert res.attached == {} and set(preview_keys(cat).values()) == {None}
 
 
