@@ -64,6 +64,9 @@
 #define CVT_VF(x) convert_float(x)
 #define CVT_VU(x) convert_uint(x)
 #define CVT_VI(x) convert_int(x)
+#define VUL ulong
+#define CVT_VUL(x) convert_ulong(x)
+#define CVT_VU_L(x) convert_uint(x)
 #define VLOAD(i, p) ((p)[i])
 #define VSTORE(v, i, p) ((p)[i] = (v))
 #define TRUE_M 1
@@ -76,6 +79,9 @@
 #define CVT_VF(x) CAT(convert_float, VW)(x)
 #define CVT_VU(x) CAT(convert_uint, VW)(x)
 #define CVT_VI(x) CAT(convert_int, VW)(x)
+#define VUL CAT(ulong, VW)
+#define CVT_VUL(x) CAT(convert_ulong, VW)(x)
+#define CVT_VU_L(x) CAT(convert_uint, VW)(x)
 #define VLOAD(i, p) CAT(vload, VW)(i, p)
 #define VSTORE(v, i, p) CAT(vstore, VW)(v, i, p)
 #define TRUE_M (-1)
@@ -132,8 +138,12 @@ __attribute__((always_inline)) inline void philox10(VU *c0, VU *c1, VU *c2, VU *
     VU a0 = *c0, a1 = *c1, a2 = *c2, a3 = *c3;
 #pragma unroll
     for (int r = 0; r < 10; ++r) {
-        VU hi0 = mul_hi((VU)PHILOX_M0, a0), lo0 = (VU)PHILOX_M0 * a0;
-        VU hi1 = mul_hi((VU)PHILOX_M1, a2), lo1 = (VU)PHILOX_M1 * a2;
+        // 32x32 -> 64-bit products: one vpmuludq per 8 lanes on x86 (PoCL's
+        // vector mul_hi falls back to 16-bit pieces, several times slower).
+        VUL p0 = CVT_VUL(a0) * (ulong)PHILOX_M0;
+        VUL p1 = CVT_VUL(a2) * (ulong)PHILOX_M1;
+        VU hi0 = CVT_VU_L(p0 >> 32), lo0 = CVT_VU_L(p0);
+        VU hi1 = CVT_VU_L(p1 >> 32), lo1 = CVT_VU_L(p1);
         a0 = hi1 ^ a1 ^ (VU)k0;
         a1 = lo1;
         a2 = hi0 ^ a3 ^ (VU)k1;
@@ -394,16 +404,20 @@ __kernel void mc_steps(
 #endif
         VF st = sqrt(fmax(om * (2.0f - om), 0.0f));
         VF cp, sp = sincos2pi_bf(u3, &cp);
-        VF tmp = sqrt(ux * ux + uy * uy);
-        VI along_z = tmp < 1e-6f;                 // |uz| ~ 1: MCML's special case
-        VF itmp = 1.0f / fmax(tmp, 1e-6f);
+        VF s2raw = ux * ux + uy * uy;
+        VI along_z = s2raw < 1e-12f;                      // |uz| ~ 1: MCML's special case
+        VF s2 = fmax(s2raw, 1e-12f);
+        VF itmp = rsqrt(s2);
+        VF tmp = s2 * itmp;                               // sqrt(ux^2 + uy^2)
         VF nux = st * (ux * uz * cp - uy * sp) * itmp + ux * ct;
         VF nuy = st * (uy * uz * cp + ux * sp) * itmp + uy * ct;
         VF nuz = -st * cp * tmp + uz * ct;
         nux = SELF(nux, st * cp, along_z);
         nuy = SELF(nuy, st * sp, along_z);
         nuz = SELF(nuz, SELF(-ct, ct, uz >= 0.0f), along_z);
-        VF inrm = rsqrt(nux * nux + nuy * nuy + nuz * nuz);
+        // Renormalise: |n|^2 = 1 + e with e ~ 1e-7, so 1/|n| = 1.5 - 0.5 |n|^2 to O(e^2)
+        // (no sqrt or division; errors do not accumulate since every event renormalises).
+        VF inrm = 1.5f - 0.5f * (nux * nux + nuy * nuy + nuz * nuz);
         ux = SELF(ux, nux * inrm, act);
         uy = SELF(uy, nuy * inrm, act);
         uz = SELF(uz, nuz * inrm, act);
