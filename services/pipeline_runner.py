@@ -130,7 +130,10 @@ def run_embedded_campaign(
         agent = CaptureAgent(cfg, outbox=outbox, store=store, celery_app=make_app(settings), jobs=jobs)
         if agent.run(drain=True, timeout_s=timeout_s) != 0:
             raise TimeoutError(f"the capture-agent did not empty its outbox within {timeout_s:.0f} s")
-        ids = sorted({s.frame_set_id for s in outbox.all_sets() if s.frame_set_id})
+        # only the sets of this folder: the outbox may remember earlier campaigns of the same rig
+        prefix = str(Path(frames_dir).absolute()) + os.sep
+        ids = sorted({s.frame_set_id for s in outbox.all_sets()
+                      if s.frame_set_id and any(f.path.startswith(prefix) for f in outbox.frames_of(s.set_key))})
         outbox.close()
         deadline = time.monotonic() + timeout_s
         while True:
