@@ -170,6 +170,20 @@ def _invert_cap_mass(cap_mass: Any, n: int, iterations: int = 64) -> FloatArray:
     return _monotone_mu(1.0 - x)
 
 
+class _Frozen:
+    """Immutable after ``__init__`` (models are shared between channels, threads and caches)."""
+
+    _frozen = False
+
+    def __setattr__(self, key: str, value: Any) -> None:
+        if self._frozen:
+            raise AttributeError(f"{type(self).__name__} is immutable (cannot set {key!r})")
+        object.__setattr__(self, key, value)
+
+    def _freeze(self) -> None:
+        object.__setattr__(self, "_frozen", True)
+
+
 # --------------------------------------------------------------------------------------------
 # Henyey–Greenstein and two-lobe HG
 # --------------------------------------------------------------------------------------------
@@ -306,7 +320,7 @@ def _phi2(z: FloatArray) -> FloatArray:
     return np.where(small, acc, closed)
 
 
-class TabulatedPhase:
+class TabulatedPhase(_Frozen):
     """A phase function given on θ nodes, interpolated in μ = cosθ and normalised exactly.
 
     Interpolation: between neighbouring nodes p is log-linear in μ (an exponential in μ) when both
@@ -370,8 +384,9 @@ class TabulatedPhase:
         self._mass, self._first, self._z = self._segments(self._x, self._p)
         self._cum = np.concatenate([[0.0], np.cumsum(TWO_PI * self._mass)])
         self.values: FloatArray = v / total
-        for arr in (self.theta, self.values, self._x, self._p):
+        for arr in (self.theta, self.values, self._x, self._p, self._mass, self._first, self._z, self._cum):
             arr.setflags(write=False)
+        self._freeze()
 
     @staticmethod
     def _segments(x: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -476,7 +491,8 @@ class TabulatedPhase:
             return NotImplemented
         return bool(np.array_equal(self.theta, other.theta) and np.array_equal(self.values, other.values))
 
-    __hash__ = None  # type: ignore[assignment]
+    def __hash__(self) -> int:
+        return hash((self.theta.tobytes(), self.values.tobytes()))
 
     @classmethod
     def from_record(cls, record: Any, *, source: str | None = None) -> TabulatedPhase:
@@ -509,7 +525,7 @@ def _parse_m(value: Any) -> complex:
     return complex(m.real, -abs(m.imag))
 
 
-class MiePhase:
+class MiePhase(_Frozen):
     """Mie phase function of spheres in a medium (miepython), optionally a log-normal polydispersion.
 
     ``m_rel``: particle index / medium index (complex allowed, absorption as ±ik);
@@ -553,6 +569,8 @@ class MiePhase:
         self._coef, self._g, self.size_parameter = self._expand()
         self._cdf_coef = _leg.legint(self._coef, lbnd=-1.0) * TWO_PI
         self._coef.setflags(write=False)
+        self._cdf_coef.setflags(write=False)
+        self._freeze()
 
     def _expand(self) -> tuple[FloatArray, float, float]:
         import miepython

@@ -366,6 +366,17 @@ def test_model_validation() -> None:
         phase_grid(1.0)
 
 
+def test_models_are_immutable(mie_mono: MiePhase) -> None:
+    table = HenyeyGreenstein(0.5).to_table(phase_grid(0.5, 65))
+    for model, attr in ((HenyeyGreenstein(0.5), "g"), (TwoLobeHG(0.5, 0.9, 0.1), "weight"), (table, "source"),
+                        (mie_mono, "diameter_um")):
+        with pytest.raises(AttributeError):
+            setattr(model, attr, 0.1)
+    with pytest.raises(ValueError):
+        table.values[0] = 1.0
+    assert hash(table) == hash(HenyeyGreenstein(0.5).to_table(phase_grid(0.5, 65)))
+
+
 def test_phase_grid_shape() -> None:
     th = phase_grid(0.999, 1025)
     assert th.shape == (1025,) and th[0] == 0.0 and th[-1] == math.pi
