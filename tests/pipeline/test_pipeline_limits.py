@@ -1,0 +1,49 @@
+"""Time limits end a task as failed; ``phasecat worker --drain`` exits once its queues are empty."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.jobs import JobStore
+from tests.pipeline.servers import Process, agent_argv, settings_for, wait_for, worker, worker_ready
+from tests.pipeline.synthetic import FrameFactory
+
+pytestmark = [pytest.mark.integration]
+
+
+def _upload(tmp_path: Path, env: dict[str, str], files: list[Path], cal: Path) -> None:
+    p = Process(agent_argv("upload", [str(f) for f in files], extra=["--calibration", str(cal), "--timeout-s", "60"]),
+                log=tmp_path / "agent.log", env=env).start()
+    assert p.proc is not None and p.proc.wait(90) == 0, p.output()
+
+
+def test_soft_time_limit_fails_the_set(tmp_path: Path, embedded_env: dict[str, str], frame_factory: FrameFactory) -> None:
+    hold = tmp_path / "hold"
+    hold.write_text("longer than the time limit")
+    env = dict(embedded_env, PHASECAT_TEST_HOLD_FILE=str(hold), PHASECAT_TASK_SOFT_TIME_LIMIT_S="2",
+               PHASECAT_TASK_TIME_LIMIT_S="6", PHASECAT_VISIBILITY_TIMEOUT_S="30")
+    ws = frame_factory.write_set(tmp_path / "in", "slow", seed=90)
+    _upload(tmp_path, env, ws.frames, frame_factory.write_calibration(tmp_path / "rig.json"))
+    w = worker(env, tmp_path / "worker.log", concurrency=1)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        jobs = JobStore(settings_for(env).database_url)
+        st = wait_for(lambda: next((x for x in jobs.list_sets(campaign="c1") if x.state == "failed"), None),
+                      timeout=60, what=f"the set to fail on its time limit\n{w.output()[-2000:]}")
+        assert st.reason == "time limit: ran longer than 2 s", st.reason
+    finally:
+        hold.unlink(missing_ok=True)
+        w.stop()
+
+
+def test_worker_drain_exits_when_the_queue_is_empty(tmp_path: Path, embedded_env: dict[str, str],
+                                                    frame_factory: FrameFactory) -> None:
+    sets = [frame_factory.write_set(tmp_path / "in", f"d{i}", seed=95 + i) for i in range(2)]
+    _upload(tmp_path, embedded_env, [f for ws in sets for f in ws.frames], frame_factory.write_calibration(tmp_path / "rig.json"))
+    w = worker(embedded_env, tmp_path / "worker.log", concurrency=1, extra_args=["--drain", "--drain-idle-s", "1"])
+    assert w.proc is not None
+    assert w.proc.wait(120) == 0, w.output()[-2000:]
+    jobs = JobStore(settings_for(embedded_env).database_url)
+    assert jobs.counts(campaign="c1") == {"done": 2}
