@@ -442,33 +442,17 @@ __kernel void mc_steps(
 #if VW == 1
         if (binned) tal[row * nslots + slot] += wf;
 #else
-        // Escapes into the radial screen are sparse (about one lane in five
-        // per event): visit only the set lanes of the mask.
-        VU lanebit = (VU)1u << lane;
-        VU bv = SELU(0u, lanebit, binned);
-#if VW == 16
-        uint8 b8 = bv.lo | bv.hi;
-        uint4 b4 = b8.lo | b8.hi;
-#elif VW == 8
-        uint4 b4 = bv.lo | bv.hi;
-#elif VW == 4
-        uint4 b4 = bv;
-#endif
-#if VW >= 4
-        uint2 b2 = b4.lo | b4.hi;
-        uint bits = b2.x | b2.y;
-#else
-        uint bits = bv.x | bv.y;
-#endif
-        if (bits) {
+        {
             uint rowa[VW], wfa[VW];
+            int ba[VW];
             VSTORE(row, 0, rowa);
             VSTORE(wf, 0, wfa);
-            while (bits) {
-                uint l = 31u - clz(bits & (0u - bits));
-                tal[rowa[l] * nslots + gid * VW + l] += wfa[l];
-                bits &= bits - 1u;
-            }
+            VSTORE(binned, 0, ba);
+            __global uint *mine = tal + gid * VW;
+            // Lanes write distinct slots, so the loop is a conflict-free masked gather/scatter.
+#pragma clang loop vectorize(assume_safety)
+            for (int l = 0; l < VW; ++l)
+                if (ba[l]) mine[rowa[l] * nslots + l] += wfa[l];
         }
 #endif
         VI dead = esc || hitw || truncated || (w <= 0.0f);
