@@ -127,10 +127,15 @@ def main() -> int:
         "",
         "![error vs time](benchmarks/photon_error_vs_time.png)",
         "",
-        "The errors fall as 1/√N for both engines (the float32 kernel shows no bias down to the 1e-5 level "
-        "reached at 3e7 photons); at equal error the kernel is faster by the throughput ratio above. "
-        "Lock-step design: every work-item carries 16 photons in vector lanes and advances each by one event "
-        "per loop iteration, branch-free; finished photons are regenerated in place.",
+        f"Largest |Rd − reference| / stderr in this table: {max(x[3] / x[4] for x in rows):.1f} (a float32 bias "
+        "would make it grow with the photon count); the errors fall as 1/√N for both engines, so at equal "
+        "error the kernel is faster by the throughput ratio above.",
+        "",
+        f"Why the default is fast: each work-item carries {rt.lanes} photons in the lanes of OpenCL vector types "
+        "and advances every lane by one event per loop iteration, branch-free (select), with finished photons "
+        "regenerated in place; Philox products use 64-bit lanes (PoCL's vector mul_hi is several times "
+        "slower), the radial tally is one conflict-free masked scatter per event. PoCL's own work-group "
+        "vectoriser (scalar work-items in lock-step, a barrier per step) only reaches 256-bit vectors here.",
         "",
     ]
     (OUT_DIR / "photon.md").write_text("\n".join(lines))
