@@ -9,8 +9,8 @@ or e^{−σt ζ/|μ|} (top, μ < 0).  Integrating over ζ in closed form:
     T1 = ω ∫_{μ>0} (e^{−τ} − e^{−τ/μ}) / (1/μ − 1) 2πp dμ,
     R1 = ω ∫_{μ<0} (1 − e^{−τ(1 + 1/|μ|)}) / (1 + 1/|μ|) 2πp dμ.
 
-The μ integrals are done in the probability variable u (μ = F⁻¹(u), midpoint rule), which is exact
-to ~1e-8 even for g = 0.999 peaks.  Of the once-scattered energy S1 = ω(1 − e^{−τ}), the part
+The μ integrals are done in the probability variable u (μ = F⁻¹(u), midpoint rule on 2^15 nodes):
+against 2^20 nodes they agree to ~1e-9 for g = 0.9 and ~2e-7 for g = 0.999.  Of the once-scattered energy S1 = ω(1 − e^{−τ}), the part
 q = 1 − (R1 + T1)/S1 interacts again; each further order repeats with probability about ω·q, so
 
     E_ms / E_1 ≈ ω q / (1 − ω q)

@@ -193,6 +193,14 @@ def run_opencl(
     """
     import pyopencl as cl
 
+    seed = int(seed)
+    if seed < 0 or seed >= 1 << 64:
+        raise ValueError(f"seed = {seed!r} must be in [0, 2^64)")
+    photons = int(photons)
+    if photons < 1:
+        raise ValueError(f"photons = {photons!r} must be ≥ 1")
+    if first_index < 0 or first_index + photons >= 1 << 64:
+        raise ValueError(f"photon indices {first_index} … {first_index + photons} leave [0, 2^64)")
     rt = get_runtime()
     vw = int(lanes or rt.lanes)
     if vw not in (1, 2, 4, 8, 16):
@@ -247,9 +255,6 @@ def run_opencl(
     sigma_t = max(medium.sigma_t, 1e-20)
     absorb_frac = (medium.sigma_t - medium.sigma_s) / medium.sigma_t if medium.sigma_t > 0 else 0.0
     tank_a, tank_b = scene.tank.extents()
-    seed = int(seed)
-    if seed < 0 or seed >= 1 << 64:
-        raise ValueError(f"seed = {seed!r} must be in [0, 2^64)")
     steps = STEPS_PER_LAUNCH
     reduce_every = max(1, MAX_EVENTS_BETWEEN_REDUCE // steps)
     local = None if work_group_size is None else (int(work_group_size),)

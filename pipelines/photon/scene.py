@@ -32,8 +32,8 @@ BeamProfile = Literal["pencil", "tophat", "gaussian"]
 TankShape = Literal["slab", "cylinder", "box"]
 
 #: Entries of the inverse-CDF table used to sample tabulated / Mie phase functions.  Linear
-#: interpolation in u of 1 − μ: 16385 entries keep the sampled mean cosine within ~1e-5 of the
-#: model for forward peaks like HG(0.95) (tests/test_photon_stress.py).
+#: interpolation in u of 1 − μ: with 16385 entries the sampled mean cosine of a tabulated HG(0.99)
+#: is within 3e-7 of the model's (4e-6 with 4097 entries).
 DEFAULT_TABLE_N = 16385
 
 
