@@ -192,6 +192,10 @@ def cached(
     return Response(content=body, media_type=media_type, headers=base)
 
 
+def _json(model: BaseModel) -> bytes:
+    return model.model_dump_json().encode("utf-8")
+
+
 def model_response(request: Request, model: BaseModel, *, etag: str | None = None) -> Response:
     return cached(request, model.model_dump_json().encode("utf-8"), "application/json", etag=etag)
 
@@ -234,6 +238,26 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
                 settings.database_url, migrate=settings.catalogue_auto_migrate
             )
         return c
+
+    def version_response(
+        request: Request,
+        slug: str,
+        channel: Channel,
+        ref: str | int,
+        variant: str,
+        build: Callable[[PhaseFunctionVersionPublic], tuple[bytes, str]],
+        *,
+        headers: Callable[[PhaseFunctionVersionPublic | int], dict[str, str]] | None = None,
+    ) -> Response:
+        """A representation of one version; a matching If-None-Match answers 304 without loading the table."""
+        c = cat()
+        tag = c.version_etag(slug, channel, ref)
+        tag = f'{tag[:-1]}-{variant}"'
+        if _if_none_match(request, tag):
+            return Response(status_code=304, headers={"ETag": tag, "Cache-Control": "no-cache"})
+        v = c.get_version(slug, channel, ref)
+        body, media_type = build(v)
+        return cached(request, body, media_type, etag=tag, **(headers(v) if headers else {}))
 
     # -------------------------------------------------------- auth
 
@@ -480,7 +504,7 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
         description="A version by number. Versions are immutable: PUT, PATCH and DELETE answer 405.",
     )
     def get_version(request: Request, slug: SlugPath, channel: Channel, version: VersionNumber) -> Response:
-        return model_response(request, cat().get_version(slug, channel, version))
+        return version_response(request, slug, channel, version, "json", lambda v: (_json(v), "application/json"))
 
     @app.post(
         f"{API}/media/{{slug}}/phase-functions/{{channel}}/versions/{{version}}/publish",
@@ -587,11 +611,15 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
             int | None, Query(ge=2, le=exports.MAX_N, description="grid size (mitsuba, mcx)")
         ] = None,
     ) -> Response:
-        v = cat().get_version(slug, channel, version)
-        data = exports.render(v, format, n=n)
-        media_type = exports.FORMATS[format][0]
-        name = exports.export_name(v, format)
-        return cached(request, data, media_type, **{"Content-Disposition": f'attachment; filename="{name}"'})
+        def build(v: PhaseFunctionVersionPublic) -> tuple[bytes, str]:
+            return exports.render(v, format, n=n), exports.FORMATS[format][0]
+
+        def disposition(v: PhaseFunctionVersionPublic | int) -> dict[str, str]:
+            number = v if isinstance(v, int) else v.version
+            name = f"{slug}_{channel.value}_v{number}.{exports.FORMATS[format][1]}"
+            return {"Content-Disposition": f'attachment; filename="{name}"'}
+
+        return version_response(request, slug, channel, version, f"{format}-{n}", build, headers=disposition)
 
     png = {200: {"content": {"image/png": {}}, "description": "PNG plot"}, **READ_ERRORS}
 
@@ -605,9 +633,11 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
     def plot_channel(
         request: Request, slug: SlugPath, channel: Channel, version: VersionRef = "latest"
     ) -> Response:
-        v = cat().get_version(slug, channel, version)
-        title = f"{slug} · {channel.value} · v{v.version} ({v.status.value})"
-        return cached(request, plots.plot_png([v], title=title), "image/png")
+        def build(v: PhaseFunctionVersionPublic) -> tuple[bytes, str]:
+            title = f"{slug} · {channel.value} · v{v.version} ({v.status.value})"
+            return plots.plot_png([v], title=title), "image/png"
+
+        return version_response(request, slug, channel, version, "png", build)
 
     @app.get(
         f"{API}/media/{{slug}}/plot.png",

@@ -72,7 +72,7 @@ class MediumRow(Base):
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
     tags: Mapped[list[MediumTagRow]] = relationship(
-        back_populates="medium", cascade="all, delete-orphan", lazy="selectin", order_by="MediumTagRow.tag"
+        back_populates="medium", cascade="all, delete-orphan", lazy="select", order_by="MediumTagRow.tag"
     )
 
 

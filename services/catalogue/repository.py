@@ -29,9 +29,10 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine, func, or_, select
 from sqlalchemy.exc import IntegrityError, OperationalError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, load_only, noload, selectinload
 
 from schemas import (
+    SCHEMA_VERSION,
     Channel,
     ChannelCoefficients,
     PhaseFit,
@@ -253,15 +254,18 @@ class Catalogue:
     ) -> Page[MediumPublic]:
         """Media ordered by slug; ``q`` matches slug, name, description, tags (case-insensitive)."""
         limit = max(1, min(int(limit), MAX_PAGE))
-        stmt = select(MediumRow).order_by(MediumRow.slug)
-        if q:
-            needle = f"%{q.strip().lower()}%"
-            tag_match = select(MediumTagRow.medium_id).where(func.lower(MediumTagRow.tag).like(needle))
+        stmt = select(MediumRow).options(selectinload(MediumRow.tags)).order_by(MediumRow.slug)
+        if q and q.strip():
+            # Substring match; '%' and '_' in the query are literal characters, not wildcards.
+            needle = q.strip().lower()
+            tag_match = select(MediumTagRow.medium_id).where(
+                func.lower(MediumTagRow.tag).contains(needle, autoescape=True)
+            )
             stmt = stmt.where(
                 or_(
-                    func.lower(MediumRow.slug).like(needle),
-                    func.lower(MediumRow.name).like(needle),
-                    func.lower(func.coalesce(MediumRow.description, "")).like(needle),
+                    func.lower(MediumRow.slug).contains(needle, autoescape=True),
+                    func.lower(MediumRow.name).contains(needle, autoescape=True),
+                    func.lower(func.coalesce(MediumRow.description, "")).contains(needle, autoescape=True),
                     MediumRow.id.in_(tag_match),
                 )
             )
@@ -597,6 +601,53 @@ class Catalogue:
             row = self._resolve(s, medium, channel, parse_version_ref(ref))
             return self._public(s, slug, row)
 
+    def version_etag(self, slug: str, channel: Channel, ref: str | int | None = None) -> str:
+        """ETag of a version's representation, without loading its table.
+
+        Content and measurement never change, so the representation changes
+        only with the status fields, the preview and the aliases pointing at it.
+        """
+        with self.sessions() as s:
+            medium = self._medium(s, slug)
+            parsed = parse_version_ref(ref)
+            number = parsed if isinstance(parsed, int) else self._alias_target(s, medium, channel, parsed)
+            row = s.scalars(
+                select(PhaseVersionRow)
+                .options(
+                    load_only(
+                        PhaseVersionRow.id,
+                        PhaseVersionRow.version,
+                        PhaseVersionRow.status,
+                        PhaseVersionRow.retracted_reason,
+                        PhaseVersionRow.published_at,
+                        PhaseVersionRow.retracted_at,
+                        PhaseVersionRow.preview_image_key,
+                        PhaseVersionRow.content_sha256,
+                    ),
+                    noload(PhaseVersionRow.measurement),
+                )
+                .where(
+                    PhaseVersionRow.medium_id == medium.id,
+                    PhaseVersionRow.channel == channel.value,
+                    PhaseVersionRow.version == number,
+                )
+            ).first()
+            if row is None:
+                raise NotFound(f"{slug}/{channel.value} has no version {number}")
+            aliases = self._aliases_by_version(s, medium.id, channel.value).get(row.version, [])
+            basis = [
+                SCHEMA_VERSION,
+                row.id,
+                row.content_sha256,
+                row.status,
+                row.retracted_reason,
+                row.published_at.isoformat() if row.published_at else None,
+                row.retracted_at.isoformat() if row.retracted_at else None,
+                row.preview_image_key,
+                aliases,
+            ]
+            return '"v-' + canonical_sha256(basis)[:40] + '"'
+
     def get_all_channels(self, slug: str, ref: str | int | None = None) -> MediumPhaseFunctions:
         parsed = parse_version_ref(ref)
         with self.sessions() as s:
@@ -716,13 +767,15 @@ class Catalogue:
             raise NotFound(f"{medium.slug}/{channel.value} has no version {version}")
         return row
 
-    def _resolve(self, s: Session, medium: MediumRow, channel: Channel, ref: int | str) -> PhaseVersionRow:
-        if isinstance(ref, int):
-            return self._version_row(s, medium, channel, ref)
-        alias = s.get(AliasRow, (medium.id, channel.value, ref))
+    def _alias_target(self, s: Session, medium: MediumRow, channel: Channel, name: str) -> int:
+        alias = s.get(AliasRow, (medium.id, channel.value, name))
         if alias is None:
-            raise NotFound(f"{medium.slug}/{channel.value} has no alias {ref!r} (no published version yet?)")
-        return self._version_row(s, medium, channel, alias.version)
+            raise NotFound(f"{medium.slug}/{channel.value} has no alias {name!r} (no published version yet?)")
+        return alias.version
+
+    def _resolve(self, s: Session, medium: MediumRow, channel: Channel, ref: int | str) -> PhaseVersionRow:
+        number = ref if isinstance(ref, int) else self._alias_target(s, medium, channel, ref)
+        return self._version_row(s, medium, channel, number)
 
     def _aliases_by_version(self, s: Session, medium_id: int, channel: str) -> dict[int, list[str]]:
         out: dict[int, list[str]] = {}

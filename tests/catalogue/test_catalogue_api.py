@@ -47,6 +47,8 @@ def test_publish_read_and_republish_over_http(client: TestClient) -> None:
     assert [c["channel"] for c in allc["channels"]] == ["R", "G", "B"]
     assert client.get("/api/v1/media", params={"campaign": "c1"}).json()["items"][0]["slug"] == "milk"
     assert client.get("/api/v1/media", params={"rig": "rig-a"}).json()["items"][0]["rigs"] == ["rig-a"]
+    assert client.get("/api/v1/media", params={"q": "%"}).json()["items"] == [], "'%' is a literal, not a wildcard"
+    assert client.get("/api/v1/media", params={"q": "HOLE"}).json()["items"][0]["slug"] == "milk"
     hist = client.get(f"{PF}/R/versions").json()
     assert [v["version"] for v in hist["items"]] == [1] and hist["next_cursor"] is None
 
@@ -165,6 +167,16 @@ def test_etags_and_if_none_match(client: TestClient) -> None:
     before = client.get(f"{PF}/R").headers["etag"]
     client.post(PF, json=_publish_body(hg_table(0.7)), headers=WRITE)
     assert client.get(f"{PF}/R", headers={"If-None-Match": before}).status_code == 200, "latest moved: ETag changes"
+    # Version 1 lost its 'latest' alias: its representation and ETag changed, so did its exports'.
+    v1 = client.get(f"{PF}/R/versions/1")
+    assert v1.json()["aliases"] == [] and v1.headers["etag"] != before
+    csv_tag = client.get(f"{PF}/R/export", params={"format": "csv", "version": "1"}).headers["etag"]
+    client.post(f"{PF}/R/versions/1/retract", json={"reason": "superseded"}, headers=WRITE)
+    after = client.get(f"{PF}/R/versions/1", headers={"If-None-Match": v1.headers["etag"]})
+    assert after.status_code == 200 and after.json()["status"] == "retracted", "a status change must change the ETag"
+    assert client.get(f"{PF}/R/export", params={"format": "csv", "version": "1"}, headers={"If-None-Match": csv_tag}).status_code == 200
+    json_tag = client.get(f"{PF}/R/export", params={"format": "json", "version": "1"}).headers["etag"]
+    assert json_tag != after.headers["etag"], "each export format has its own ETag"
 
 
 def test_alias_move_with_if_match(client: TestClient) -> None:
