@@ -212,7 +212,9 @@ def simulate(
 
     Args:
         photons: photons per distinct medium (the first round when ``target_rel_error`` is set).
-        seed: the result depends only on (seed, photon index): same seed → same numbers.
+        seed: the result depends only on (seed, photon index): same seed → same numbers.  Distinct
+            media reuse the same photon indices (common random numbers), so differences between
+            channels are less noisy than those of independent runs.
         engine: "mc", "analytic" (exact single scattering, matched slab) or "auto" (analytic when
             the estimated multiple scattering is below ``ms_threshold`` of the single scattering).
         target_rel_error: keep tracing (new photon indices) until the relative standard error of
