@@ -1,0 +1,40 @@
+"""The capture-agent SIGKILLed with frames in its outbox: nothing lost, nothing uploaded twice."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import pytest
+
+from tests.pipeline.servers import VersityGW, wait_for, worker, worker_ready
+from tests.pipeline.synthetic import FrameFactory
+from tests.pipeline.test_pipeline_outages import _agent, _check_exactly_once, _outbox, _wait_done
+
+pytestmark = [pytest.mark.integration]
+
+
+def test_agent_killed_with_frames_in_outbox(tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW,
+                                            frame_factory: FrameFactory) -> None:
+    incoming = tmp_path / "in"
+    incoming.mkdir()
+    cal = frame_factory.write_calibration(tmp_path / "rig.json")
+    w = worker(distributed_env, tmp_path / "worker.log", concurrency=2)
+    s3_server.stop()
+    agent = _agent(tmp_path, distributed_env, incoming, cal)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        written = [frame_factory.write_set(incoming, f"k{i}", seed=60 + i) for i in range(2)]
+        box = _outbox(distributed_env)
+        wait_for(lambda: len(box.all_frames()) == 4, timeout=30, what=f"frames in the outbox\n{agent.output()[-2000:]}")
+        box.close()
+        agent.stop(signal.SIGKILL)
+        # one more set arrives while the agent is dead
+        written.append(frame_factory.write_set(incoming, "k2", seed=62))
+        s3_server.start()
+        agent = _agent(tmp_path, distributed_env, incoming, cal, name="agent2")
+        _wait_done(distributed_env, 3, agent, w)
+        _check_exactly_once(distributed_env, written)
+    finally:
+        agent.stop()
+        w.stop()
