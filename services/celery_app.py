@@ -139,11 +139,10 @@ def _init_worker_process(**_: Any) -> None:
     queues = os.environ.get("PHASECAT_WORKER_QUEUES", "")
     if "photon" in queues.split(","):
         try:
-            from pipelines import photon
+            # this process's own OpenCL context, created after the fork (the parent never makes one)
+            from pipelines.photon.opencl import get_runtime
 
-            warm = getattr(photon, "init_worker", None)
-            if callable(warm):
-                warm()
+            get_runtime()
         except Exception:  # the task reports a missing device itself, with its reason
             log.warning("photon engine initialisation failed", exc_info=True)
 
