@@ -396,7 +396,10 @@ def _extract(
             t_ms += time.perf_counter() - t1
         outcome.diagnostics.ms_correction = ms_report
         outcome.diagnostics.coefficients_estimated = est_coef
-        _beam_normalisation(outcome, prof, coef, spot_mm=spot_mm, depth_mm=L, calibration=calibration)
+        _beam_normalisation(
+            outcome, prof, coef, spot_mm=spot_mm, depth_mm=L, calibration=calibration,
+            mode=str(opts.extra.get("normalisation", "auto")),
+        )
         outcome.flags += quality.channel_flags(
             ch, outcome.diagnostics, sel, coef=coef, depth_mm=L, ms=ms_report, spot_mm=spot_mm
         )
@@ -513,7 +516,11 @@ def _spot_power(prof: RadialProfile, spot_mm: float, halo: np.ndarray | None) ->
     inside = prof.edges_mm[1:] <= spot_mm + 1e-9
     if not inside.any() or prof.saturated[inside].sum() > 0 or np.any(prof.count[inside] == 0):
         return None
-    area = prof.area_mm2[inside]
+    # each sample stands for the same screen area (pitch² / share of its channel): summing samples is
+    # exact for a sharp-edged spot, whatever the sub-pixel centre; annulus areas are not
+    near = prof.edges_mm[1:] <= 3.0 * spot_mm + 1e-9
+    per_sample = float(np.sum(prof.area_mm2[near]) / max(np.sum(prof.count[near]), 1.0))
+    area = prof.count[inside] * per_sample
     tot = float(np.sum(prof.mean[inside] * area))
     var = float(np.sum((prof.stderr[inside] * area) ** 2))
     if halo is not None:
@@ -555,8 +562,10 @@ def _beam_normalisation(
     spot_mm: float,
     depth_mm: float,
     calibration: RigCalibration,
+    mode: str = "auto",
 ) -> None:
-    """Absolute scale from the unscattered spot when a bracket recorded it unsaturated."""
+    """Absolute scale from the unscattered spot when a bracket recorded it unsaturated; with ``mode``
+    'auto' or 'beam' it replaces the sphere normalisation ('sphere': only reported)."""
     if coef is None or coef.sigma_s <= 0:
         return
     halo = _halo_under_spot(outcome, prof, sigma_t=coef.sigma_t, spot_mm=spot_mm, depth_mm=depth_mm,
@@ -568,8 +577,41 @@ def _beam_normalisation(
     beam = 1.0 / (kP0 * coef.sigma_s)
     d = outcome.diagnostics
     d.normalisation_beam = float(beam)
-    if d.normalisation_sphere:
-        d.normalisation_disagreement = float(beam / d.normalisation_sphere - 1.0)
+    if not d.normalisation_sphere:
+        return
+    ratio = beam / d.normalisation_sphere
+    d.normalisation_disagreement = float(ratio - 1.0)
+    if mode not in ("auto", "beam"):
+        return
+    # absolute scale from the beam: the measured samples need no extrapolation; the fill of the
+    # unmeasured range is rescaled to complete ∫p dω = 1 (when that is physically possible)
+    t = outcome.table
+    theta = t.theta_array()
+    p = t.values_array()
+    m = np.asarray(t.measured, bool)
+    w = sphere_weights(theta)
+    measured_mass = float(np.sum(w[m] * p[m])) * ratio
+    unmeasured = float(np.sum(w[~m] * p[~m]))
+    fill_scale = (1.0 - measured_mass) / unmeasured if unmeasured > 0 else math.nan
+    if not (0.2 <= fill_scale <= 5.0):
+        outcome.flags.append(
+            QualityFlag(
+                code="normalisation_disagreement", channel=t.channel, severity="warning",
+                message=f"beam normalisation puts {100 * measured_mass:.0f} % of the sphere in the measured "
+                "range, which the fill cannot complete; kept the sphere normalisation",
+            )
+        )
+        return
+    rel_beam = math.hypot(sp[1] / sp[0], (coef.sigma_s_std or 0.0) / coef.sigma_s,
+                          (coef.sigma_t_std or 0.0) * depth_mm)
+    sig = np.asarray(t.sigma, float)
+    new_p = np.where(m, p * ratio, p * fill_scale)
+    # measured: statistics only (the old sigma without its sphere-scale part) plus the beam's scale
+    stat = np.sqrt(np.maximum(sig**2 - (p * outcome.scale_rel_std) ** 2, 0.0))
+    new_sig = np.where(m, np.hypot(stat * ratio, new_p * rel_beam), sig * fill_scale)
+    outcome.table = t.model_copy(update={"values": new_p.tolist(), "sigma": new_sig.tolist(),
+                                         "g": float(np.clip(mean_cosine(theta, new_p), -1.0, 1.0))})
+    d.regularisation_rule = (d.regularisation_rule or "") + "; normalised by the unscattered beam"
 
 
 def _reference_profiles(

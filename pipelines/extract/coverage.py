@@ -18,6 +18,9 @@ from scipy.optimize import least_squares
 
 from schemas.phase import PhaseFit
 
+#: Relative 1σ claimed at least for the mass filled in from a model (even when it meets the data).
+FILL_FLOOR = 0.03
+
 
 def hg_pdf(theta: np.ndarray, g: float) -> np.ndarray:
     """Henyey–Greenstein p(θ), sr⁻¹, ∫p dω = 1."""
@@ -209,7 +212,7 @@ def fill_and_normalise(
     tail = float(np.sum(w[idx[-1] + 1 :] * out[idx[-1] + 1 :]))
     unmeasured = fwd + tail
     # honest about the fill: a model that does not meet the data at a boundary extrapolates poorly
-    side_std = math.hypot(fwd * max(0.05, mism[0]), tail * max(0.05, mism[1]))
+    side_std = math.hypot(fwd * max(FILL_FLOOR, mism[0]), tail * max(FILL_FLOOR, mism[1]))
     alt = out
     spread = 0.0
     for f_vals, _ in fills:

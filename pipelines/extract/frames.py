@@ -23,6 +23,8 @@ FrameInput = str | os.PathLike[str] | bytes | bytearray | np.ndarray | RawFrame 
 
 #: Fraction of saturated samples above which a frame is refused as all-saturated.
 ALL_SATURATED_FRACTION = 0.9
+#: In a bracket, samples above this fraction of full scale are left to the shorter exposures.
+HDR_USABLE = 0.9
 
 
 def frame_name(frame: object) -> str:
@@ -225,29 +227,40 @@ def merge(
             fc, fb, fch = _crop_raw(flat, box)
             flat_gain = fc.astype(np.float32) - fb
             flat_gain = _normalise_flat(flat_gain, fch, flat.source)
-        num = None
-        den = None
-        first_x = None
         white = min(float(fr.white_level or 0.0) for fr in frames)
-        for k in order[::-1] if read_noise_dn else order:
-            fr = frames[int(k)]
+
+        def frame_values(k: int) -> tuple[np.ndarray, np.ndarray, float]:
+            fr = frames[k]
             assert isinstance(fr, RawFrame)
             cfa, black, _ = _crop_raw(fr, box)
-            ok = cfa < (fr.white_level - margin)
+            limit = fr.white_level - margin
+            if len(frames) > 1 and k != int(order[0]):
+                # near full scale the noise is clipped (a biased mean); a shorter exposure has those samples
+                b0 = float(np.mean(fr.raw_black))
+                limit = min(limit, b0 + HDR_USABLE * (fr.white_level - b0))
             v = cfa.astype(np.float32) - (dark_dn if dark_dn is not None else black)
-            t = float(times[int(k)])
-            if read_noise_dn and gain_e_per_dn:
-                if first_x is None:
-                    first_x = np.where(ok, v / t, 0.0).astype(np.float32)
-                wk = (t * t) / (read_noise_dn**2 + np.maximum(first_x, 0.0) * t / gain_e_per_dn)
-                wk = np.where(ok, wk, 0.0).astype(np.float32)
-                num = wk * (v / t) if num is None else num + wk * (v / t)
+            return v, cfa < limit, float(times[k])
+
+        # pass 1: Σ DN / Σ t over the unsaturated exposures (optimal when shot noise dominates)
+        num: np.ndarray | None = None
+        den: np.ndarray | None = None
+        for k in order:
+            v, ok, t = frame_values(int(k))
+            vk = np.where(ok, v, np.float32(0.0))
+            tk = np.where(ok, np.float32(t), np.float32(0.0))
+            num = vk if num is None else num + vk
+            den = tk if den is None else den + tk
+        if len(frames) > 1 and read_noise_dn and gain_e_per_dn:
+            # pass 2: weights t²/(σ_read² + x̂·t/gain) from the pass-1 estimate x̂ (not from each frame's
+            # own value, which would correlate weight and value and bias the mean)
+            assert num is not None and den is not None
+            pilot = np.maximum(np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0), 0.0).astype(np.float32)
+            num = den = None
+            for k in order:
+                v, ok, t = frame_values(int(k))
+                wk = np.where(ok, (t * t) / (read_noise_dn**2 + pilot * (t / gain_e_per_dn)), 0.0).astype(np.float32)
+                num = wk * (v / np.float32(t)) if num is None else num + wk * (v / np.float32(t))
                 den = wk if den is None else den + wk
-            else:
-                vk = np.where(ok, v, np.float32(0.0))
-                tk = np.where(ok, np.float32(t), np.float32(0.0))
-                num = vk if num is None else num + vk
-                den = tk if den is None else den + tk
         assert num is not None and den is not None
         valid = den > 0
         with np.errstate(divide="ignore", invalid="ignore"):
