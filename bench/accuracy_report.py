@@ -66,7 +66,7 @@ def e1_agreement() -> tuple[list[str], float]:
         "hg:0.999": HenyeyGreenstein(0.999),
         "2hg:0.85,0.95,-0.3": TwoLobeHG(0.85, 0.95, -0.3),
         "mie d=1um m=1.2 550nm": MiePhase(1.2, 550.0, 1.0),
-        "mie d=2um lognormal 0.3": MiePhase(1.1, 460.0, 2.0, sigma_ln=0.3, n_sizes=16),
+        "mie d=2um lognormal 0.3": MiePhase(1.1, 460.0, 2.0, sigma_ln=0.3),
     }
     lines = [
         "E1(r) vs direct depth integral (r = 0.1 … 100 mm, L = 50 mm, σt L = 0.5, albedo 0.8):",

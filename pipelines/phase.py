@@ -64,6 +64,10 @@ DEFAULT_SAMPLING_N = 4097
 #: Representative vacuum wavelengths of the camera channels, nm (used for per-channel Mie models).
 CHANNEL_WAVELENGTHS_NM: dict[str, float] = {"R": 600.0, "G": 540.0, "B": 460.0}
 
+#: Step in size parameter of the polydisperse Mie average, and the largest size parameter.
+_MIE_X_STEP = 0.15
+_MIE_X_MAX = 3000.0
+
 #: Largest |g| accepted by the fits (the models accept anything with |g| < 1).
 _FIT_G_MAX = 0.9999
 
@@ -532,13 +536,21 @@ class MiePhase(_Frozen):
     ``wavelength_nm``: vacuum wavelength; ``diameter_um``: sphere diameter (the median of the
     number distribution when ``sigma_ln`` is given); ``n_medium``: index of the liquid (sets the
     wavelength inside it: size parameter x = π d n_medium / λ); ``sigma_ln``: standard deviation of
-    ln d of a log-normal number distribution (None or 0: monodisperse); ``n_sizes``: Gauss–Hermite
-    nodes in ln d for the size average.
+    ln d of a log-normal number distribution (None or 0: monodisperse); ``n_sizes``: the least
+    number of sizes in the size average (more are used when the distribution is wide, see below);
+    ``x_step``: the size-parameter step of that average.
 
-    The polydisperse phase function is the C_sca-weighted mean of the single-size ones.  Each is a
-    polynomial in μ (of degree 2N for N Mie terms), so we store its exact Legendre expansion
-    p(μ) = Σ (2l+1)/(4π) χ_l P_l(μ) (χ_l from Gauss–Legendre quadrature of miepython's intensities);
-    evaluation is then fast (Clenshaw), normalisation exact (χ_0 = 1) and g = χ_1.
+    Amplitudes: S1, S2 from miepython's Mie coefficients (``an_bn``), summed over orders with the
+    angular functions π_n, τ_n on Gauss–Legendre nodes in μ; the unpolarised intensity
+    (|S1|² + |S2|²)/2 is ∝ C_sca·p_d, so the polydisperse phase function is the number-weighted
+    sum of intensities, normalised at the end.  The size average is a trapezoid rule on a uniform
+    grid in x (step ≤ 0.15, ±6σ, trimmed where the scattering weight is < 1e-12): p_d(θ) ripples in
+    x with periods ≳ 1.4, which a Gauss–Hermite rule in ln d does not resolve.  Accuracy of the
+    default step against a 7× finer one: 3e-8 for d = 1 µm, σ = 0.3; for d ≳ 5 µm narrow
+    resonances make the backward hemisphere converge slowly (~1 % at 150°, 0.4 % below 90°).  The mixture is a
+    polynomial in μ (degree 2N for N Mie terms), stored as its exact Legendre expansion
+    p(μ) = Σ (2l+1)/(4π) χ_l P_l(μ): evaluation is fast (Clenshaw), normalisation exact (χ_0 = 1)
+    and g = χ_1.
     """
 
     name = "mie"
@@ -552,6 +564,7 @@ class MiePhase(_Frozen):
         n_medium: float = 1.33,
         sigma_ln: float | None = None,
         n_sizes: int = 32,
+        x_step: float = _MIE_X_STEP,
     ) -> None:
         self.m_rel = _parse_m(m_rel)
         self.wavelength_nm = _finite_float("wavelength_nm", wavelength_nm)
@@ -566,6 +579,9 @@ class MiePhase(_Frozen):
             raise ValueError(f"sigma_ln = {sigma_ln!r} must be ≥ 0")
         self.sigma_ln = sig if sig else None
         self.n_sizes = _check_n(n_sizes, "n_sizes", 1)
+        self.x_step = _finite_float("x_step", x_step)
+        if not 0 < self.x_step <= 1.0:
+            raise ValueError(f"x_step = {x_step!r} must lie in (0, 1] (size-parameter step of the size average)")
         self._coef, self._g, self.size_parameter = self._expand()
         self._cdf_coef = _leg.legint(self._coef, lbnd=-1.0) * TWO_PI
         self._coef.setflags(write=False)
@@ -577,34 +593,51 @@ class MiePhase(_Frozen):
 
         x0 = math.pi * self.diameter_um * 1e3 * self.n_medium / self.wavelength_nm
         if self.sigma_ln is None:
-            xs = np.array([x0])
-            nw = np.array([1.0])
+            xs, wq = np.array([x0]), np.array([1.0])
         else:
-            nodes, weights = np.polynomial.hermite_e.hermegauss(self.n_sizes)
-            xs = x0 * np.exp(self.sigma_ln * nodes)
-            nw = weights / weights.sum()
-        csca = np.zeros(xs.size)
-        for i, x in enumerate(xs):
-            _, qsca, _, _ = miepython.efficiencies_mx(self.m_rel, float(x))
-            csca[i] = float(qsca) * x * x  # ∝ Q_sca · d²
-        wsca = nw * csca
-        wsca = wsca / wsca.sum()
-        # the outermost Gauss–Hermite sizes carry < 1e-10 of the scattering: leaving them out
-        # changes p by less than that and spares their (many) high-order terms
-        keep = wsca >= 1e-10 * wsca.max()
-        xs, wsca = xs[keep], wsca[keep] / wsca[keep].sum()
-        n_terms = int(xs.max() + 4.05 * xs.max() ** (1.0 / 3.0) + 12)
-        lmax = 2 * n_terms
-        mu, w = _leg.leggauss(lmax + 8)  # exact for polynomials of degree ≤ 2 lmax + 15
-        vander = _leg.legvander(mu, lmax)  # (n_mu, lmax + 1)
-        chi = np.zeros(lmax + 1)
-        for i, x in enumerate(xs):
-            inten = np.asarray(miepython.i_unpolarized(self.m_rel, float(x), mu, norm="one"), dtype=np.float64)
-            chi_i = TWO_PI * (w * inten) @ vander
-            chi += wsca[i] * (chi_i / chi_i[0])
+            sig = self.sigma_ln
+            # scattering weight of ln x ∝ Gaussian · x² (geometric cross-section; Q_sca ≤ ~4)
+            probe = np.linspace(-6.0, 6.0, 2401)
+            keep = np.flatnonzero(-0.5 * probe**2 + 2.0 * sig * probe >= math.log(1e-12) + np.max(
+                -0.5 * probe**2 + 2.0 * sig * probe))
+            lo, hi = x0 * math.exp(sig * probe[keep[0]]), x0 * math.exp(sig * probe[keep[-1]])
+            n = max(self.n_sizes, int(math.ceil((hi - lo) / self.x_step)) + 1)
+            xs = np.linspace(lo, hi, n)
+            wq = np.exp(-0.5 * (np.log(xs / x0) / sig) ** 2) / xs  # log-normal number density in x
+            wq[[0, -1]] *= 0.5
+        if xs.max() > _MIE_X_MAX:
+            raise ValueError(
+                f"size parameter {xs.max():.0f} (diameter_um = {self.diameter_um!r}) exceeds {_MIE_X_MAX}: "
+                "too many Mie terms for the Legendre expansion; tabulate the phase function instead"
+            )
+        coeffs = [miepython.an_bn(self.m_rel, float(x)) for x in xs]
+        n_max = max(len(a) for a, _ in coeffs)
+        lmax = 2 * n_max
+        from scipy.special import roots_legendre  # O(n) nodes; numpy's leggauss is O(n³)
+
+        mu, w = roots_legendre(lmax + 8)  # exact for the moments: integrand degree ≤ 4 n_max
+        order = np.arange(1, n_max + 1, dtype=np.float64)
+        pi_n, tau_n = _mie_angular(mu, n_max)
+        cn = (2.0 * order + 1.0) / (order * (order + 1.0))
+        mix = np.zeros(mu.size)
+        for start in range(0, xs.size, 256):  # bounded memory for wide distributions
+            block = coeffs[start : start + 256]
+            A = np.zeros((len(block), n_max), dtype=np.complex128)
+            B = np.zeros_like(A)
+            for i, (a, b) in enumerate(block):
+                A[i, : len(a)] = a
+                B[i, : len(b)] = b
+            A *= cn
+            B *= cn
+            s1 = A @ pi_n + B @ tau_n
+            s2 = A @ tau_n + B @ pi_n
+            inten = 0.5 * (np.abs(s1) ** 2 + np.abs(s2) ** 2)  # ∝ C_sca · p_d(μ)
+            mix += wq[start : start + 256] @ inten
+        chi = TWO_PI * (w * mix) @ _leg.legvander(mu, lmax)
+        chi = chi / chi[0]
         coef = (2.0 * np.arange(lmax + 1) + 1.0) / FOUR_PI * chi
         # drop the numerically-zero tail beyond the polynomial degree
-        nz = np.flatnonzero(np.abs(chi) > 1e-15 * np.abs(chi).max())
+        nz = np.flatnonzero(np.abs(chi) > 1e-15)
         coef = coef[: int(nz[-1]) + 1]
         return np.ascontiguousarray(coef), float(chi[1]), float(x0)
 
@@ -646,11 +679,13 @@ class MiePhase(_Frozen):
             parts.append(f"sigma={_fmt(self.sigma_ln)}")
             if self.n_sizes != 32:
                 parts.append(f"nsizes={self.n_sizes}")
+            if self.x_step != _MIE_X_STEP:
+                parts.append(f"xstep={_fmt(self.x_step)}")
         return "mie:" + ",".join(parts)
 
     def with_wavelength(self, wavelength_nm: float) -> MiePhase:
         return MiePhase(self.m_rel, wavelength_nm, self.diameter_um, n_medium=self.n_medium,
-                        sigma_ln=self.sigma_ln, n_sizes=self.n_sizes)
+                        sigma_ln=self.sigma_ln, n_sizes=self.n_sizes, x_step=self.x_step)
 
     def for_channel(self, channel: str, wavelengths_nm: Mapping[str, float] = CHANNEL_WAVELENGTHS_NM) -> MiePhase:
         """The same particles seen at the representative wavelength of ``channel`` (R/G/B)."""
@@ -670,6 +705,18 @@ class MiePhase(_Frozen):
         return f"MiePhase({self.spec()!r}, x={self.size_parameter:.4g}, g={self._g:.6g})"
 
 
+def _mie_angular(mu: FloatArray, n_max: int) -> tuple[FloatArray, FloatArray]:
+    """π_n(μ) = P_n^1/sinθ and τ_n(μ) = dP_n^1/dθ for n = 1 … n_max (rows), by recurrence."""
+    pi_n = np.zeros((n_max, mu.size))
+    tau_n = np.zeros((n_max, mu.size))
+    prev, cur = np.zeros_like(mu), np.ones_like(mu)
+    for n in range(1, n_max + 1):
+        pi_n[n - 1] = cur
+        tau_n[n - 1] = n * mu * cur - (n + 1) * prev
+        prev, cur = cur, ((2 * n + 1) * mu * cur - (n + 1) * prev) / n
+    return pi_n, tau_n
+
+
 def mie_rgb(
     m_rel: complex | float,
     diameter_um: float,
@@ -678,10 +725,11 @@ def mie_rgb(
     n_medium: float = 1.33,
     sigma_ln: float | None = None,
     n_sizes: int = 32,
+    x_step: float = _MIE_X_STEP,
 ) -> dict[str, MiePhase]:
     """One Mie model per channel (default R/G/B at 600/540/460 nm; m_rel taken as dispersion-free)."""
     return {
-        ch: MiePhase(m_rel, wl, diameter_um, n_medium=n_medium, sigma_ln=sigma_ln, n_sizes=n_sizes)
+        ch: MiePhase(m_rel, wl, diameter_um, n_medium=n_medium, sigma_ln=sigma_ln, n_sizes=n_sizes, x_step=x_step)
         for ch, wl in wavelengths_nm.items()
     }
 
@@ -882,7 +930,8 @@ def parse_phase_spec(spec: str, *, channel: str | None = None, base_dir: str | P
     - ``mie:KEY=VALUE,...`` — spheres (:class:`MiePhase`).  Keys: ``d`` diameter (unit ``um``
       default, or ``nm``/``mm``), ``m`` relative index (``1.2`` or complex ``1.2-0.001j``),
       ``wl`` vacuum wavelength (``nm`` default, or ``um``), ``nmed`` index of the liquid (1.33),
-      ``sigma`` σ of ln d for a log-normal size distribution, ``nsizes`` its quadrature nodes.
+      ``sigma`` σ of ln d for a log-normal size distribution, ``nsizes`` / ``xstep`` the least
+      number of sizes and the size-parameter step of its average.
       E.g. ``mie:d=1.0um,m=1.2,wl=550nm`` or ``mie:d=0.8um,m=1.1,sigma=0.3``.  Without ``wl``
       the wavelength of ``channel`` is used (R/G/B = 600/540/460 nm, :data:`CHANNEL_WAVELENGTHS_NM`),
       so one spec gives the per-channel models of a frame.
@@ -918,7 +967,7 @@ def parse_phase_spec(spec: str, *, channel: str | None = None, base_dir: str | P
             if key in opts:
                 raise ValueError(f"mie spec: key {key!r} given twice")
             opts[key] = val.strip()
-        allowed = {"d", "m", "wl", "nmed", "sigma", "nsizes"}
+        allowed = {"d", "m", "wl", "nmed", "sigma", "nsizes", "xstep"}
         unknown = sorted(set(opts) - allowed)
         if unknown:
             raise ValueError(f"mie spec: unknown key(s) {unknown}; allowed {sorted(allowed)}")
@@ -942,7 +991,8 @@ def parse_phase_spec(spec: str, *, channel: str | None = None, base_dir: str | P
             nsizes = int(opts.get("nsizes", "32"))
         except ValueError:
             raise ValueError(f"mie spec: nsizes={opts['nsizes']!r} is not an integer") from None
-        return MiePhase(m_rel, wl, d_um, n_medium=nmed, sigma_ln=sigma, n_sizes=nsizes)
+        xstep = _finite_float("mie spec xstep", opts.get("xstep", repr(_MIE_X_STEP)))
+        return MiePhase(m_rel, wl, d_um, n_medium=nmed, sigma_ln=sigma, n_sizes=nsizes, x_step=xstep)
     if kind == "table":
         if not body.strip():
             raise ValueError("table spec: missing FILE after 'table:'")

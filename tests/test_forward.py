@@ -32,7 +32,7 @@ PHASES: dict[str, PhaseModel] = {
     "hg0.999": HenyeyGreenstein(0.999),
     "2hg": TwoLobeHG(0.85, 0.95, -0.3),
     "mie": MiePhase(1.2, 550.0, 1.0),
-    "mie-lognormal": MiePhase(1.1, 460.0, 2.0, sigma_ln=0.3, n_sizes=16),
+    "mie-lognormal": MiePhase(1.1, 460.0, 1.0, sigma_ln=0.3),
     # a coarse table: its interpolant has kinks at the nodes, which both quadratures must respect
     "table-181": HenyeyGreenstein(0.9).to_table(phase_grid(0.9, 181)),
 }

@@ -132,6 +132,30 @@ def test_mie_polydisperse_is_weighted_mean(mie_poly: MiePhase) -> None:
     assert abs(mono.mean_cosine() - mie_poly.mean_cosine()) > 1e-3  # the distribution does something
 
 
+def test_mie_polydisperse_against_miepython_average() -> None:
+    """Independent size average: miepython's own intensities (norm='qsca') on a 7× finer x grid."""
+    model = MiePhase(1.2, 550.0, 1.0, sigma_ln=0.2)
+    x0, sig = model.size_parameter, 0.2
+    xs = np.linspace(x0 * math.exp(-6 * sig), x0 * math.exp(6 * sig), 1200)
+    dens = np.exp(-0.5 * (np.log(xs / x0) / sig) ** 2) / xs
+    mu = np.array([-0.9, -0.3, 0.2, 0.7, 0.95, 0.999, 1.0])
+    num = np.zeros(mu.size)
+    den = 0.0
+    for x, n in zip(xs, dens, strict=True):
+        num += n * x * x * miepython.i_unpolarized(model.m_rel, x, mu, norm="qsca")
+        den += n * x * x * float(miepython.efficiencies_mx(model.m_rel, x)[1])
+    rel = np.abs(model.pdf_mu(mu) / (num / den) - 1).max()
+    assert rel < 1e-8, f"polydisperse Mie vs miepython size average: {rel:.2e} (tol 1e-8)"
+
+
+def test_mie_size_average_converged() -> None:
+    coarse = MiePhase(1.2, 550.0, 1.0, sigma_ln=0.3)
+    fine = MiePhase(1.2, 550.0, 1.0, sigma_ln=0.3, x_step=0.05)
+    th = np.linspace(0, math.pi, 361)
+    rel = np.abs(coarse.pdf(th) / fine.pdf(th) - 1).max()
+    assert rel < 1e-6, f"default x_step vs 3× finer: {rel:.2e}"
+
+
 def test_mie_per_channel() -> None:
     rgb = mie_rgb(1.2, 1.0, sigma_ln=0.2)
     assert sorted(rgb) == ["B", "G", "R"]
@@ -268,7 +292,7 @@ def test_table_validation(theta, values, match) -> None:
         HenyeyGreenstein(-0.123456789),
         TwoLobeHG(0.8, 0.95, -0.3),
         MiePhase(1.2, 550.0, 1.0),
-        MiePhase(complex(1.15, 0.001), 460.0, 2.5, n_medium=1.34, sigma_ln=0.25, n_sizes=16),
+        MiePhase(complex(1.15, 0.001), 460.0, 2.5, n_medium=1.34, sigma_ln=0.25, n_sizes=16, x_step=0.2),
         TabulatedPhase([0.0, 0.5, math.pi], [3.0, 1.0, 0.5]),
     ],
     ids=lambda m: m.name,
