@@ -113,33 +113,43 @@ def test_results_depend_on_photon_index_not_on_launch_geometry() -> None:
     assert a.scalar("diffuse_reflectance") == b.scalar("diffuse_reflectance")
 
 
-def test_vector_philox_matches_random123() -> None:
+@pytest.mark.parametrize("lanes", [1, 4, 16])
+def test_vector_philox_matches_random123(lanes: int) -> None:
     import pyopencl as cl
 
     rt = get_runtime()
+    vec = "" if lanes == 1 else str(lanes)
     src = (
-        "#define VW 1\n" + KERNEL_PATH.read_text() + """
+        f"#define VW {lanes}\n" + KERNEL_PATH.read_text() + """
 #include <pyopencl-random123/philox.cl>
 __kernel void check(__global uint *out) {
-    uint i = get_global_id(0);
-    uint a0 = i * 2654435761u, a1 = i, a2 = ~i, a3 = 7u;
-    philox4x32_ctr_t c = {{a0, a1, a2, a3}};
-    philox4x32_key_t k = {{0x12345678u, 0x9abcdef0u}};
-    philox4x32_ctr_t r = philox4x32(c, k);
-    philox10(&a0, &a1, &a2, &a3, 0x12345678u, 0x9abcdef0u);
-    out[8 * i + 0] = r.v[0]; out[8 * i + 1] = r.v[1]; out[8 * i + 2] = r.v[2]; out[8 * i + 3] = r.v[3];
-    out[8 * i + 4] = a0; out[8 * i + 5] = a1; out[8 * i + 6] = a2; out[8 * i + 7] = a3;
+    uint g = get_global_id(0);
+    uint a[4][VW];
+    for (int l = 0; l < VW; ++l) {
+        uint i = g * VW + l;
+        a[0][l] = i * 2654435761u; a[1][l] = i; a[2][l] = ~i; a[3][l] = 7u;
+        philox4x32_ctr_t c = {{a[0][l], a[1][l], a[2][l], a[3][l]}};
+        philox4x32_key_t k = {{0x12345678u, 0x9abcdef0u}};
+        philox4x32_ctr_t r = philox4x32(c, k);
+        for (int j = 0; j < 4; ++j) out[8 * i + j] = r.v[j];
+    }
+    VU v0 = VLOAD(0, a[0]), v1 = VLOAD(0, a[1]), v2 = VLOAD(0, a[2]), v3 = VLOAD(0, a[3]);
+    philox10(&v0, &v1, &v2, &v3, 0x12345678u, 0x9abcdef0u);
+    VSTORE(v0, 0, a[0]); VSTORE(v1, 0, a[1]); VSTORE(v2, 0, a[2]); VSTORE(v3, 0, a[3]);
+    for (int l = 0; l < VW; ++l)
+        for (int j = 0; j < 4; ++j) out[8 * (g * VW + l) + 4 + j] = a[j][l];
 }
 """)
     inc = str(Path(cl.__file__).resolve().parent / "cl")
     prg = cl.Program(rt.context, src).build(options=["-I", inc])
-    out = np.zeros(8 * 256, np.uint32)
+    n = 256
+    out = np.zeros(8 * n, np.uint32)
     buf = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
-    cl.Kernel(prg, "check")(rt.queue, (256,), None, buf)
+    cl.Kernel(prg, "check")(rt.queue, (n // lanes,), None, buf)
     cl.enqueue_copy(rt.queue, out, buf)
-    out = out.reshape(256, 8)
-    assert np.array_equal(out[:, :4], out[:, 4:])
-    assert len(np.unique(out[:, 0])) == 256
+    out = out.reshape(n, 8)
+    assert np.array_equal(out[:, :4], out[:, 4:]), f"vector Philox ({vec or 'scalar'}) differs from Random123"
+    assert len(np.unique(out[:, 0])) == n
 
 
 @pytest.mark.parametrize(

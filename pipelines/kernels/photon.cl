@@ -64,9 +64,6 @@
 #define CVT_VF(x) convert_float(x)
 #define CVT_VU(x) convert_uint(x)
 #define CVT_VI(x) convert_int(x)
-#define VUL ulong
-#define CVT_VUL(x) convert_ulong(x)
-#define CVT_VU_L(x) convert_uint(x)
 #define VLOAD(i, p) ((p)[i])
 #define VSTORE(v, i, p) ((p)[i] = (v))
 #define TRUE_M 1
@@ -79,9 +76,20 @@
 #define CVT_VF(x) CAT(convert_float, VW)(x)
 #define CVT_VU(x) CAT(convert_uint, VW)(x)
 #define CVT_VI(x) CAT(convert_int, VW)(x)
-#define VUL CAT(ulong, VW)
-#define CVT_VUL(x) CAT(convert_ulong, VW)(x)
-#define CVT_VU_L(x) CAT(convert_uint, VW)(x)
+#if VW == 2
+#define VUP ulong
+#define AS_VUP(x) as_ulong(x)
+#elif VW == 4
+#define VUP ulong2
+#define AS_VUP(x) as_ulong2(x)
+#elif VW == 8
+#define VUP ulong4
+#define AS_VUP(x) as_ulong4(x)
+#else
+#define VUP ulong8
+#define AS_VUP(x) as_ulong8(x)
+#endif
+#define AS_VU(x) CAT(as_uint, VW)(x)
 #define VLOAD(i, p) CAT(vload, VW)(i, p)
 #define VSTORE(v, i, p) CAT(vstore, VW)(v, i, p)
 #define TRUE_M (-1)
@@ -132,18 +140,34 @@
 #define PHILOX_W0 0x9E3779B9u
 #define PHILOX_W1 0xBB67AE85u
 
+// hi and lo words of the 32x32-bit products m * a, lane by lane.  For vectors the
+// lanes are viewed in pairs as 64-bit words, so the even and odd lanes each need
+// one 32x32 -> 64-bit multiply (vpmuludq on x86) and no widening conversions;
+// PoCL's vector mul_hi falls back to 16-bit pieces, several times slower.
+__attribute__((always_inline)) inline void mulhilo(VU a, uint m, VU *hi, VU *lo)
+{
+#if VW == 1
+    ulong p = (ulong)a * (ulong)m;
+    *hi = (uint)(p >> 32);
+    *lo = (uint)p;
+#else
+    VUP w = AS_VUP(a);
+    VUP pe = (w & 0xFFFFFFFFul) * (ulong)m;   // even lanes
+    VUP po = (w >> 32) * (ulong)m;            // odd lanes
+    *lo = AS_VU((pe & 0xFFFFFFFFul) | (po << 32));
+    *hi = AS_VU((pe >> 32) | (po & 0xFFFFFFFF00000000ul));
+#endif
+}
+
 // Philox4x32-10 on vector counters (c0..c3) with a scalar key.
 __attribute__((always_inline)) inline void philox10(VU *c0, VU *c1, VU *c2, VU *c3, uint k0, uint k1)
 {
     VU a0 = *c0, a1 = *c1, a2 = *c2, a3 = *c3;
 #pragma unroll
     for (int r = 0; r < 10; ++r) {
-        // 32x32 -> 64-bit products: one vpmuludq per 8 lanes on x86 (PoCL's
-        // vector mul_hi falls back to 16-bit pieces, several times slower).
-        VUL p0 = CVT_VUL(a0) * (ulong)PHILOX_M0;
-        VUL p1 = CVT_VUL(a2) * (ulong)PHILOX_M1;
-        VU hi0 = CVT_VU_L(p0 >> 32), lo0 = CVT_VU_L(p0);
-        VU hi1 = CVT_VU_L(p1 >> 32), lo1 = CVT_VU_L(p1);
+        VU hi0, lo0, hi1, lo1;
+        mulhilo(a0, PHILOX_M0, &hi0, &lo0);
+        mulhilo(a2, PHILOX_M1, &hi1, &lo1);
         a0 = hi1 ^ a1 ^ (VU)k0;
         a1 = lo1;
         a2 = hi0 ^ a3 ^ (VU)k1;
