@@ -6,7 +6,12 @@ unit sphere (the paper's 4π convention is p_paper = 4π·p).
 Every model follows the :class:`PhaseModel` protocol: ``pdf(theta)``, ``pdf_mu(mu)``,
 ``mean_cosine()``, ``sampling_table(n)`` (μ = F⁻¹(u) at u = linspace(0, 1, n), increasing, in
 [−1, 1]), ``to_table(theta)``, ``spec()`` (a string that :func:`parse_phase_spec` turns back into an
-equal model) and the attribute ``name``.
+equal model) and the attribute ``name``.  All four concrete models also offer ``cap_mass(x)``, the
+exact probability that 1 − μ < x (the CDF behind their sampling tables, handy for χ² tests).
+
+Also here: :func:`phase_grid` / :func:`grid_for` (θ grids refined at the peak), :func:`mie_rgb` and
+:meth:`MiePhase.for_channel` (one Mie model per camera channel), and the log-space fits
+:func:`fit_hg`, :func:`fit_two_lobe_hg`, :func:`fit_best` returning :class:`PhaseFit`.
 
 Numerics.  Forward peaks with g up to 0.999 have a width of ~(1−g)²/(2g) ≈ 5e-7 in 1 − μ, so
 everything near the peak is computed in x = 1 − μ = 2 sin²(θ/2) (and y = 1 + μ = 2 cos²(θ/2) near
