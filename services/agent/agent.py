@@ -97,10 +97,13 @@ class CaptureAgent:
         expected = place.expected
         if expected is None and self.cfg.frames_per_set is not None:
             expected = self.cfg.frames_per_set
-        added = self.outbox.add_frame(
-            path=p, sha256=sha, size=size, mtime_ns=st.st_mtime_ns, set_key=place.set_key, role=place.role,
-            exposure_time_s=place.exposure_time_s, expected=expected, now=now,
-        )
+        try:
+            added = self.outbox.add_frame(
+                path=p, sha256=sha, size=size, mtime_ns=st.st_mtime_ns, set_key=place.set_key, role=place.role,
+                exposure_time_s=place.exposure_time_s, expected=expected, now=now,
+            )
+        except OutboxError as exc:  # disk full, read-only: nothing is safe until a person fixes it
+            raise AgentFatal(f"{p}: not taken: {exc}") from exc
         if added:
             log.info("captured %s (%s, set %s, %d bytes)", os.path.basename(p), place.role, place.set_key, size)
         return added

@@ -50,15 +50,24 @@ def port_open(port: int) -> bool:
 class Process:
     """A child process with its output in a log file; stopped on exit."""
 
-    def __init__(self, argv: list[str], *, log: Path, env: dict[str, str] | None = None, cwd: Path | None = None) -> None:
+    def __init__(self, argv: list[str], *, log: Path, env: dict[str, str] | None = None, cwd: Path | None = None,
+                 file_size_limit: int | None = None) -> None:
         self.argv, self.log_path, self.env, self.cwd = argv, log, env, cwd
+        self.file_size_limit = file_size_limit
         self.proc: subprocess.Popen[bytes] | None = None
+
+    def _limits(self) -> None:
+        import resource
+
+        if self.file_size_limit is not None:  # writes past it fail with EFBIG, as on a full disk
+            resource.setrlimit(resource.RLIMIT_FSIZE, (self.file_size_limit, self.file_size_limit))
 
     def start(self) -> Process:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         fh = open(self.log_path, "ab")
         self.proc = subprocess.Popen(self.argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
-                                     cwd=self.cwd or ROOT, start_new_session=True)
+                                     cwd=self.cwd or ROOT, start_new_session=True,
+                                     preexec_fn=self._limits if self.file_size_limit else None)
         fh.close()
         return self
 

@@ -1,4 +1,4 @@
-"""The capture-agent SIGKILLed with frames in its outbox: nothing lost, nothing uploaded twice."""
+"""The capture-agent SIGKILLed with frames in its outbox (nothing lost, nothing uploaded twice); a full disk."""
 
 from __future__ import annotations
 
@@ -38,3 +38,21 @@ def test_agent_killed_with_frames_in_outbox(tmp_path: Path, distributed_env: dic
     finally:
         agent.stop()
         w.stop()
+
+
+def test_full_disk_stops_the_agent_loudly(tmp_path: Path, distributed_env: dict[str, str],
+                                          frame_factory: FrameFactory) -> None:
+    """The outbox cannot grow (a file-size limit, as a full disk): the agent stops, names the file, deletes nothing."""
+    from tests.pipeline.servers import Process, agent_argv
+
+    files = [f for i in range(30) for f in frame_factory.write_set(tmp_path / "in", f"f{i:02d}", seed=200 + i).frames]
+    cal = frame_factory.write_calibration(tmp_path / "rig.json")
+    agent = Process(agent_argv("upload", [str(f) for f in files], extra=["--calibration", str(cal), "--no-status"]),
+                    log=tmp_path / "agent.log", env=distributed_env, file_size_limit=160 * 1024).start()
+    assert agent.proc is not None
+    assert agent.proc.wait(60) == 3, agent.output()[-2000:]
+    out = agent.output()
+    # ENOSPC reads "database or disk is full", the file-size limit's EFBIG "disk I/O error"
+    assert "STOPPED" in out and "not taken: cannot write the outbox" in out, out[-2000:]
+    assert ".dng" in out.split("STOPPED", 1)[1].splitlines()[0], "the frame is named"
+    assert all(f.exists() for f in files), "nothing deleted from the rig's folder"
