@@ -120,19 +120,3 @@ def serve(port: int, *, host: str = "127.0.0.1", collectors: Iterable[Any] = ())
     for c in collectors:
         registry.register(c)  # type: ignore[arg-type]
     prometheus_client.start_http_server(port, addr=host, registry=registry)
-
-
-def render_text(collectors: Iterable[Any] = ()) -> str:
-    """The exposition text this process would serve (tests, ``status --metrics``)."""
-    if MULTIPROCESS:
-        from prometheus_client import multiprocess
-
-        registry = CollectorRegistry()
-        multiprocess.MultiProcessCollector(registry)
-    else:
-        registry = CollectorRegistry()
-        for c in list(prometheus_client.REGISTRY._collector_to_names):
-            registry.register(c)  # type: ignore[arg-type]
-    for c in collectors:
-        registry.register(c)  # type: ignore[arg-type]
-    return prometheus_client.generate_latest(registry).decode("utf-8")

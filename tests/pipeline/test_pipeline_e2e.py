@@ -83,7 +83,7 @@ def _run_campaign(tmp_path: Path, env: dict[str, str], frame_factory: FrameFacto
             assert st.captured_at and st.queued_at and st.started_at and st.finished_at
         # /metrics on the worker (merged over the prefork processes) and on the agent
         wm = http_get(f"http://127.0.0.1:{wport}/metrics")
-        assert _metric(wm, "phasecat_task_duration_seconds_count", 'task="phasecat.extract"') == n_sets
+        assert _metric(wm, "phasecat_task_duration_seconds_count", 'task="phasecat.extract",outcome="success"') == n_sets
         assert 'le="120.0"' in wm, "task-duration buckets must reach the hard time limit (120 s here)"
         assert re.search(r'phasecat_queue_length\{queue="extract"\} 0\.0', wm), wm[-1500:]
         am = http_get(f"http://127.0.0.1:{aport}/metrics")

@@ -239,3 +239,28 @@ def test_agent_uploads_and_publishes_into_the_embedded_broker(tmp_path: Path) ->
     (incoming / "broken.dng").mkdir()  # not a readable file
     with pytest.raises(AgentFatal, match="broken.dng"):
         agent.add_file(incoming / "broken.dng")
+
+
+def test_capture_agent_calibration_from_yaml_or_numbers(tmp_path: Path) -> None:
+    import argparse
+
+    from services.commands.agent import load_calibration, load_coefficients
+
+    (tmp_path / "rig.yaml").write_text("rig_id: rig-7\ndepth_mm: 25.5\npixel_pitch_mm: 0.08\nscreen_radius_mm: 60\n")
+    ns = argparse.Namespace(calibration=tmp_path / "rig.yaml", rig="rig-7", depth_mm=None, pixel_pitch_mm=None,
+                            screen_radius_mm=None, sigma_t=[0.1, 0.2, 0.3], sigma_s=[0.09, 0.18, 0.27])
+    cal = load_calibration(ns)
+    assert (cal.rig_id, cal.depth_mm, cal.pixel_pitch_mm, cal.screen_radius_mm) == ("rig-7", 25.5, 0.08, 60.0)
+    coef = load_coefficients(ns)
+    assert coef is not None and coef["G"].sigma_t == 0.2 and coef["B"].sigma_s == 0.27
+    ns.rig = "rig-8"
+    with pytest.raises(ValueError, match="rig_id is 'rig-7' but --rig is 'rig-8'"):
+        load_calibration(ns)
+    ns.calibration = None
+    with pytest.raises(ValueError, match="--depth-mm and --pixel-pitch-mm"):
+        load_calibration(ns)
+    ns.depth_mm, ns.pixel_pitch_mm = 30.0, 0.1
+    assert load_calibration(ns).depth_mm == 30.0
+    ns.sigma_s = None
+    with pytest.raises(ValueError, match="both --sigma-t and --sigma-s"):
+        load_coefficients(ns)
