@@ -97,6 +97,10 @@ class CaptureAgent:
         expected = place.expected
         if expected is None and self.cfg.frames_per_set is not None:
             expected = self.cfg.frames_per_set
+        state = self.outbox.set_state(place.set_key)
+        if state not in (None, "open"):
+            log.warning("%s arrived after its set %s was %s: it is stored but not part of that extraction",
+                        os.path.basename(p), place.set_key, state)
         try:
             added = self.outbox.add_frame(
                 path=p, sha256=sha, size=size, mtime_ns=st.st_mtime_ns, set_key=place.set_key, role=place.role,

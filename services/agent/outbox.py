@@ -169,6 +169,10 @@ class Outbox:
             )
             return True
 
+    def set_state(self, set_key: str) -> str | None:
+        row = self.db.execute("SELECT state FROM sets WHERE set_key = ?", (set_key,)).fetchone()
+        return str(row[0]) if row is not None else None
+
     def due_uploads(self, now: float | None = None, limit: int = 100) -> list[OutboxFrame]:
         t = time.time() if now is None else now
         rows = self.db.execute(
