@@ -34,7 +34,9 @@ each pixel's standard error.  ``rel_noise`` is either the relative standard erro
 ``max_samples`` is spent.
 
 Mitsuba's variant is chosen on first use, per process (``PHASECAT_MITSUBA_VARIANT``, default
-``scalar_rgb``; Mitsuba's LLVM variants crash with Debian 12's libLLVM, DESIGN.md §9), never at import.
+``scalar_rgb``; Mitsuba's LLVM variants crash with Debian 12's libLLVM, DESIGN.md §9), never at import;
+``PHASECAT_RENDER_THREADS`` caps its thread pool (default: every core) when several worker processes share
+a machine.
 """
 
 from __future__ import annotations
@@ -91,6 +93,7 @@ MIN_ADAPTIVE_PASSES = 16
 GLASS_IOR = 1.5
 
 _VARIANT_ENV = "PHASECAT_MITSUBA_VARIANT"
+_THREADS_ENV = "PHASECAT_RENDER_THREADS"
 _DEFAULT_VARIANT = "scalar_rgb"
 _mi_lock = threading.Lock()
 _mi_module: Any = None
@@ -122,6 +125,14 @@ def _mi() -> Any:
             if variant not in mi.variants():
                 raise ValueError(f"{_VARIANT_ENV} = {variant!r} is not one of Mitsuba's variants {mi.variants()}")
             mi.set_variant(variant)
+            threads = os.environ.get(_THREADS_ENV, "").strip()
+            if threads:
+                # several render processes on one machine: give each its share of the cores
+                if not threads.isdigit() or int(threads) < 1:
+                    raise ValueError(f"{_THREADS_ENV} = {threads!r} must be a positive integer")
+                import drjit as dr
+
+                dr.set_thread_count(int(threads))
         _mi_module = mi
         return mi
 
