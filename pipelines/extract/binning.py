@@ -17,6 +17,9 @@ import numpy as np
 
 from .frames import Mosaic
 
+#: Threads for the binning (the machine has 2 vCPUs; numpy's bincount runs without the GIL).
+BINNING_THREADS = 2
+
 
 @dataclass
 class RadialProfile:
@@ -58,50 +61,67 @@ def radial_profiles(
     scale = np.float32(pixel_pitch_mm / bin_mm)
     dx = ((np.arange(w, dtype=np.float32) + np.float32(mosaic.x0 - center_xy[0])) * scale) ** 2
     dy = ((np.arange(h, dtype=np.float32) + np.float32(mosaic.y0 - center_xy[1])) * scale) ** 2
-    rb = np.sqrt(dy[:, None] + dx[None, :])  # radius in bin units, float32 (h, w)
-    idx = rb.astype(np.int32)
-    np.minimum(idx, nb, out=idx)  # nb = overflow bin (outside r_max)
-    nkeys = 3 * (nb + 1)
+    cfa = mosaic.channel_map is not None
+    n_planes = 1 if cfa else len(mosaic.plane_channels)
+    stride = nb + 1  # per channel (or plane): nb bins + an overflow bin beyond r_max
+    nkeys = (3 if cfa else n_planes) * stride
     dump = nkeys  # masked samples
+
+    def chunk(rows: slice) -> tuple[np.ndarray, ...]:
+        # row blocks of ~1 M samples, two threads: np.bincount releases the GIL, and blocks stay in cache
+        rb = np.sqrt(dy[rows, None] + dx[None, :])
+        idx = rb.astype(np.int32)
+        del rb
+        np.minimum(idx, nb, out=idx)
+        acc = [np.zeros(nkeys + 1) for _ in range(3)] + [np.zeros(nkeys + 1, np.int64)]
+        for p in range(n_planes):
+            if cfa:
+                assert mosaic.channel_map is not None
+                key = idx + mosaic.channel_map[rows].astype(np.int32) * np.int32(stride)
+                valid, sat, vals = mosaic.valid[rows], mosaic.saturated[rows], mosaic.values[rows]
+            else:
+                key = idx + np.int32(p * stride)
+                valid, sat, vals = mosaic.valid[p, rows], mosaic.saturated[p, rows], mosaic.values[p, rows]
+            if sat.any():
+                acc[3] += np.bincount(key[sat], minlength=nkeys + 1)
+            key[~valid] = dump
+            k = key.ravel()
+            v = vals.ravel()
+            acc[0] += np.bincount(k, minlength=nkeys + 1)
+            acc[1] += np.bincount(k, weights=v, minlength=nkeys + 1)
+            acc[2] += np.bincount(k, weights=v * v, minlength=nkeys + 1)
+        return tuple(acc)
+
+    step = max(1, (1 << 20) // max(w, 1))
+    blocks = [slice(r, min(h, r + step)) for r in range(0, h, step)]
+    if len(blocks) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=BINNING_THREADS) as ex:
+            parts = list(ex.map(chunk, blocks))
+    else:
+        parts = [chunk(blocks[0])]
+    cnt, s1, s2 = (np.sum([pt[i] for pt in parts], axis=0) for i in range(3))
+    nsat = np.sum([pt[3] for pt in parts], axis=0)
+    stats = (cnt, s1, s2)
     out: dict[int, RadialProfile] = {}
-    if mosaic.channel_map is not None:
-        key = idx + mosaic.channel_map.astype(np.int32) * (nb + 1)
-        good = np.where(mosaic.valid, key, dump)
-        sat_key = np.where(mosaic.saturated, key, dump)
-        vals = mosaic.values
-        stats = _bincount_stats(good.ravel(), vals.ravel(), rb.ravel(), nkeys + 1)
-        nsat = np.bincount(sat_key.ravel(), minlength=nkeys + 1)
-        for c in channels:
-            sl = slice(c * (nb + 1), c * (nb + 1) + nb)
-            out[c] = _profile(stats, nsat, sl, nb, bin_mm)
-        return out
-    for p, c in enumerate(mosaic.plane_channels):
-        if c not in channels:
-            continue
-        good = np.where(mosaic.valid[p], idx, nb + 1)
-        sat_key = np.where(mosaic.saturated[p], idx, nb + 1)
-        stats = _bincount_stats(good.ravel(), mosaic.values[p].ravel(), rb.ravel(), nb + 2)
-        nsat = np.bincount(sat_key.ravel(), minlength=nb + 2)
-        out[c] = _profile(stats, nsat, slice(0, nb), nb, bin_mm)
+    for c in channels:
+        base = c * stride if cfa else mosaic.plane_channels.index(c) * stride
+        out[c] = _profile(stats, nsat, slice(base, base + nb), nb, bin_mm)
     return out
-
-
-def _bincount_stats(key: np.ndarray, v: np.ndarray, rb: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
-    cnt = np.bincount(key, minlength=n).astype(np.float64)
-    s1 = np.bincount(key, weights=v, minlength=n)
-    s2 = np.bincount(key, weights=v * v, minlength=n)
-    sr = np.bincount(key, weights=rb, minlength=n)
-    return cnt, s1, s2, sr
 
 
 def _profile(
     stats: tuple[np.ndarray, ...], nsat: np.ndarray, sl: slice, nb: int, bin_mm: float
 ) -> RadialProfile:
-    cnt, s1, s2, sr = (s[sl] for s in stats)
+    cnt, s1, s2 = (s[sl] for s in stats)
     with np.errstate(divide="ignore", invalid="ignore"):
         mean = np.where(cnt > 0, s1 / np.maximum(cnt, 1), 0.0)
         var = np.where(cnt > 1, (s2 - cnt * mean * mean) / np.maximum(cnt - 1, 1), 0.0)
-        r_mean = np.where(cnt > 0, sr / np.maximum(cnt, 1) * bin_mm, (np.arange(nb) + 0.5) * bin_mm)
+    # area-weighted mean radius of each annulus (samples are uniform in area)
+    a = np.arange(nb, dtype=np.float64) * bin_mm
+    b = a + bin_mm
+    r_mean = (2.0 / 3.0) * (b**3 - a**3) / (b**2 - a**2)
     # remove the spread of the radial ramp inside each bin (slope from neighbouring means)
     slope = np.gradient(mean)  # per bin
     var = np.maximum(var - slope * slope / 12.0, 0.25 * np.maximum(var, 0.0))

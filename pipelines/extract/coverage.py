@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -87,7 +88,15 @@ class ModelFit:
         )
 
 
-def _fit(theta: np.ndarray, y: np.ndarray, rel: np.ndarray, model: str) -> ModelFit | None:
+@dataclass
+class _Res:
+    x: np.ndarray
+    cost: float
+
+
+def _fit(
+    theta: np.ndarray, y: np.ndarray, rel: np.ndarray, model: str, g_start: float | None = None
+) -> ModelFit | None:
     """Least squares of ln(scale × model) to ln y, residuals in units of the relative error ``rel``."""
     pos = (y > 0) & np.isfinite(rel)
     if pos.sum() < 4:
@@ -107,16 +116,32 @@ def _fit(theta: np.ndarray, y: np.ndarray, rel: np.ndarray, model: str) -> Model
         return (ls + log_scale(ls) - ly) * wr
 
     if model == "hg":
-        starts = [np.array([g]) for g in (0.3, 0.7, 0.9, 0.97)]
+        # one parameter: a bounded scalar search in atanh(g) is faster and as good as least squares
+        from scipy.optimize import minimize_scalar
+
+        res1 = minimize_scalar(
+            lambda u: float(np.sum(resid(np.array([math.tanh(u)])) ** 2)),
+            bounds=(math.atanh(-0.95), math.atanh(0.9995)), method="bounded", options={"xatol": 1e-5},
+        )
+        g_hg = math.tanh(float(res1.x))
+        starts = [np.array([g_hg])]
         lb, ub = [-0.95], [0.9995]
     else:
         # a backward second lobe stays modest: the back hemisphere is never measured
-        starts = [np.array(s) for s in ((0.9, 0.9, 0.3), (0.7, 0.95, 0.6), (0.9, 0.8, -0.2), (0.5, 0.98, 0.85))]
+        g0 = float(np.clip(g_start if g_start is not None else 0.9, 0.0, 0.99))
+        starts = [np.array(s) for s in ((0.7, min(0.99, g0 + 0.5 * (1 - g0)), max(0.0, 2 * g0 - 1)), (0.9, g0, -0.2))]
         lb, ub = [0.0, 0.0, -0.5], [1.0, 0.9995, 0.9995]
-    best = None
+    best: Any = None
+    if model != "hg":
+        # optimise from the better of the starts only (fits run several times per channel)
+        starts = [min(starts, key=lambda q: float(np.sum(resid(q) ** 2)))]
     for q0 in starts:
+        if model == "hg":
+            # polish nothing: report the scalar optimum through the common path below
+            best = _Res(q0, 0.5 * float(np.sum(resid(q0) ** 2)))
+            break
         try:
-            res = least_squares(resid, q0, bounds=(lb, ub), method="trf", x_scale="jac", max_nfev=300)
+            res = least_squares(resid, q0, bounds=(lb, ub), method="trf", x_scale="jac", max_nfev=100)
         except (ValueError, FloatingPointError):
             continue
         if np.isfinite(res.cost) and (best is None or res.cost < best.cost):
@@ -148,7 +173,9 @@ def fit_models(theta: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> list[Mode
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.asarray(sigma, float) / np.abs(y)
     rel = np.sqrt(np.nan_to_num(rel, nan=np.inf, posinf=np.inf) ** 2 + 0.02**2)  # 2 % model floor
-    fits = [f for f in (_fit(theta, y, rel, "hg"), _fit(theta, y, rel, "2hg")) if f is not None]
+    hg = _fit(theta, y, rel, "hg")
+    two = _fit(theta, y, rel, "2hg", g_start=hg.params["g"] if hg else None)
+    fits = [f for f in (hg, two) if f is not None]
     fits.sort(key=lambda f: f.aic)
     return fits
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
@@ -116,40 +117,60 @@ class _Solved:
     dof: float
 
 
-def _solve(A: np.ndarray, b: np.ndarray, R: np.ndarray, lam: float) -> _Solved:
-    H = A.T @ A + lam * (R.T @ R)
+@dataclass
+class _Normal:
+    """Normal-equation pieces computed once per weight search."""
+
+    A: np.ndarray
+    b: np.ndarray
+    R: np.ndarray
+    AtA: np.ndarray
+    RtR: np.ndarray
+    Atb: np.ndarray
+
+    @classmethod
+    def of(cls, A: np.ndarray, b: np.ndarray, R: np.ndarray) -> _Normal:
+        return cls(A, b, R, A.T @ A, R.T @ R, A.T @ b)
+
+
+def _solve(ne: _Normal, lam: float, *, need_dof: bool = False) -> _Solved:
+    H = ne.AtA + lam * ne.RtR
     H[np.diag_indices_from(H)] += 1e-12 * np.trace(H) / H.shape[0]
     c = cho_factor(H, lower=True, check_finite=False)
-    z = cho_solve(c, A.T @ b, check_finite=False)
-    resid2 = float(np.sum((A @ z - b) ** 2))
-    # dof = tr(A H⁻¹ Aᵀ) = ‖L⁻¹ Aᵀ‖_F²
-    Linv_At = solve_triangular(c[0], A.T, lower=True, check_finite=False)
-    dof = float(np.sum(Linv_At**2))
+    z = cho_solve(c, ne.Atb, check_finite=False)
+    resid2 = float(np.sum((ne.A @ z - ne.b) ** 2))
+    dof = math.nan
+    if need_dof:
+        # dof = tr(A H⁻¹ Aᵀ) = ‖L⁻¹ Aᵀ‖_F²
+        Linv_At = solve_triangular(c[0], ne.A.T, lower=True, check_finite=False)
+        dof = float(np.sum(Linv_At**2))
     return _Solved(z, lam, c, resid2, dof)
 
 
-def _log_evidence(s: _Solved, A: np.ndarray, b: np.ndarray, R: np.ndarray, rank: int) -> float:
+def _log_evidence(s: _Solved, ne: _Normal, rank: int) -> float:
     logdet = 2.0 * float(np.sum(np.log(np.diag(s.chol[0]))))
-    pen = s.lam * float(np.sum((R @ s.z) ** 2))
+    pen = s.lam * float(s.z @ ne.RtR @ s.z)
     return 0.5 * rank * math.log(s.lam) - 0.5 * logdet - 0.5 * (s.resid2 + pen)
 
 
 def _choose_lambda(
     A: np.ndarray, b: np.ndarray, R: np.ndarray, rule: str, hint: float | None = None
 ) -> _Solved:
+    if rule not in ("evidence", "gcv", "discrepancy"):
+        raise ValueError(f"regularisation rule must be 'evidence', 'gcv' or 'discrepancy', got {rule!r}")
+    ne = _Normal.of(A, b, R)
     n = b.size
-    scale = float(np.trace(A.T @ A) / max(np.trace(R.T @ R), 1e-300))
+    scale = float(np.trace(ne.AtA) / max(np.trace(ne.RtR), 1e-300))
     rank = R.shape[0]
+    need_dof = rule != "evidence"
 
     def objective(loglam: float) -> float:
-        s = _solve(A, b, R, scale * math.exp(loglam))
+        s = _solve(ne, scale * math.exp(loglam), need_dof=need_dof)
         if rule == "evidence":
-            return -_log_evidence(s, A, b, R, rank)
+            return -_log_evidence(s, ne, rank)
         if rule == "gcv":
             return n * s.resid2 / max(n - s.dof, 1e-9) ** 2
-        if rule == "discrepancy":
-            return (s.resid2 - (n - s.dof)) ** 2 / n
-        raise ValueError(f"regularisation rule must be 'evidence', 'gcv' or 'discrepancy', got {rule!r}")
+        return (s.resid2 - (n - s.dof)) ** 2 / n
 
     if hint is not None and hint > 0:
         # continuation (an iteration such as the ms correction): stay near the previous weight
@@ -165,7 +186,7 @@ def _choose_lambda(
         best = float(res.x) if res.fun <= vals[k] else float(grid[k])
     else:
         best = float(grid[k])
-    return _solve(A, b, R, scale * math.exp(best))
+    return _solve(ne, scale * math.exp(best), need_dof=True)
 
 
 def inverse_estimate(
@@ -232,7 +253,28 @@ def inverse_estimate(
 def kernel_for_bins(
     lo: np.ndarray, hi: np.ndarray, nodes: np.ndarray, *, depth_mm: float, sigma_t: float, beam_radius_mm: float
 ) -> np.ndarray:
-    """Kernel rows for possibly non-contiguous bins of one uniform grid (computed on the contiguous span)."""
+    """Kernel rows for possibly non-contiguous bins of one uniform grid (computed on the contiguous span).
+
+    Cached: channels with the same σt (and the ms-correction iterations) share one kernel."""
+    key = (lo.tobytes(), hi.tobytes(), np.asarray(nodes, float).tobytes(), float(depth_mm), float(sigma_t),
+           float(beam_radius_mm))
+    hit = _KERNEL_CACHE.get(key)
+    if hit is not None:
+        return hit
+    K = _kernel_for_bins(lo, hi, nodes, depth_mm=depth_mm, sigma_t=sigma_t, beam_radius_mm=beam_radius_mm)
+    if len(_KERNEL_CACHE) >= 16:
+        _KERNEL_CACHE.pop(next(iter(_KERNEL_CACHE)))
+    K.flags.writeable = False
+    _KERNEL_CACHE[key] = K
+    return K
+
+
+_KERNEL_CACHE: dict[tuple[Any, ...], np.ndarray] = {}
+
+
+def _kernel_for_bins(
+    lo: np.ndarray, hi: np.ndarray, nodes: np.ndarray, *, depth_mm: float, sigma_t: float, beam_radius_mm: float
+) -> np.ndarray:
     width = float(np.min(hi - lo))
     start, stop = float(lo[0]), float(hi[-1])
     nb = int(round((stop - start) / width))

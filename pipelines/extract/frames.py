@@ -139,16 +139,23 @@ def preview(frame: RawFrame | LinearFrame, factor: int) -> np.ndarray:
     if isinstance(frame, RawFrame):
         data = frame.cfa
         black = float(np.mean(frame.raw_black)) if frame.raw_black else 0.0
-    else:
-        data = frame.planes.sum(axis=2)
-        black = 0.0
+        h, w = data.shape
+        hh, ww = (h // factor) * factor, (w // factor) * factor
+        if hh == 0 or ww == 0:
+            raise ValueError(f"{frame.source}: frame {w}x{h} is too small")
+        # one 2×2 CFA block per cell (all four colours): a strided look, not a full pass over 24 MP
+        out = np.zeros((hh // factor, ww // factor), np.float32)
+        for dy in (0, 1):
+            for dx in (0, 1):
+                out += data[dy:hh:factor, dx:ww:factor][: hh // factor, : ww // factor]
+        return out * np.float32(factor * factor / 4.0) - np.float32(black * factor * factor)
+    data = frame.planes.sum(axis=2)
     h, w = data.shape
     hh, ww = (h // factor) * factor, (w // factor) * factor
     if hh == 0 or ww == 0:
         raise ValueError(f"{frame.source}: frame {w}x{h} is too small")
     block = data[:hh, :ww].reshape(hh // factor, factor, ww // factor, factor)
-    out = block.sum(axis=(1, 3), dtype=np.float64).astype(np.float32)
-    return out - black * factor * factor
+    return block.sum(axis=(1, 3), dtype=np.float64).astype(np.float32)
 
 
 def check_signal(frames: Sequence[RawFrame | LinearFrame], *, margin: float) -> None:
@@ -241,6 +248,24 @@ def merge(
             v = cfa.astype(np.float32) - (dark_dn if dark_dn is not None else black)
             return v, cfa < limit, float(times[k])
 
+        if len(frames) == 1 and flat_gain is None:
+            # one exposure: no merge, just black (or dark) subtraction per sample, in float32
+            fr = frames[0]
+            assert isinstance(fr, RawFrame)
+            cfa = fr.cfa[y0:y1, x0:x1]
+            v = cfa.astype(np.float32)
+            if dark_dn is not None:
+                v -= dark_dn
+            else:
+                _subtract_black(v, fr, y0, x0)
+            t = float(times[0])
+            if t != 1.0:
+                v *= np.float32(1.0 / t)
+            valid = cfa < np.uint16(max(min(fr.white_level - margin, 65535), 0))
+            saturated = ~valid
+            v[saturated] = 0.0
+            return Mosaic(v, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white / t)
+
         # pass 1: Σ DN / Σ t over the unsaturated exposures (optimal when shot noise dominates)
         num: np.ndarray | None = None
         den: np.ndarray | None = None
@@ -280,12 +305,12 @@ def merge(
     num_p = None
     den_p = None
     for k in order:
-        fr = frames[int(k)]
-        assert isinstance(fr, LinearFrame)
-        planes = np.stack([fr.linear(c)[y0:y1, x0:x1] for c in channels])
+        lf = frames[int(k)]
+        assert isinstance(lf, LinearFrame)
+        planes = np.stack([lf.linear(c)[y0:y1, x0:x1] for c in channels])
         if not np.isfinite(planes).all():
-            raise ValueError(f"{fr.source}: NaN or infinite pixel values")
-        ok = np.ones(planes.shape, bool) if fr.white_level is None else planes < (fr.white_level - margin)
+            raise ValueError(f"{lf.source}: NaN or infinite pixel values")
+        ok = np.ones(planes.shape, bool) if lf.white_level is None else planes < (lf.white_level - margin)
         if dark is not None:
             assert isinstance(dark, LinearFrame)
             planes = planes - np.stack([dark.linear(c)[y0:y1, x0:x1] for c in channels])
@@ -312,6 +337,37 @@ def merge(
     wl = min((fr.white_level for fr in frames if isinstance(fr, LinearFrame) and fr.white_level), default=None)
     white_rate = float(wl) / float(max(times)) if wl else math.inf
     return Mosaic(values, None, idx, valid, saturated, x0, y0, tuple(times), white_rate)
+
+
+def _subtract_black(v: np.ndarray, fr: RawFrame, y0: int, x0: int) -> None:
+    """In place: subtract the per-colour black level; a 2×2-periodic CFA needs four strided
+    subtractions instead of a per-sample gather."""
+    rc = fr.raw_colors
+    periodic = rc.shape[0] >= 4 and rc.shape[1] >= 4 and all(
+        np.array_equal(rc[dy::2, dx::2][: rc.shape[0] // 2 - 1, : rc.shape[1] // 2 - 1],
+                       np.full((rc.shape[0] // 2 - 1, rc.shape[1] // 2 - 1), rc[dy, dx]))
+        for dy in (0, 1) for dx in (0, 1)
+    ) if rc.size <= 4_000_000 else _periodic_probe(rc)
+    if periodic:
+        for dy in (0, 1):
+            for dx in (0, 1):
+                c = int(rc[(y0 + dy) % 2, (x0 + dx) % 2])
+                v[dy::2, dx::2] -= np.float32(fr.raw_black[c] if c < len(fr.raw_black) else 0.0)
+        return
+    lut = np.zeros(max(int(rc.max()) + 1, len(fr.raw_black)), np.float32)
+    lut[: len(fr.raw_black)] = fr.raw_black
+    v -= lut[rc[y0 : y0 + v.shape[0], x0 : x0 + v.shape[1]]]
+
+
+def _periodic_probe(rc: np.ndarray) -> bool:
+    """2×2 periodicity of the colour index, checked on a strided sample (cheap on 24 MP)."""
+    sub = rc[: (rc.shape[0] // 2) * 2, : (rc.shape[1] // 2) * 2]
+    for dy in (0, 1):
+        for dx in (0, 1):
+            lat = sub[dy::2, dx::2][::7, ::7]
+            if not np.all(lat == rc[dy, dx]):
+                return False
+    return True
 
 
 def _normalise_flat(gain: np.ndarray, chmap: np.ndarray, source: str) -> np.ndarray:
