@@ -152,10 +152,23 @@ __attribute__((always_inline)) inline void mulhilo(VU a, uint m, VU *hi, VU *lo)
     *lo = (uint)p;
 #else
     VUP w = AS_VUP(a);
-    VUP pe = (w & 0xFFFFFFFFul) * (ulong)m;   // even lanes
-    VUP po = (w >> 32) * (ulong)m;            // odd lanes
-    *lo = AS_VU((pe & 0xFFFFFFFFul) | (po << 32));
-    *hi = AS_VU((pe >> 32) | (po & 0xFFFFFFFF00000000ul));
+    // Interleave the 32-bit halves with swizzles (one permute each): written with
+    // shifts and masks, LLVM folds (po << 32) into a slow 64-bit vpmullq.
+    VU e = AS_VU((w & 0xFFFFFFFFul) * (ulong)m);   // products of the even lanes
+    VU o = AS_VU((w >> 32) * (ulong)m);            // products of the odd lanes
+#if VW == 2
+    *lo = (VU)(e.s0, o.s0);
+    *hi = (VU)(e.s1, o.s1);
+#elif VW == 4
+    *lo = (VU)(e.s0, o.s0, e.s2, o.s2);
+    *hi = (VU)(e.s1, o.s1, e.s3, o.s3);
+#elif VW == 8
+    *lo = (VU)(e.s0, o.s0, e.s2, o.s2, e.s4, o.s4, e.s6, o.s6);
+    *hi = (VU)(e.s1, o.s1, e.s3, o.s3, e.s5, o.s5, e.s7, o.s7);
+#else
+    *lo = (VU)(e.s0, o.s0, e.s2, o.s2, e.s4, o.s4, e.s6, o.s6, e.s8, o.s8, e.sa, o.sa, e.sc, o.sc, e.se, o.se);
+    *hi = (VU)(e.s1, o.s1, e.s3, o.s3, e.s5, o.s5, e.s7, o.s7, e.s9, o.s9, e.sb, o.sb, e.sd, o.sd, e.sf, o.sf);
+#endif
 #endif
 }
 
