@@ -30,13 +30,13 @@ from tests.pipeline.synthetic import FrameFactory
 pytestmark = [pytest.mark.integration]
 
 
-def _metric(text: str, name: str, labels: str = "") -> float:
-    """Sum of the samples of ``name`` whose label set contains ``labels``."""
+def _metric(text: str, name: str, *labels: str) -> float:
+    """Sum of the samples of ``name`` whose label set contains every one of ``labels`` (``k="v"``)."""
     total = 0.0
     for line in text.splitlines():
         if line.startswith(name) and not line.startswith("#"):
             m = re.match(rf"^{re.escape(name)}(\{{[^}}]*\}})? (\S+)$", line)
-            if m and labels in (m.group(1) or ""):
+            if m and all(lab in (m.group(1) or "") for lab in labels):
                 total += float(m.group(2))
     return total
 
@@ -83,7 +83,7 @@ def _run_campaign(tmp_path: Path, env: dict[str, str], frame_factory: FrameFacto
             assert st.captured_at and st.queued_at and st.started_at and st.finished_at
         # /metrics on the worker (merged over the prefork processes) and on the agent
         wm = http_get(f"http://127.0.0.1:{wport}/metrics")
-        assert _metric(wm, "phasecat_task_duration_seconds_count", 'task="phasecat.extract",outcome="success"') == n_sets
+        assert _metric(wm, "phasecat_task_duration_seconds_count", 'task="phasecat.extract"', 'outcome="success"') == n_sets
         assert 'le="120.0"' in wm, "task-duration buckets must reach the hard time limit (120 s here)"
         assert re.search(r'phasecat_queue_length\{queue="extract"\} 0\.0', wm), wm[-1500:]
         am = http_get(f"http://127.0.0.1:{aport}/metrics")
