@@ -104,7 +104,7 @@ def test_same_seed_same_result_regardless_of_work_group_size() -> None:
 
 def test_results_depend_on_photon_index_not_on_launch_geometry() -> None:
     # More work-items (so each photon index lands in another lane and launch) → identical photon set,
-    # identical integer tallies.  The batch of a photon is its index mod 32, so errors match too.
+    # identical integer tallies.  The batch of a photon is its index mod NBATCH (64), so errors match too.
     scene = SlabScene(depth_mm=0.2, media=(Medium("G", 10.0, 9.0, "hg:0.75"),), bins=10, r_max_mm=0.5)
     rt = get_runtime()
     a = run_opencl(scene, scene.media[0], photons=100_000, seed=1)

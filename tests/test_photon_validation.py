@@ -93,7 +93,7 @@ def test_order1_profile_matches_exact_single_scattering(phase: str) -> None:
     mc, err = c.radial[1], c.radial_stderr[1]
     x2, dof = chi2(mc, err, exact)
     assert dof >= 25
-    # batch-means errors from 32 batches: allow χ²/dof up to 1.6 (p ≈ 1e-3 for 30 dof is ~1.9)
+    # batch-means errors from 64 batches: allow χ²/dof up to 1.6 (p ≈ 1e-3 for 30 dof is ~1.9)
     assert x2 / dof < 1.6, f"χ²/dof = {x2 / dof:.2f} over {dof} bins"
     # and the total once-transmitted power agrees with the closed form of the analytic engine
     t1 = single_scattering(scene.media[0], 1.0).transmitted_once

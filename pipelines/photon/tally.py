@@ -15,7 +15,7 @@ import numpy as np
 __all__ = ["NBATCH", "SCALAR_NAMES", "BatchTallies", "TallyValue", "batch_mean_stderr"]
 
 #: Number of batches for the batch-means standard errors.
-NBATCH = 32
+NBATCH = 64
 
 #: Scalar tally rows, in kernel order (pipelines/kernels/photon.cl T_*).
 SCALAR_NAMES = ("diffuse_reflectance", "unscattered_transmittance", "diffuse_transmittance", "absorbed", "lost_walls")
