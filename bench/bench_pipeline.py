@@ -48,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sets", type=int, default=200)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--baseline-sets", type=int, default=20)
+    parser.add_argument("--steady-sets", type=int, default=40, help="sets of the steady-arrival run")
+    parser.add_argument("--steady-interval-s", type=float, default=1.0, help="one set every … s in that run")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
 
@@ -61,10 +63,13 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         report = run_load(work / "load", redis_bin=_binary("redis-server"), vgw_bin=_binary("versitygw"),
                           n_sets=args.sets, n_workers=args.workers, timeout_s=3600, factory=factory)
+        steady = run_load(work / "steady", redis_bin=_binary("redis-server"), vgw_bin=_binary("versitygw"),
+                          n_sets=args.steady_sets, n_workers=args.workers, timeout_s=3600, factory=factory,
+                          interval_s=args.steady_interval_s)
         total = time.perf_counter() - t0
     serial_rate = 60.0 / per_set
-    ok = (report.done == args.sets and report.failed == 0 and report.results == args.sets
-          and report.duplicate_uploads == 0 and report.frames_stored == report.frames_expected)
+    ok = all(r.done == r.n_sets and r.failed == 0 and r.results == r.n_sets and r.duplicate_uploads == 0
+             and r.frames_stored == r.frames_expected for r in (report, steady))
     lines = [
         "## Pipeline load test",
         "",
@@ -85,10 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         f"| pipeline throughput / serial baseline | {report.throughput_sets_per_min / serial_rate:.2f}× |",
         f"| whole benchmark run (servers, workers, baseline) | {total:.0f} s |",
         "",
-        "Per-stage latency per frame set, seconds (median / 95th percentile / max):",
+        f"Per-stage latency per frame set, seconds (median / 95th percentile / max), for the {args.sets}-set "
+        f"backlog and for a steady run of {args.steady_sets} sets arriving one every {args.steady_interval_s:g} s "
+        f"(below capacity; {steady.done} done, {steady.failed} failed, {steady.duplicate_uploads} duplicates):",
         "",
-        "| stage | median | p95 | max |",
-        "| --- | --- | --- | --- |",
+        "| stage | backlog median | p95 | max | steady median | p95 | max |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     meaning = {
         "upload": "first frame noticed → last frame stored (agent: hash, outbox, S3 PUT with checksum)",
@@ -99,11 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     }
     for stage in STAGES:
         med, p95, mx = report.percentiles(stage)
-        lines.append(f"| {stage}: {meaning[stage]} | {med:.2f} | {p95:.2f} | {mx:.2f} |")
+        smed, sp95, smx = steady.percentiles(stage)
+        lines.append(f"| {stage}: {meaning[stage]} | {med:.2f} | {p95:.2f} | {mx:.2f} | {smed:.2f} | {sp95:.2f} "
+                     f"| {smx:.2f} |")
     lines += [
         "",
         "With every set arriving at once the queue wait dominates the end-to-end latency: it is the backlog "
-        f"draining at the workers' rate. This machine has {_cpus()} shared vCPUs, so {args.workers} workers "
+        f"draining at the workers' rate; the steady run shows what one set costs when nothing waits. This machine has {_cpus()} shared vCPUs, so {args.workers} workers "
         "compete with the agent, versitygw and Redis for them; read the ratio to the serial baseline, not the "
         "absolute numbers." if ok else "**The run lost or duplicated work; see the table.**",
         "",

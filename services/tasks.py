@@ -98,7 +98,6 @@ class PipelineTask(Task):
 
     # -- settings and resources, created lazily in the worker process
 
-    _settings: PipelineSettings | None = None
     _store: ObjectStore | None = None
     _jobs: JobStore | None = None
 

@@ -65,7 +65,8 @@ def _ts(t: datetime | float | None) -> float:
 
 
 def run_load(workdir: Path, *, redis_bin: str, vgw_bin: str, n_sets: int, n_workers: int = 2,
-             timeout_s: float = 600.0, factory: FrameFactory | None = None) -> LoadReport:
+             timeout_s: float = 600.0, factory: FrameFactory | None = None, interval_s: float = 0.0) -> LoadReport:
+    """``interval_s`` = 0: every set written at once (a backlog); > 0: one set every ``interval_s`` seconds."""
     factory = factory or FrameFactory()
     redis = RedisServer(redis_bin, workdir / "redis").start()
     s3 = VersityGW(vgw_bin, workdir / "s3").start()
@@ -84,6 +85,8 @@ def run_load(workdir: Path, *, redis_bin: str, vgw_bin: str, n_sets: int, n_work
         t0 = time.time()
         for i in range(n_sets):
             factory.write_set(incoming, f"load{i:04d}", seed=1000 + i)
+            if interval_s > 0:
+                time.sleep(interval_s)
         s = settings_for(env)
         jobs = JobStore(s.database_url)
         wait_for(lambda: sum(jobs.counts(campaign="c1").get(k, 0) for k in ("done", "failed")) == n_sets,
