@@ -97,6 +97,7 @@ def load_render_inputs(req: RenderRequest, catalogue: Any) -> RenderInputs:
         raise PermanentError(f"medium {req.medium!r}: {_detail(exc)}") from exc
     found: dict[Channel, Any] = {}
     wanted = req.versions or {}
+    notes: list[str] = []
     for ch in Channel:
         ref: int | str | None = wanted.get(ch)
         try:
@@ -104,9 +105,13 @@ def load_render_inputs(req: RenderRequest, catalogue: Any) -> RenderInputs:
         except errors as exc:
             if ch in wanted:  # a version asked for by number must exist
                 raise PermanentError(f"{req.medium} channel {ch.value} version {ref}: {_detail(exc)}") from exc
+            # nothing published yet: preview the newest draft (reviewing drafts is what previews are for)
+            draft = _newest_draft(catalogue, req.medium, ch)
+            if draft is not None:
+                found[ch] = draft
+                notes.append(f"channel {ch.value} has no published version: rendered draft v{draft.version}")
     if not found:
         raise PermanentError(f"medium {req.medium!r} has no phase-function version in the catalogue")
-    notes: list[str] = []
     tables: dict[Channel, schemas.PhaseFunctionTable] = {}
     content: dict[Channel, str] = {}
     for ch in Channel:
@@ -137,6 +142,20 @@ def load_render_inputs(req: RenderRequest, catalogue: Any) -> RenderInputs:
             f"{', '.join(missing)}: set them in the catalogue's medium record or pass 'coefficients' in the request"
         )
     return RenderInputs(tables, versions, content, coefficients, notes)
+
+
+def _newest_draft(catalogue: Any, slug: str, ch: Channel) -> Any:
+    lister = getattr(catalogue, "list_versions", None)
+    if lister is None:
+        return None
+    try:
+        page = lister(slug, ch, limit=20)
+        for item in page.items:
+            if str(getattr(item.status, "value", item.status)) == "draft":
+                return catalogue.get_version(slug, ch, int(item.version))
+    except _catalogue_errors():
+        return None
+    return None
 
 
 def _estimated_coefficients(version: Any, ch: Channel) -> ChannelCoefficients | None:

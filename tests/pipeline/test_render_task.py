@@ -37,12 +37,12 @@ def hg_table(channel: str, g: float, *, n: int = 401) -> PhaseFunctionTable:
                               measured=measured, g=g)
 
 
-def make_catalogue(url: str, *, channels: str = "RGB", coefficients: bool = True) -> Catalogue:
+def make_catalogue(url: str, *, channels: str = "RGB", coefficients: bool = True, status: str = "published") -> Catalogue:
     cat = Catalogue.from_url(url)
     coeffs = {Channel(c): ChannelCoefficients(sigma_t=0.05 + 0.01 * i, sigma_s=0.04) for i, c in enumerate("RGB")}
     cat.upsert_medium("test-milk", MediumCreate(name="Test milk", coefficients=coeffs if coefficients else {}))
     g = {"R": 0.8, "G": 0.85, "B": 0.9}
-    cat.publish("test-milk", [hg_table(c, g[c]) for c in channels], status="published")
+    cat.publish("test-milk", [hg_table(c, g[c]) for c in channels], status=status)
     return cat
 
 
@@ -89,6 +89,13 @@ def test_missing_coefficients_refused_and_request_coefficients_used(tmp_path: Pa
         run_render(RenderRequest(medium="test-milk", versions={Channel.R: 7}, **SMALL), store=store, catalogue=cat)
 
 
+def test_drafts_are_previewed_when_nothing_is_published(tmp_path: Path) -> None:
+    cat = make_catalogue(f"sqlite:///{tmp_path}/cat.sqlite", status="draft")
+    res = run_render(RenderRequest(medium="test-milk", **SMALL), store=LocalStore(tmp_path / "objects"), catalogue=cat)
+    assert res.versions == {Channel.R: 1, Channel.G: 1, Channel.B: 1} and res.attached == res.versions
+    assert any("no published version: rendered draft v1" in n for n in res.notes), res.notes
+
+
 def test_missing_channel_borrows_the_nearest_table(tmp_path: Path) -> None:
     cat = make_catalogue(f"sqlite:///{tmp_path}/cat.sqlite", channels="RG")
     same = ChannelCoefficients(sigma_t=0.06, sigma_s=0.04)
@@ -127,3 +134,29 @@ def test_render_task_through_a_celery_worker(tmp_path: Path, embedded_env: dict[
         assert np.isfinite(res.rel_noise)
     finally:
         w.stop()
+
+
+def test_cli_renders_a_catalogued_medium(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from services.cli import main
+    from services.settings import get_settings
+
+    url = f"sqlite:///{tmp_path}/cat.sqlite"
+    make_catalogue(url)
+    monkeypatch.setenv("PHASECAT_DATABASE_URL", url)
+    monkeypatch.setenv("PHASECAT_DATA_DIR", str(tmp_path / "data"))
+    get_settings.cache_clear()
+    out = tmp_path / "milk.png"
+    try:
+        rc = main(["render", "--medium", "test-milk", "--version", "1", "--size", "16x16", "--samples", "2",
+                   "--out", str(out)])
+        summary = json.loads(capsys.readouterr().out)
+        missing = main(["render", "--medium", "test-milk", "--version", "5", "--size", "16x16", "--out", str(out)])
+        err = capsys.readouterr().err
+    finally:
+        get_settings.cache_clear()
+    assert rc == 0 and out.stat().st_size > 0
+    assert summary["versions"] == {"R": 1, "G": 1, "B": 1}
+    assert missing == 2 and "version 5" in err, err
