@@ -67,7 +67,7 @@ log = logging.getLogger(__name__)
 
 API = "/api/v1"
 PROBLEM_JSON = "application/problem+json"
-VERSION_REF_PATTERN = r"^(?:[1-9][0-9]{0,9}|[a-z][a-z0-9-]{0,31})$"
+VERSION_REF_PATTERN = r"^(?:[1-9][0-9]{0,8}|[a-z][a-z0-9-]{0,31})$"  # numbers below 10⁹
 
 SlugPath = Annotated[str, Path(pattern=SLUG_PATTERN, min_length=1, max_length=64, description="medium slug")]
 VersionRef = Annotated[
@@ -251,11 +251,12 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
     ) -> Response:
         """A representation of one version; a matching If-None-Match answers 304 without loading the table."""
         c = cat()
-        tag = c.version_etag(slug, channel, ref)
-        tag = f'{tag[:-1]}-{variant}"'
-        if _if_none_match(request, tag):
-            return Response(status_code=304, headers={"ETag": tag, "Cache-Control": "no-cache"})
-        v = c.get_version(slug, channel, ref)
+        if request.headers.get("if-none-match"):
+            tag = f'{c.version_etag(slug, channel, ref)[:-1]}-{variant}"'
+            if _if_none_match(request, tag):
+                return Response(status_code=304, headers={"ETag": tag, "Cache-Control": "no-cache"})
+        v, base = c.get_version_with_etag(slug, channel, ref)
+        tag = f'{base[:-1]}-{variant}"'
         body, media_type = build(v)
         return cached(request, body, media_type, etag=tag, **(headers(v) if headers else {}))
 

@@ -67,6 +67,7 @@ log = logging.getLogger(__name__)
 LATEST = "latest"
 RECOMMENDED = "recommended"
 MAX_PAGE = 200
+MAX_VERSION = 2_147_483_647  # a 32-bit INTEGER column on every backend
 _PUBLISH_ATTEMPTS = 12
 
 
@@ -147,14 +148,14 @@ def parse_version_ref(ref: str | int | None) -> int | str:
     if ref is None:
         return LATEST
     if isinstance(ref, int):
-        if ref < 1:
-            raise CatalogueError(f"version must be ≥ 1, got {ref}")
+        if not 1 <= ref <= MAX_VERSION:
+            raise CatalogueError(f"version must lie in [1, {MAX_VERSION}], got {ref}")
         return ref
     text = ref.strip()
     if text.isdigit():
         number = int(text)
-        if number < 1:
-            raise CatalogueError(f"version must be ≥ 1, got {text!r}")
+        if not 1 <= number <= MAX_VERSION:
+            raise CatalogueError(f"version must lie in [1, {MAX_VERSION}], got {text!r}")
         return number
     if not re.match(ALIAS_PATTERN, text):
         raise CatalogueError(f"version {ref!r} is neither a number nor an alias name")
@@ -596,10 +597,16 @@ class Catalogue:
     def get_version(
         self, slug: str, channel: Channel, ref: str | int | None = None
     ) -> PhaseFunctionVersionPublic:
+        return self.get_version_with_etag(slug, channel, ref)[0]
+
+    def get_version_with_etag(
+        self, slug: str, channel: Channel, ref: str | int | None = None
+    ) -> tuple[PhaseFunctionVersionPublic, str]:
+        """A version with its table, and the ETag of that representation (two queries)."""
         with self.sessions() as s:
-            medium = self._medium(s, slug)
-            row = self._resolve(s, medium, channel, parse_version_ref(ref))
-            return self._public(s, slug, row)
+            row = self._locate(s, slug, channel, parse_version_ref(ref))
+            aliases = self._aliases_by_version(s, row.medium_id, row.channel)
+            return self._public(s, slug, row, aliases), _version_etag(row, aliases.get(row.version, []))
 
     def version_etag(self, slug: str, channel: Channel, ref: str | int | None = None) -> str:
         """ETag of a version's representation, without loading its table.
@@ -608,45 +615,51 @@ class Catalogue:
         only with the status fields, the preview and the aliases pointing at it.
         """
         with self.sessions() as s:
+            row = self._locate(s, slug, channel, parse_version_ref(ref), light=True)
+            aliases = self._aliases_by_version(s, row.medium_id, row.channel)
+            return _version_etag(row, aliases.get(row.version, []))
+
+    def _locate(
+        self, s: Session, slug: str, channel: Channel, ref: int | str, *, light: bool = False
+    ) -> PhaseVersionRow:
+        """The version row of (slug, channel, number or alias) in one query; errors name what is missing."""
+        _check_slug(slug)
+        stmt = (
+            select(PhaseVersionRow)
+            .join(MediumRow, MediumRow.id == PhaseVersionRow.medium_id)
+            .where(MediumRow.slug == slug, PhaseVersionRow.channel == channel.value)
+        )
+        if isinstance(ref, int):
+            stmt = stmt.where(PhaseVersionRow.version == ref)
+        else:
+            stmt = stmt.join(
+                AliasRow,
+                (AliasRow.medium_id == PhaseVersionRow.medium_id)
+                & (AliasRow.channel == PhaseVersionRow.channel)
+                & (AliasRow.version == PhaseVersionRow.version),
+            ).where(AliasRow.name == ref)
+        if light:
+            stmt = stmt.options(
+                load_only(
+                    PhaseVersionRow.id,
+                    PhaseVersionRow.medium_id,
+                    PhaseVersionRow.channel,
+                    PhaseVersionRow.version,
+                    PhaseVersionRow.status,
+                    PhaseVersionRow.retracted_reason,
+                    PhaseVersionRow.published_at,
+                    PhaseVersionRow.retracted_at,
+                    PhaseVersionRow.preview_image_key,
+                    PhaseVersionRow.content_sha256,
+                ),
+                noload(PhaseVersionRow.measurement),
+            )
+        row = s.scalars(stmt).first()
+        if row is None:  # say precisely what is missing
             medium = self._medium(s, slug)
-            parsed = parse_version_ref(ref)
-            number = parsed if isinstance(parsed, int) else self._alias_target(s, medium, channel, parsed)
-            row = s.scalars(
-                select(PhaseVersionRow)
-                .options(
-                    load_only(
-                        PhaseVersionRow.id,
-                        PhaseVersionRow.version,
-                        PhaseVersionRow.status,
-                        PhaseVersionRow.retracted_reason,
-                        PhaseVersionRow.published_at,
-                        PhaseVersionRow.retracted_at,
-                        PhaseVersionRow.preview_image_key,
-                        PhaseVersionRow.content_sha256,
-                    ),
-                    noload(PhaseVersionRow.measurement),
-                )
-                .where(
-                    PhaseVersionRow.medium_id == medium.id,
-                    PhaseVersionRow.channel == channel.value,
-                    PhaseVersionRow.version == number,
-                )
-            ).first()
-            if row is None:
-                raise NotFound(f"{slug}/{channel.value} has no version {number}")
-            aliases = self._aliases_by_version(s, medium.id, channel.value).get(row.version, [])
-            basis = [
-                SCHEMA_VERSION,
-                row.id,
-                row.content_sha256,
-                row.status,
-                row.retracted_reason,
-                row.published_at.isoformat() if row.published_at else None,
-                row.retracted_at.isoformat() if row.retracted_at else None,
-                row.preview_image_key,
-                aliases,
-            ]
-            return '"v-' + canonical_sha256(basis)[:40] + '"'
+            number = ref if isinstance(ref, int) else self._alias_target(s, medium, channel, ref)
+            raise NotFound(f"{slug}/{channel.value} has no version {number}")
+        return row
 
     def get_all_channels(self, slug: str, ref: str | int | None = None) -> MediumPhaseFunctions:
         parsed = parse_version_ref(ref)
@@ -821,7 +834,9 @@ class Catalogue:
     ) -> PhaseFunctionVersionSummary:
         return PhaseFunctionVersionSummary(**self._summary_fields(s, slug, row, aliases))
 
-    def _public(self, s: Session, slug: str, row: PhaseVersionRow) -> PhaseFunctionVersionPublic:
+    def _public(
+        self, s: Session, slug: str, row: PhaseVersionRow, aliases: dict[int, list[str]] | None = None
+    ) -> PhaseFunctionVersionPublic:
         table = PhaseFunctionTable(
             channel=Channel(row.channel),
             theta=row.theta,
@@ -911,6 +926,21 @@ class Catalogue:
 
     def _medium_public(self, s: Session, row: MediumRow) -> MediumPublic:
         return self._media_public(s, [row])[0]
+
+
+def _version_etag(row: PhaseVersionRow, aliases: list[str]) -> str:
+    basis = [
+        SCHEMA_VERSION,
+        row.id,
+        row.content_sha256,
+        row.status,
+        row.retracted_reason,
+        row.published_at.isoformat() if row.published_at else None,
+        row.retracted_at.isoformat() if row.retracted_at else None,
+        row.preview_image_key,
+        sorted(aliases),
+    ]
+    return '"v-' + canonical_sha256(basis)[:40] + '"'
 
 
 def alias_etag(revision: int) -> str:

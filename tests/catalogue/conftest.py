@@ -60,7 +60,7 @@ def sqlite_url(tmp_path: Path) -> Iterator[str]:
     catalogue_db.dispose_engines()
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.integration)])
 def db_url(request: pytest.FixtureRequest) -> str:
     """An empty catalogue database, once per backend."""
     return str(request.getfixturevalue("sqlite_url" if request.param == "sqlite" else "pg_url"))

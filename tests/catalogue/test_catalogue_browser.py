@@ -66,7 +66,12 @@ def _seed(url: str) -> None:
 @pytest.fixture
 def browser() -> Iterator[Any]:
     exe = _chromium()
-    from playwright.sync_api import sync_playwright
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        sync_playwright = None
+    require(sync_playwright is not None, "the playwright package is not installed (pip install playwright)")
+    assert sync_playwright is not None
 
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)

@@ -220,3 +220,12 @@ def test_slugs_and_refs_are_checked(db_url: str) -> None:
         cat.get_version("milk", Channel.G, "latest")
     with pytest.raises(CatalogueError, match="one table per channel"):
         cat.publish("milk", [hg_table(0.5), hg_table(0.6)])
+
+
+def test_version_numbers_beyond_the_column_range_are_refused(db_url: str) -> None:
+    cat = Catalogue.from_url(db_url)
+    cat.publish("milk", [hg_table(0.5)])
+    with pytest.raises(CatalogueError, match="version must lie in"):
+        cat.get_version("milk", Channel.R, "3000000000")
+    with pytest.raises(CatalogueError, match="version must lie in"):
+        cat.get_version("milk", Channel.R, 0)
