@@ -744,6 +744,7 @@ def render_preview(
     rr_depth: int | None = None,
     phase_tolerance: float = 1e-3,
     channel_grouping: Literal["identical", "phase"] = "identical",
+    time_budget_s: float | None = None,
 ) -> RenderOutput:
     """Render a preview of a homogeneous medium with its per-channel phase functions.
 
@@ -757,6 +758,8 @@ def render_preview(
     PNG only.  ``max_depth``: longest path.  ``rr_depth``: path length from which Mitsuba's Russian
     roulette starts (default: never; see the integrator's comment).  ``phase_tolerance``: see
     :func:`tabulate_phase`.  ``channel_grouping``: which channels share a render (see :func:`_group`).
+    ``time_budget_s``: start no new pass after this many seconds (at least one pass is rendered); the
+    result says how many samples it got (a worker's answer to its time limit, not a failure).
     """
     t0 = time.perf_counter()
     if scene not in SCENES:
@@ -780,6 +783,8 @@ def render_preview(
     for nm, v in (("ior", ior), ("density_scale", density_scale)):
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
             raise ValueError(f"{nm} = {v!r} must be a positive number")
+    if time_budget_s is not None and not (isinstance(time_budget_s, int | float) and time_budget_s > 0):
+        raise ValueError(f"time_budget_s = {time_budget_s!r} must be a positive number of seconds")
     if not math.isfinite(float(exposure)):
         raise ValueError(f"exposure = {exposure!r} must be finite")
 
@@ -847,8 +852,14 @@ def render_preview(
         m, p = acc.noise()
         return m if noise_metric == "mean" else p
 
+    def out_of_time() -> bool:
+        return time_budget_s is not None and k >= 1 and time.perf_counter() - t0 > float(time_budget_s)
+
     k = 0
     for _ in range(passes0):
+        if out_of_time():
+            notes.append(f"time budget {time_budget_s:g} s spent after {k * spp_pass} of {passes0 * spp_pass} samples")
+            break
         run_pass(k)
         k += 1
     converged: bool | None = None
@@ -858,11 +869,15 @@ def render_preview(
     if target_rel_noise is not None:
         tr = float(target_rel_noise)
         max_passes = max(passes0, cap // spp_pass)
-        while cur is not None and (cur > tr or k < MIN_ADAPTIVE_PASSES) and k < max_passes:
+        timed_out = False
+        while cur is not None and (cur > tr or k < MIN_ADAPTIVE_PASSES) and k < max_passes and not timed_out:
             # noise ∝ 1/√passes: aim a little past the prediction, at most doubling per step
             need = max(math.ceil(k * (cur / tr) ** 2 * 1.1), MIN_ADAPTIVE_PASSES)
             batch = max(1, min(need - k, k, max_passes - k))
             for _ in range(batch):
+                if out_of_time():
+                    timed_out = True
+                    break
                 run_pass(k)
                 k += 1
             cur = metric()
@@ -871,6 +886,8 @@ def render_preview(
         converged = cur is not None and cur <= tr
         if cur is None:
             notes.append("a single pass gives no noise estimate: target_rel_noise not checked")
+        elif not converged and timed_out:
+            notes.append(f"time budget {time_budget_s:g} s spent at rel_noise {cur:.3g} > target {tr:.3g}")
         elif not converged:
             notes.append(f"max_samples = {cap} reached at rel_noise {cur:.3g} > target {tr:.3g}")
 

@@ -205,8 +205,14 @@ def _attach(catalogue: Any, slug: str, versions: dict[Channel, int], image_key: 
     return attached, notes
 
 
-def run_render(req: RenderRequest, *, store: ObjectStore, catalogue: Any) -> RenderResult:
-    """RenderRequest → stored PNG + RenderResult, attached to the catalogue versions (idempotent)."""
+def run_render(
+    req: RenderRequest, *, store: ObjectStore, catalogue: Any, time_budget_s: float | None = None
+) -> RenderResult:
+    """RenderRequest → stored PNG + RenderResult, attached to the catalogue versions (idempotent).
+
+    ``time_budget_s``: the renderer starts no new pass after it (the task passes a share of its soft
+    time limit), so a too-ambitious request ends with fewer samples and a note instead of failing.
+    """
     from pipelines.render import render_preview as render
 
     inputs = load_render_inputs(req, catalogue)
@@ -238,6 +244,7 @@ def run_render(req: RenderRequest, *, store: ObjectStore, catalogue: Any) -> Ren
             noise_metric=req.noise_metric,
             ior=req.ior,
             density_scale=req.density_scale,
+            time_budget_s=time_budget_s,
         )
     except ValueError as exc:
         raise PermanentError(f"render of {req.medium}: {exc}") from exc
@@ -306,7 +313,9 @@ class RenderTask(PipelineTask):
 def render_preview(self: RenderTask, request: dict[str, Any]) -> dict[str, Any]:
     """RenderRequest → RenderResult (as a JSON dict): preview PNG stored and attached to the catalogue."""
     req = RenderRequest.model_validate(request)
-    result = run_render(req, store=self.store, catalogue=self.catalogue)
+    # leave a fifth of the soft limit for storing, attaching and one pass that started just in time
+    budget = 0.8 * float(self.settings.task_soft_time_limit_s)
+    result = run_render(req, store=self.store, catalogue=self.catalogue, time_budget_s=budget)
     log.info("preview of %s: %s (%d spp, rel_noise %s)", req.medium, result.image_key, result.samples, result.rel_noise)
     return result.model_dump(mode="json")
 

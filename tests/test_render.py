@@ -251,6 +251,15 @@ def test_adaptive_samples_stop_at_the_target():
     assert mean.converged and mean.rel_noise == mean.mean_rel_noise <= 0.01
 
 
+def test_time_budget_ends_a_render_early_with_a_note():
+    media = grey(HG9, 0.04, 0.036)
+    out = render_preview(media, width=16, height=16, samples=64, time_budget_s=1e-9)
+    assert out.passes == 1 and out.samples == 8, (out.passes, out.samples)
+    assert any("time budget" in n for n in out.notes), out.notes
+    with pytest.raises(ValueError, match="time_budget_s"):
+        render_preview(media, width=8, height=8, samples=1, time_budget_s=0)
+
+
 def test_png_is_deterministic_srgb():
     from PIL import Image
 
