@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pipelines.photon import Medium, SlabScene, simulate
+from pipelines.photon import Beam, Medium, SlabScene, simulate
 from pipelines.photon.analytic import order1_profile, single_scattering
 from tests.conftest import require
 from tests.photon_helpers import chi2, pull, require_opencl
@@ -84,10 +84,12 @@ def test_unscattered_transmittance_is_beer_lambert() -> None:
     assert np.all(c.radial[0, 1:] == 0)
 
 
-@pytest.mark.parametrize("phase", ["hg:0.9", "mie:d=1.0um,m=1.2,wl=550nm"])
-def test_order1_profile_matches_exact_single_scattering(phase: str) -> None:
-    # thin medium (τ = 0.05): order 1 is plentiful, orders ≥ 2 rare
-    scene = SlabScene(depth_mm=1.0, media=(Medium("G", 0.05, 0.045, phase),), bins=30, r_max_mm=1.5)
+@pytest.mark.parametrize(("phase", "beam_radius"), [("hg:0.9", 0.0), ("mie:d=1.0um,m=1.2,wl=550nm", 0.0),
+                                                    ("hg:0.9", 0.2)])
+def test_order1_profile_matches_exact_single_scattering(phase: str, beam_radius: float) -> None:
+    # thin medium (τ = 0.05): order 1 is plentiful, orders ≥ 2 rare; pencil or top-hat beam
+    beam = Beam("tophat", beam_radius) if beam_radius > 0 else Beam()
+    scene = SlabScene(depth_mm=1.0, media=(Medium("G", 0.05, 0.045, phase),), beam=beam, bins=30, r_max_mm=1.5)
     c = simulate(scene, photons=2_000_000, seed=11, engine="mc").channel("G")
     exact = order1_profile(scene, scene.media[0])
     mc, err = c.radial[1], c.radial_stderr[1]
@@ -103,3 +105,9 @@ def test_order1_profile_matches_exact_single_scattering(phase: str) -> None:
     mc_in = float(np.sum(mc * area))
     mc_in_err = float(np.sqrt(np.sum((err * area) ** 2)))
     assert abs(pull(mc_in, mc_in_err, inside)) < 3.5, (mc_in, mc_in_err, inside)
+    # the unscattered beam lands where the beam profile puts it
+    from pipelines.photon.analytic import order0_profile
+
+    e0 = order0_profile(scene, math.exp(-0.05))
+    err0 = c.radial_stderr[0]
+    assert np.all(np.abs(c.radial[0] - e0) <= 4 * err0 + 1e-12 * e0.max()), (c.radial[0][:6], e0[:6])
