@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine, func, or_, select
 from sqlalchemy.exc import IntegrityError, OperationalError
-from sqlalchemy.orm import Session, load_only, noload, selectinload
+from sqlalchemy.orm import Session, lazyload, load_only, selectinload
 
 from schemas import (
     SCHEMA_VERSION,
@@ -496,7 +496,10 @@ class Catalogue:
             return self._summary(s, slug, row)
 
     def set_preview(self, slug: str, channel: Channel, version: int, image_key: str) -> None:
-        """Attach a rendered preview's object key to a version (the render worker's slot)."""
+        """Attach a rendered preview (its URL or object-store key) to a version: the render worker's slot.
+
+        The preview is not content: setting it changes the version's ETag, never its content hash.
+        """
         with write_transaction(self.sessions) as s:
             row = self._version_row(s, self._medium(s, slug), channel, version)
             row.preview_image_key = image_key
@@ -652,7 +655,7 @@ class Catalogue:
                     PhaseVersionRow.preview_image_key,
                     PhaseVersionRow.content_sha256,
                 ),
-                noload(PhaseVersionRow.measurement),
+                lazyload(PhaseVersionRow.measurement),  # not joined: the ETag needs no measurement
             )
         row = s.scalars(stmt).first()
         if row is None:  # say precisely what is missing
@@ -823,7 +826,7 @@ class Catalogue:
             "parent_version": row.parent_version,
             "aliases": aliases.get(row.version, []),
             "measurement_id": row.measurement_id,
-            "preview_image_url": None,
+            "preview_image_url": row.preview_image_key,
             "created_at": row.created_at,
             "published_at": row.published_at,
             "retracted_at": row.retracted_at,

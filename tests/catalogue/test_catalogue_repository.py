@@ -229,3 +229,13 @@ def test_version_numbers_beyond_the_column_range_are_refused(db_url: str) -> Non
         cat.get_version("milk", Channel.R, "3000000000")
     with pytest.raises(CatalogueError, match="version must lie in"):
         cat.get_version("milk", Channel.R, 0)
+
+
+def test_preview_slot_changes_the_etag_not_the_content(db_url: str) -> None:
+    cat = Catalogue.from_url(db_url)
+    (pv,) = cat.publish("milk", [hg_table(0.5)])
+    before = cat.version_etag("milk", Channel.R, 1)
+    cat.set_preview("milk", Channel.R, 1, "previews/milk-R-v1.png")
+    got, etag = cat.get_version_with_etag("milk", Channel.R, 1)
+    assert got.preview_image_url == "previews/milk-R-v1.png" and got.content_sha256 == pv.content_sha256
+    assert etag != before and etag == cat.version_etag("milk", Channel.R, "latest")
