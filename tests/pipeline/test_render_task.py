@@ -109,14 +109,19 @@ def test_missing_channel_borrows_the_nearest_table(tmp_path: Path) -> None:
 
 
 @pytest.mark.integration
-def test_render_task_through_a_celery_worker(tmp_path: Path, embedded_env: dict[str, str]) -> None:
-    """A real ``phasecat worker --queues render`` process (prefork, embedded broker) renders and attaches."""
+@pytest.mark.parametrize("mode", ["embedded_env", "distributed_env"])
+def test_render_task_through_a_celery_worker(tmp_path: Path, mode: str, request: pytest.FixtureRequest) -> None:
+    """A real ``phasecat worker --queues render`` process (prefork) renders, stores and attaches.
+
+    Embedded: SQLite broker, local object store. Distributed: Redis broker, versitygw S3 store.
+    """
     from services.celery_app import make_app
 
-    s = settings_for(embedded_env)
+    env: dict[str, str] = request.getfixturevalue(mode)
+    s = settings_for(env)
     s.ensure_dirs()
     cat = make_catalogue(s.database_url)
-    w = worker(embedded_env, tmp_path / "worker.log", queues="render", concurrency=1)
+    w = worker(env, tmp_path / "worker.log", queues="render", concurrency=1)
     try:
         wait_for(lambda: worker_ready(w), timeout=90, what="render worker ready")
         app = make_app(s)
@@ -127,6 +132,10 @@ def test_render_task_through_a_celery_worker(tmp_path: Path, embedded_env: dict[
         store = open_store(s.store_url)
         assert sha256_bytes(store.get_bytes(res.image_key)) == res.image_sha256
         assert preview_keys(cat) == {"R": res.image_key, "G": res.image_key, "B": res.image_key}
+        # the same request again (a redelivery, a second click): the stored result, nothing rendered or written
+        twice = app.send_task("phasecat.render", args=[req.model_dump(mode="json")], queue="render").get(timeout=120)
+        assert RenderResult.model_validate(twice).result_key == res.result_key
+        assert len(list(store.list_keys("previews/"))) == 1 and len(list(store.list_keys("results/render/"))) == 1
         # invalid input fails at once, with a readable reason (no retries)
         bad = req.model_copy(update={"scene": "cathedral"}).model_dump(mode="json")
         with pytest.raises(Exception, match="scene"):
