@@ -667,6 +667,27 @@ class RenderOutput:
     history: tuple[tuple[int, float], ...]  #: (samples, rel_noise) after each check
 
 
+#: half the smallest extent of each scene's liquid, mm
+SCENE_RADIUS_MM: dict[str, float] = {"tank": 22.0, "sphere": 24.0, "glass": 20.0}
+
+
+def _depth_warnings(channels: list[_Channel], radius_mm: float, max_depth: int) -> list[str]:
+    """Notes for channels whose walks outgrow ``max_depth``: a diffusive walk needs about
+    (R / l_tr)² transport steps of 1 / (1 − g) scatterings each to leave a body of radius R."""
+    out = []
+    for c in channels:
+        if c.tab is None or c.sigma_s <= 0:
+            continue
+        one_minus_g = max(1.0 - c.tab.g_model, 1e-3)
+        steps = c.sigma_s**2 * one_minus_g * radius_mm**2
+        if steps > max_depth / 4:
+            out.append(
+                f"channel {c.name}: a walk needs ~{steps:.3g} scatterings to leave the liquid, max_depth is "
+                f"{max_depth}: truncated paths darken the image (raise max_depth or lower density_scale)"
+            )
+    return out
+
+
 def _pass_seed(seed: int, k: int) -> int:
     # the same seeds for every group: common random numbers keep the channels' noise correlated (less chroma noise)
     return int(np.random.SeedSequence([int(seed), int(k)]).generate_state(1, dtype=np.uint32)[0])
@@ -790,6 +811,7 @@ def render_preview(
 
     channels = _parse_media(media, float(density_scale), phase_tolerance)
     groups, notes = _group(channels, channel_grouping)
+    notes += _depth_warnings(channels, SCENE_RADIUS_MM[scene], max_depth)
     mi = _mi()
 
     passes0 = min(8, samples)

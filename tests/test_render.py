@@ -260,6 +260,13 @@ def test_time_budget_ends_a_render_early_with_a_note():
         render_preview(media, width=8, height=8, samples=1, time_budget_s=0)
 
 
+def test_very_dense_medium_warns_about_truncated_paths():
+    out = render_preview(grey(HG9, 5.0, 4.99), width=8, height=8, samples=1, max_depth=64)
+    assert any("max_depth" in n and "darken" in n for n in out.notes), out.notes
+    quiet = render_preview(grey(HG9, 0.05, 0.04), width=8, height=8, samples=1)
+    assert not any("max_depth" in n for n in quiet.notes), quiet.notes
+
+
 def test_png_is_deterministic_srgb():
     from PIL import Image
 
