@@ -340,3 +340,18 @@ def test_cli_renders_a_model_and_an_extraction(tmp_path, capsys):
     assert main(["render", "--phase", "hg:0.9", "--sigma-t", "0.1", "--sigma-s", "0.2", "--size", "16x16",
                  "--out", str(out)]) == 2
     assert "sigma_s" in capsys.readouterr().err
+
+
+def test_variant_from_the_environment_is_checked(monkeypatch):
+    from pipelines.render import _mi, mitsuba_variant
+
+    monkeypatch.delenv("PHASECAT_MITSUBA_VARIANT", raising=False)
+    assert mitsuba_variant() == "scalar_rgb"
+    monkeypatch.setenv("PHASECAT_MITSUBA_VARIANT", "scalar_spectral")
+    with pytest.raises(ValueError, match="RGB variant"):
+        _mi()
+    monkeypatch.setenv("PHASECAT_MITSUBA_VARIANT", "warp_rgb")
+    with pytest.raises(ValueError, match="not one of Mitsuba's variants"):
+        _mi()
+    monkeypatch.delenv("PHASECAT_MITSUBA_VARIANT")
+    assert _mi().variant() == "scalar_rgb"
