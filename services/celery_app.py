@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 ROUTES: dict[str, dict[str, str]] = {
     "phasecat.extract": {"queue": "extract"},
     "phasecat.frame_captured": {"queue": "extract"},
+    "phasecat.frames_captured": {"queue": "extract"},
     "phasecat.simulate": {"queue": "photon"},
     "phasecat.render": {"queue": "render"},
 }

@@ -279,9 +279,10 @@ class JobStore:
 
     def record_captured(
         self, frame_set_id: str, *, campaign: str, medium: str, rig_id: str | None, frames_expected: int,
-        sha256: str, object_key: str, filename: str | None, size_bytes: int,
+        frames: Sequence[tuple[str, str, str | None, int]],
     ) -> None:
-        """One FrameCaptured message, in one transaction: the set, the frame, the count, ``uploaded`` when all in."""
+        """FrameCaptured messages of one set, in one transaction: the set, its frames (sha256, object key,
+        file name, size), the count, and ``uploaded`` once all are in. Idempotent."""
         for _ in range(3):
             try:
                 with self.session() as s:
@@ -290,10 +291,11 @@ class JobStore:
                         row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
                         s.add(row)
                     row.frames_expected = max(row.frames_expected or 0, frames_expected)
-                    if s.get(FrameRow, (frame_set_id, sha256)) is None:
-                        s.add(FrameRow(frame_set_id=frame_set_id, sha256=sha256, object_key=object_key,
-                                       filename=filename, size_bytes=size_bytes, recorded_at=now()))
-                        s.flush()
+                    for sha256, object_key, filename, size_bytes in frames:
+                        if s.get(FrameRow, (frame_set_id, sha256)) is None:
+                            s.add(FrameRow(frame_set_id=frame_set_id, sha256=sha256, object_key=object_key,
+                                           filename=filename, size_bytes=size_bytes, recorded_at=now()))
+                    s.flush()
                     count = int(s.scalar(select(func.count()).select_from(FrameRow)
                                          .where(FrameRow.frame_set_id == frame_set_id)) or 0)
                     row.frames_uploaded = count

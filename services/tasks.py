@@ -374,16 +374,43 @@ def extract(self: PipelineTask, request: dict[str, Any]) -> dict[str, Any]:
     return outcome.as_dict()
 
 
+def _record_captured(jobs: JobStore, messages: list[FrameCaptured]) -> None:
+    by_set: dict[str, list[FrameCaptured]] = {}
+    for m in messages:
+        by_set.setdefault(m.frame_set_id, []).append(m)
+    for fsid, group in by_set.items():
+        first = group[0].frame
+        jobs.record_captured(
+            fsid, campaign=first.campaign, medium=first.medium, rig_id=first.rig_id,
+            frames_expected=max(m.frames_in_set for m in group),
+            frames=[(m.frame.sha256, m.frame.object_key, m.frame.filename, m.frame.size_bytes) for m in group],
+        )
+
+
 @app.task(bind=True, base=PipelineTask, name="phasecat.frame_captured", message_model=FrameCaptured)
 def frame_captured(self: PipelineTask, message: dict[str, Any]) -> dict[str, Any]:
-    """Record a FrameCaptured message in the job tables (state ``uploaded`` once all frames are in)."""
+    """Record one FrameCaptured message in the job tables (state ``uploaded`` once all frames are in)."""
     msg = FrameCaptured.model_validate(message)
-    self.jobs.record_captured(
-        msg.frame_set_id, campaign=msg.frame.campaign, medium=msg.frame.medium, rig_id=msg.frame.rig_id,
-        frames_expected=msg.frames_in_set, sha256=msg.frame.sha256, object_key=msg.frame.object_key,
-        filename=msg.frame.filename, size_bytes=msg.frame.size_bytes,
-    )
-    return {"frame_set_id": msg.frame_set_id, "sha256": msg.frame.sha256}
+    _record_captured(self.jobs, [msg])
+    return {"frame_set_id": msg.frame_set_id, "frames": 1}
+
+
+class _FramesCapturedTask(PipelineTask):
+    def frame_set_of(self, payload: Any) -> str | None:
+        if isinstance(payload, list) and payload and isinstance(payload[0], dict):
+            fs = payload[0].get("frame_set_id")
+            return str(fs) if fs else None
+        return None
+
+
+@app.task(bind=True, base=_FramesCapturedTask, name="phasecat.frames_captured", message_model=FrameCaptured)
+def frames_captured(self: PipelineTask, messages: list[dict[str, Any]]) -> dict[str, Any]:
+    """Record the FrameCaptured messages of one frame set, sent together (one task per set, not per frame)."""
+    msgs = [FrameCaptured.model_validate(m) for m in messages]
+    if not msgs:
+        raise PermanentError("phasecat.frames_captured needs at least one FrameCaptured message")
+    _record_captured(self.jobs, msgs)
+    return {"frame_set_id": msgs[0].frame_set_id, "frames": len(msgs)}
 
 
 # ---------------------------------------------------------------- simulation

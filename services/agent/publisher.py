@@ -1,4 +1,5 @@
-"""Publish complete, stored frame sets: one ``FrameCaptured`` per frame, then the ``ExtractionRequest``.
+"""Publish complete, stored frame sets: their ``FrameCaptured`` messages (one per frame), then the
+``ExtractionRequest``.
 
 Messages go through Celery's ``send_task`` by name, so the agent never imports
 the workers' code. Publishing is at-least-once: a set re-published after a
@@ -97,8 +98,8 @@ def build_messages(
 def send(celery_app: Any, captured: list[FrameCaptured], request: ExtractionRequest) -> None:
     """Publish the messages; raises kombu's OperationalError when the broker is unreachable."""
     policy = {"max_retries": 1, "interval_start": 0, "interval_step": 0.5, "interval_max": 1}
-    for msg in captured:
-        celery_app.send_task("phasecat.frame_captured", args=[msg.model_dump(mode="json")], queue="extract",
-                             retry=True, retry_policy=policy)
+    # the set's FrameCaptured messages travel together: one small task per set instead of one per frame
+    celery_app.send_task("phasecat.frames_captured", args=[[m.model_dump(mode="json") for m in captured]],
+                         queue="extract", retry=True, retry_policy=policy)
     celery_app.send_task("phasecat.extract", args=[request.model_dump(mode="json")], queue="extract",
                          retry=True, retry_policy=policy)

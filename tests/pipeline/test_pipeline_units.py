@@ -232,7 +232,7 @@ def test_agent_uploads_and_publishes_into_the_embedded_broker(tmp_path: Path) ->
     assert agent.step() == {"added": 3, "closed": 0, "stored": 3, "published": 0}
     clock[0] += 10.0  # the quiet period closes both sets
     assert agent.step()["published"] == 2
-    assert queue_lengths(make_app(s), ("extract",))["extract"] == 2 + 3, "3 FrameCaptured + 2 ExtractionRequest"
+    assert queue_lengths(make_app(s), ("extract",))["extract"] == 2 * 2, "per set: its FrameCaptured + its request"
     assert len(list(store.list_keys("frames/"))) == 3
     assert sorted(x.state for x in JobStore(s.database_url).list_sets(campaign="c")) == ["queued", "queued"]
     assert sorted(p.name for p in incoming.iterdir()) == ["s1_e0.dng", "s1_e1.dng", "s2_e0.dng"], "nothing deleted"
