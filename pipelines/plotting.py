@@ -96,7 +96,7 @@ def plot_phase_functions(
             full_t = np.concatenate([theta, 2 * np.pi - theta[::-1]])
             full_r = np.concatenate([radius, radius[::-1]])
             pax.plot(full_t, full_r, c.style, color=_colour(c, i), lw=1.2)
-        pax.set_theta_zero_location("E")
+        pax.set_theta_zero_location("E")  # type: ignore[attr-defined]  # PolarAxes
         pax.set_title(f"polar plot, radius = log10 p {-floor:+.1f}", fontsize=9)
         pax.set_yticklabels([])
     fig.tight_layout()

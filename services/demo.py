@@ -66,7 +66,15 @@ DEMO_MEDIA: tuple[DemoMedium, ...] = (
     ),
 )
 
-RIG = {"rig_id": "demo-rig-1", "depth_mm": 50.0, "pixel_pitch_mm": 0.1, "size": (1200, 800)}
+@dataclass(frozen=True)
+class DemoRig:
+    rig_id: str = "demo-rig-1"
+    depth_mm: float = 50.0
+    pixel_pitch_mm: float = 0.1
+    size: tuple[int, int] = (1200, 800)
+
+
+RIG = DemoRig()
 EXPOSURES_S = (1 / 400, 1 / 50, 1 / 8)
 
 
@@ -77,17 +85,17 @@ def synthesise(out: Path, media: tuple[DemoMedium, ...] = DEMO_MEDIA, *, seed: i
         t0 = time.perf_counter()
         frame_set = synthesize_campaign_frame(
             phase=m.phase,
-            depth_mm=RIG["depth_mm"],
+            depth_mm=RIG.depth_mm,
             sigma_t=m.sigma_t,
             sigma_s=m.sigma_s,
-            pixel_pitch_mm=RIG["pixel_pitch_mm"],
-            size=RIG["size"],
+            pixel_pitch_mm=RIG.pixel_pitch_mm,
+            size=RIG.size,
             # Off-centre, sub-pixel: extraction must find the beam itself.
             center_px=(583.3 + 17 * k, 407.6 - 11 * k),
             exposures_s=EXPOSURES_S,
             seed=seed + k,
             dark=True,
-            rig_id=RIG["rig_id"],
+            rig_id=RIG.rig_id,
             medium_slug=m.slug,
         )
         files = write_frame_set(out / "frames" / m.slug / f"{m.slug}.dng", frame_set)
@@ -120,7 +128,7 @@ def truth_table(media: tuple[DemoMedium, ...] = DEMO_MEDIA) -> str:
         for i, (c, model) in enumerate(truth_models(m).items()):
             p = model.pdf(np.radians(angles_deg))
             rows.append(
-                f"| {m.slug} | {c} | {m.sigma_t[i]:.4f} | {m.sigma_s[i]:.4f} | {m.sigma_t[i] * RIG['depth_mm']:.3f} | "
+                f"| {m.slug} | {c} | {m.sigma_t[i]:.4f} | {m.sigma_s[i]:.4f} | {m.sigma_t[i] * RIG.depth_mm:.3f} | "
                 f"{model.mean_cosine():.4f} | " + " | ".join(f"{v:.3g}" for v in p) + " |"
             )
     return "\n".join(rows)
@@ -153,7 +161,7 @@ def run_pipeline(out: Path, written: dict[str, Any]) -> dict[str, Any]:
         }
         run = run_embedded_campaign(
             out / "frames" / m.slug,
-            rig_id=RIG["rig_id"],
+            rig_id=RIG.rig_id,
             campaign="demo-campaign",
             medium=m.slug,
             calibration=calibration,

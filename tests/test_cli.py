@@ -42,3 +42,21 @@ def test_every_command_has_help(path: list[str], capsys: pytest.CaptureFixture[s
         build_parser().parse_args([*path, "--help"])
     assert info.value.code == 0
     assert "usage:" in capsys.readouterr().out
+
+
+def test_render_scene_choices_match_the_renderer() -> None:
+    from pipelines.render import SCENES
+    from services.commands.render import SCENE_CHOICES
+
+    assert SCENE_CHOICES == SCENES
+
+
+def test_parser_does_not_import_the_science() -> None:
+    """`phasecat --help` stays fast: building the parser imports neither numpy nor pyopencl."""
+    code = (
+        "import sys; from services.cli import build_parser; build_parser(); "
+        "heavy = [m for m in ('numpy', 'pyopencl', 'mitsuba', 'scipy', 'celery') if m in sys.modules]; "
+        "print(','.join(heavy))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"building the parser imported {out}"

@@ -44,9 +44,13 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def register(subparsers: Any) -> None:
-    from pipelines.render import SCENES
+#: The scenes of :data:`pipelines.render.SCENES`, repeated so that ``phasecat --help`` does not import
+#: numpy and Mitsuba (a test keeps the two in step).
+SCENE_CHOICES: tuple[str, ...] = ("tank", "sphere", "glass")
 
+
+def register(subparsers: Any) -> None:
+    SCENES = SCENE_CHOICES
     p = subparsers.add_parser(
         "render",
         help="render a preview image of a medium with its measured phase functions (Mitsuba 3)",
