@@ -116,6 +116,13 @@ def main(argv: list[str] | None = None) -> int:
         "compete with the agent, versitygw and Redis for them; read the ratio to the serial baseline, not the "
         "absolute numbers." if ok else "**The run lost or duplicated work; see the table.**",
         "",
+        f"Where the time goes: the extraction itself takes {per_set * 1000:.0f} ms per set here, and the worker's "
+        f"extract stage {report.percentiles('extract')[0] * 1000:.0f} ms (median) because it also fetches and "
+        "re-verifies the frames' SHA-256, writes the result create-only and records the state in SQL; the agent, "
+        "versitygw and Redis share the same two vCPUs. This fixed per-set cost is what keeps the pipeline below "
+        "the serial baseline for so light an extraction; heavier extractions (full-size frames, the "
+        "multiple-scattering correction's photon runs) amortise it.",
+        "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines), encoding="utf-8")
