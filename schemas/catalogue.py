@@ -110,7 +110,7 @@ class PhaseFunctionVersionSummary(PhasecatModel):
     parent_version: int | None = None
     aliases: list[str] = Field(default_factory=list)
     measurement_id: int | None = None
-    preview_image_url: str | None = Field(default=None, description="URL or object key of a rendered preview, when one exists")
+    preview_image_url: str | None = Field(default=None, description="URL of the rendered preview PNG (the catalogue's …/versions/{n}/preview.png), when one exists")
     created_at: datetime
     published_at: datetime | None = None
     retracted_at: datetime | None = None

@@ -328,6 +328,9 @@ class RenderRequest(PhasecatModel):
     )
     ior: PositiveFloat = Field(default=1.33, description="refractive index of the liquid")
     density_scale: PositiveFloat = Field(default=1.0, description="multiplies σt and σs (concentrated or diluted)")
+    max_depth: int | None = Field(
+        default=None, ge=1, le=65_536, description="longest light path, in scattering events; the renderer's default if None"
+    )
     attach_preview: bool = Field(default=True, description="attach the image to the catalogue versions rendered")
 
 

@@ -14,7 +14,7 @@ returns once every frame set is ``done`` or ``failed``::
 
 The same, by hand, in two shells (``--drain`` makes both exit when done)::
 
-    PHASECAT_DATA_DIR=phasecat-data phasecat worker --queues extract,photon --drain
+    PHASECAT_DATA_DIR=phasecat-data phasecat worker --queues extract,photon,render --drain
     PHASECAT_DATA_DIR=phasecat-data phasecat capture-agent watch frames/ --rig rig-1 \\
         --campaign demo --medium milk --calibration rig.json --drain
 """
@@ -44,6 +44,9 @@ class SetOutcome:
     reason: str | None
     object_key: str | None
     result: ExtractionResult | None
+    #: the preview the render worker made of the published versions (``render_previews=True``)
+    preview: schemas.RenderResult | None = None
+    preview_error: str | None = None
 
 
 @dataclass
@@ -91,8 +94,16 @@ def run_embedded_campaign(
     concurrency: int = 1,
     publish: str = "draft",
     timeout_s: float = 1800.0,
+    render_previews: bool = True,
+    render_options: dict[str, Any] | None = None,
 ) -> CampaignRun:
-    """Push every frame under ``frames_dir`` through agent, queue and a worker process; wait for all sets."""
+    """Push every frame under ``frames_dir`` through agent, queue and a worker process; wait for all sets.
+
+    ``render_previews``: the worker also serves the ``render`` queue and each published extraction gets a
+    preview (``PHASECAT_RENDER_PREVIEWS``); the call then waits for the renders too and reports each in
+    :attr:`SetOutcome.preview`.  ``render_options`` sets ``PHASECAT_RENDER_<NAME>`` for this run (``width``,
+    ``height``, ``samples``, ``scene``, ``max_depth``, ``density_scale``, ``time_budget_s``).
+    """
     from .agent import AgentConfig, CaptureAgent, Outbox
     from .celery_app import make_app
     from .jobs import TERMINAL, JobStore
@@ -101,7 +112,11 @@ def run_embedded_campaign(
 
     t_start = time.monotonic()
     data = Path(data_dir).absolute()
-    env_vars = embedded_environment(data, publish=publish)
+    render_previews = render_previews and publish != "off"  # only a published version gets a preview
+    render_env = {"PHASECAT_RENDER_PREVIEWS": "on" if render_previews else "off"}
+    for name, value in (render_options or {}).items():
+        render_env[f"PHASECAT_RENDER_{name.upper()}"] = str(value)
+    env_vars = embedded_environment(data, publish=publish, extra=render_env)
     settings = PipelineSettings(
         data_dir=data, broker_url=env_vars["PHASECAT_BROKER_URL"], result_backend=env_vars["PHASECAT_RESULT_BACKEND"],
         store_url=env_vars["PHASECAT_STORE_URL"], database_url=env_vars["PHASECAT_DATABASE_URL"],
@@ -114,7 +129,8 @@ def run_embedded_campaign(
     env.update(env_vars)
     root = Path(__file__).resolve().parent.parent
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH", "")) if p)
-    argv = [sys.executable, "-m", "services.cli", "worker", "--queues", "extract,photon",
+    queues = "extract,photon,render" if render_previews else "extract,photon"
+    argv = [sys.executable, "-m", "services.cli", "worker", "--queues", queues,
             "--concurrency", str(concurrency), "--loglevel", "INFO"]
     with open(worker_log, "ab") as fh:
         worker = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=root)
@@ -154,6 +170,8 @@ def run_embedded_campaign(
             if st.state == "done" and st.result_object_key:
                 result = ExtractionResult.model_validate_json(store.get_bytes(st.result_object_key))
             run.sets.append(SetOutcome(i, st.state, st.reason, st.result_object_key, result))
+        if render_previews:
+            _wait_for_previews(run, make_app(settings), worker, deadline, worker_log)
         run.wall_s = time.monotonic() - t_start
         return run
     finally:
@@ -164,6 +182,28 @@ def run_embedded_campaign(
             except subprocess.TimeoutExpired:
                 worker.kill()
                 worker.wait(10)
+
+
+def _wait_for_previews(run: CampaignRun, celery_app: Any, worker: subprocess.Popen[bytes], deadline: float,
+                       worker_log: Path) -> None:
+    """Wait for the render task each published set queued (its id is ``render_task_id(result_key)``)."""
+    from .tasks import render_task_id
+
+    for s in run.done:
+        if s.result is None or s.result.result_key is None:
+            continue
+        pending = celery_app.AsyncResult(render_task_id(s.result.result_key))
+        while not pending.ready():
+            if worker.poll() is not None:
+                raise RuntimeError(f"the worker exited with {worker.returncode}; see {worker_log}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the preview of frame set {s.frame_set_id} was not rendered in time")
+            time.sleep(0.2)
+        if pending.successful():
+            s.preview = schemas.RenderResult.model_validate(pending.result)
+        else:
+            s.preview_error = str(pending.result)
+            log.warning("preview of %s failed: %s", s.frame_set_id, s.preview_error)
 
 
 def summarise(run: CampaignRun) -> dict[str, Any]:

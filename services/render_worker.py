@@ -42,6 +42,8 @@ from .tasks import PermanentError, PipelineTask
 log = logging.getLogger(__name__)
 
 PREVIEW_PREFIX = "previews"
+#: longest path when the request names none (``pipelines.render.render_preview``'s default)
+DEFAULT_MAX_DEPTH = 1024
 #: which channel's table stands in for a channel the catalogue has no version of
 FALLBACK_CHANNELS: dict[Channel, tuple[Channel, ...]] = {
     Channel.R: (Channel.G, Channel.B),
@@ -176,6 +178,8 @@ def render_key(req: RenderRequest, inputs: RenderInputs) -> str:
     from pipelines.render import RENDERER_VERSION, mitsuba_variant
 
     options = req.model_dump(mode="json", exclude={"versions", "coefficients", "attach_preview", "schema_version"})
+    if options.get("max_depth") is None:  # the renderer's default: keys of earlier requests stay valid
+        options.pop("max_depth", None)
     return canonical_sha256(
         {
             "tables": {ch.value: h for ch, h in sorted(inputs.content.items())},
@@ -245,6 +249,7 @@ def run_render(
             ior=req.ior,
             density_scale=req.density_scale,
             time_budget_s=time_budget_s,
+            max_depth=DEFAULT_MAX_DEPTH if req.max_depth is None else req.max_depth,
         )
     except ValueError as exc:
         raise PermanentError(f"render of {req.medium}: {exc}") from exc
@@ -315,6 +320,8 @@ def render_preview(self: RenderTask, request: dict[str, Any]) -> dict[str, Any]:
     req = RenderRequest.model_validate(request)
     # leave a fifth of the soft limit for storing, attaching and one pass that started just in time
     budget = 0.8 * float(self.settings.task_soft_time_limit_s)
+    if self.settings.render_time_budget_s is not None:
+        budget = min(budget, float(self.settings.render_time_budget_s))
     result = run_render(req, store=self.store, catalogue=self.catalogue, time_budget_s=budget)
     log.info("preview of %s: %s (%d spp, rel_noise %s)", req.medium, result.image_key, result.samples, result.rel_noise)
     return result.model_dump(mode="json")

@@ -14,6 +14,9 @@ no server at all (DESIGN.md §7):
                             does with a result in the catalogue
 ``PHASECAT_ENV``            ``development`` (default) or ``production``: production refuses
                             default and weak secrets in every URL
+``PHASECAT_RENDER_PREVIEWS`` ``on`` (default) or ``off``: after a publish, enqueue a preview render
+                            (``PHASECAT_RENDER_WIDTH``/``_HEIGHT``/``_SAMPLES``/``_SCENE``/
+                            ``_MAX_DEPTH``/``_DENSITY_SCALE``/``_TIME_BUDGET_S``)
 ==========================  ==========================================================
 
 Time limits are in seconds; the hard limit must stay below the broker's
@@ -158,6 +161,18 @@ class PipelineSettings(BaseSettings):
     store_timeout_s: float = Field(default=10.0, gt=0, description="connect/read timeout of one S3 request")
 
     metrics_dir: Path | None = Field(default=None, description="PROMETHEUS_MULTIPROC_DIR for the workers")
+
+    # previews: after a successful publish the extract worker asks the render worker for one
+    render_previews: bool = Field(default=True, description="PHASECAT_RENDER_PREVIEWS=on|off")
+    render_scene: str = Field(default="glass", description="preview scene (pipelines.render)")
+    render_width: int = Field(default=128, ge=16, le=4096, description="preview width, px")
+    render_height: int = Field(default=128, ge=16, le=4096, description="preview height, px")
+    render_samples: int = Field(default=32, ge=1, le=1_000_000, description="samples per pixel")
+    render_max_depth: int | None = Field(default=None, ge=1, le=65_536, description="longest path; renderer default")
+    render_density_scale: float = Field(default=1.0, gt=0, description="multiplies σt, σs of the preview")
+    render_time_budget_s: float | None = Field(
+        default=60.0, gt=0, description="no new render pass after this, s (also capped by the soft time limit)"
+    )
     extra_task_modules: str = Field(default="", description="comma-separated modules the worker imports")
 
     @model_validator(mode="after")

@@ -21,6 +21,7 @@ import os
 import socket
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,14 @@ from celery.utils.log import get_task_logger
 from pydantic import ValidationError
 
 import schemas
-from schemas import ExtractionRequest, ExtractionResult, FrameCaptured, SimulationRequest, canonical_sha256
+from schemas import (
+    ExtractionRequest,
+    ExtractionResult,
+    FrameCaptured,
+    RenderRequest,
+    SimulationRequest,
+    canonical_sha256,
+)
 
 from . import metrics
 from .celery_app import app
@@ -250,18 +258,45 @@ def _materialise(store: ObjectStore, refs: list[schemas.FrameRef], directory: Pa
     return out
 
 
-def _publish(result: ExtractionResult, settings: PipelineSettings) -> str | None:
-    """Hand the result to the catalogue (``PHASECAT_PUBLISH``); returns a short description or None."""
+def _publish(result: ExtractionResult, settings: PipelineSettings) -> tuple[str | None, dict[schemas.Channel, int]]:
+    """Hand the result to the catalogue (``PHASECAT_PUBLISH``); returns a short description and the versions."""
     if settings.publish == "off":
-        return None
+        return None, {}
     try:
         from services.catalogue.publish import publish_extraction_result
     except ImportError:
         logger.warning("services.catalogue.publish is not available; result not published")
-        return None
+        return None, {}
     out = publish_extraction_result(result, database_url=settings.database_url, status=settings.publish)
     versions = ", ".join(f"{v.channel.value} v{v.version}" for v in out)
-    return f"{result.medium} {settings.publish}: {versions}"[:200]
+    return f"{result.medium} {settings.publish}: {versions}"[:200], {v.channel: v.version for v in out}
+
+
+def render_task_id(result_key: str) -> str:
+    """Celery task id of the preview render requested after publishing extraction ``result_key``.
+
+    Deterministic, so that whoever knows the result (``run_embedded_campaign``) can wait for its preview.
+    """
+    return f"render-{result_key}"
+
+
+def preview_request(
+    result: ExtractionResult, versions: dict[schemas.Channel, int], settings: PipelineSettings,
+    coefficients: dict[schemas.Channel, schemas.ChannelCoefficients] | None = None,
+) -> RenderRequest | None:
+    """The preview render of freshly published versions (``PHASECAT_RENDER_*``), or None when off."""
+    if not settings.render_previews or not versions or result.medium is None:
+        return None
+    return RenderRequest(
+        medium=result.medium, versions=versions, coefficients=coefficients or None,
+        scene=settings.render_scene, width=settings.render_width, height=settings.render_height,
+        samples=settings.render_samples, max_depth=settings.render_max_depth,
+        density_scale=settings.render_density_scale,
+    )
+
+
+#: sends a RenderRequest to the render queue under a task id; the extract task's is :func:`_send_render`
+RenderEnqueuer = Callable[[RenderRequest, str], None]
 
 
 #: hook for observers and fault-injection tests: called with the request after a set enters ``extracting``
@@ -275,8 +310,13 @@ def run_extraction(
     jobs: JobStore,
     settings: PipelineSettings,
     worker: str | None = None,
+    enqueue_render: RenderEnqueuer | None = None,
 ) -> ExtractionOutcome:
-    """Extract one frame set into a stored :class:`ExtractionResult` (idempotent)."""
+    """Extract one frame set into a stored :class:`ExtractionResult` (idempotent).
+
+    ``enqueue_render(request, task_id)`` is called once the result is published, when
+    ``PHASECAT_RENDER_PREVIEWS`` is on (the render task's own result key makes a repeat render nothing).
+    """
     from pipelines.extract import ALGORITHM_VERSION, extract_frame_set
 
     key = req.result_key(ALGORITHM_VERSION)
@@ -289,7 +329,9 @@ def run_extraction(
         current = jobs.get(req.frame_set_id)
         published = current.published if current else None
         if req.publish:  # the catalogue's publish is idempotent: finish what a lost delivery may not have
-            published = _publish(ExtractionResult.model_validate_json(store.get_bytes(obj)), settings)
+            stored = ExtractionResult.model_validate_json(store.get_bytes(obj))
+            published, versions = _publish(stored, settings)
+            _request_preview(stored, versions, settings, req, enqueue_render)
         jobs.advance(req.frame_set_id, "done", result_key=key, result_object_key=obj, published=published)
         return ExtractionOutcome(req.frame_set_id, key, obj, created=False, published=published)
 
@@ -358,17 +400,47 @@ def run_extraction(
     else:
         metrics.RESULTS_REUSED.labels("extraction").inc()
         result = ExtractionResult.model_validate_json(store.get_bytes(obj))
-    published = _publish(result, settings) if req.publish else None
+    published, versions = _publish(result, settings) if req.publish else (None, {})
+    _request_preview(result, versions, settings, req, enqueue_render)
     jobs.advance(req.frame_set_id, "done", result_key=key, result_object_key=obj, published=published)
     return ExtractionOutcome(req.frame_set_id, key, obj, created=put.created, published=published)
 
 
+def _request_preview(
+    result: ExtractionResult, versions: dict[schemas.Channel, int], settings: PipelineSettings,
+    req: ExtractionRequest, enqueue_render: RenderEnqueuer | None,
+) -> None:
+    if enqueue_render is None or result.result_key is None:
+        return
+    render = preview_request(result, versions, settings, req.coefficients)
+    if render is not None:
+        enqueue_render(render, render_task_id(result.result_key))
+
+
+def _send_render(celery_app: Any) -> RenderEnqueuer:
+    def send(render: RenderRequest, task_id: str) -> None:
+        # Once rendered, the result backend says so: a repeated extraction does not queue it again.
+        # (Any other repeat is cheap: the render task finds its stored result and renders nothing.)
+        if celery_app.AsyncResult(task_id).state == "SUCCESS":
+            return
+        celery_app.send_task("phasecat.render", args=[render.model_dump(mode="json")], queue="render",
+                             task_id=task_id)
+        logger.info("preview of %s v%s requested (%s)", render.medium,
+                    ",".join(f"{c.value}{v}" for c, v in sorted((render.versions or {}).items())), task_id)
+
+    return send
+
+
 @app.task(bind=True, base=PipelineTask, name="phasecat.extract", message_model=ExtractionRequest)
 def extract(self: PipelineTask, request: dict[str, Any]) -> dict[str, Any]:
-    """ExtractionRequest → stored ExtractionResult; returns where it is (``ExtractionOutcome``)."""
+    """ExtractionRequest → stored ExtractionResult; returns where it is (``ExtractionOutcome``).
+
+    After a publish it queues the preview render (``phasecat.render``, task id :func:`render_task_id`).
+    """
     req = ExtractionRequest.model_validate(request)
     outcome = run_extraction(
-        req, store=self.store, jobs=self.jobs, settings=self.settings, worker=f"{socket.gethostname()}:{os.getpid()}"
+        req, store=self.store, jobs=self.jobs, settings=self.settings, worker=f"{socket.gethostname()}:{os.getpid()}",
+        enqueue_render=_send_render(self.app),
     )
     logger.info("result %s (%s)", outcome.object_key, "new" if outcome.created else "already stored")
     return outcome.as_dict()

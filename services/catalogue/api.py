@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import logging
+import re
 import time
 from collections.abc import Awaitable, Callable
 from contextlib import asynccontextmanager
@@ -57,10 +58,12 @@ from schemas.catalogue import (
     VersionStatus,
 )
 from schemas.common import SLUG_PATTERN
+from services.storage import ChecksumMismatch, ObjectStore, StoreUnavailable
+from services.storage import NotFound as StoreNotFound
 
 from . import exports, plots, web
 from .publish import measurement_from_request, measurement_from_result
-from .repository import Catalogue, CatalogueError, alias_etag
+from .repository import Catalogue, CatalogueError, NotFound, alias_etag
 from .settings import CatalogueSettings, TokenEntry, token_digest
 
 log = logging.getLogger(__name__)
@@ -95,6 +98,22 @@ class Forbidden(CatalogueError):
     title = "Forbidden"
 
 
+class StoreUnavailableError(CatalogueError):
+    status = 503
+    title = "Service Unavailable"
+
+
+#: how long a client or proxy may reuse a preview before revalidating it (a re-render replaces it)
+PREVIEW_MAX_AGE_S = 60
+_PREVIEW_NAME = re.compile(r"(?:^|/)([0-9a-f]{64})\.png$")
+
+
+def preview_sha256(key: str) -> str | None:
+    """The SHA-256 a content-addressed preview key (``previews/ab/<sha256>.png``) names, else None."""
+    m = _PREVIEW_NAME.search(key)
+    return m.group(1) if m else None
+
+
 def _problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     text_of = {
         304: "Not modified (If-None-Match matched)",
@@ -106,6 +125,7 @@ def _problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         412: "If-Match does not match",
         422: "Request does not validate",
         428: "If-Match required",
+        503: "Object store unreachable",
     }
     out: dict[int | str, dict[str, Any]] = {}
     for code in codes:
@@ -203,8 +223,14 @@ def model_response(request: Request, model: BaseModel, *, etag: str | None = Non
 # ---------------------------------------------------------------- app
 
 
-def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogue | None = None) -> FastAPI:
-    """The catalogue app; ``catalogue`` overrides the one built from ``settings.database_url``."""
+def create_app(
+    settings: CatalogueSettings | None = None,
+    *,
+    catalogue: Catalogue | None = None,
+    store: ObjectStore | None = None,
+) -> FastAPI:
+    """The catalogue app; ``catalogue`` overrides the one built from ``settings.database_url``,
+    ``store`` the object store of the previews (opened from ``PHASECAT_STORE_URL`` on first use)."""
     settings = settings or CatalogueSettings()
     tokens: tuple[TokenEntry, ...] = settings.tokens()
     metrics = Metrics()
@@ -228,6 +254,7 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
         redoc_url=None,
     )
     app.state.catalogue = catalogue
+    app.state.store = store
     app.state.settings = settings
     app.state.metrics = metrics
 
@@ -238,6 +265,15 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
                 settings.database_url, migrate=settings.catalogue_auto_migrate
             )
         return c
+
+    def object_store() -> ObjectStore:
+        """The object store, opened on first use (only a preview needs it)."""
+        st: ObjectStore | None = app.state.store
+        if st is None:
+            from services.storage import open_store
+
+            st = app.state.store = open_store(settings.resolved_store_url())
+        return st
 
     def version_response(
         request: Request,
@@ -651,6 +687,41 @@ def create_app(settings: CatalogueSettings | None = None, *, catalogue: Catalogu
         allc = cat().get_all_channels(slug, version)
         title = f"{slug} · {version}"
         return cached(request, plots.plot_png(allc.channels, title=title), "image/png")
+
+    @app.get(
+        f"{API}/media/{{slug}}/phase-functions/{{channel}}/versions/{{version}}/preview.png",
+        tags=["plots"],
+        response_class=Response,
+        responses={
+            200: {"content": {"image/png": {}}, "description": "the rendered preview (PNG)"},
+            307: {"description": "the preview lives at an external URL (Location)"},
+            **READ_ERRORS,
+            **_problem_responses(503),
+        },
+        dependencies=[Read],
+        description="The render worker's preview image of a version (Mitsuba, the version's table and the "
+        "medium's σt, σs). 404 when it has none yet. ETag: the PNG's SHA-256.",
+    )
+    def preview(request: Request, slug: SlugPath, channel: Channel, version: VersionNumber) -> Response:
+        key = cat().get_preview_key(slug, channel, version)
+        if key is None:
+            raise NotFound(f"{slug}/{channel.value} v{version} has no rendered preview yet")
+        if key.startswith(("http://", "https://")):
+            return Response(status_code=307, headers={"Location": key})
+        scope = "public" if not settings.catalogue_read_requires_token else "private"
+        caching = {"Cache-Control": f"{scope}, max-age={PREVIEW_MAX_AGE_S}, must-revalidate"}
+        sha = preview_sha256(key)
+        if sha is not None and _if_none_match(request, f'"{sha}"'):
+            return Response(status_code=304, headers={"ETag": f'"{sha}"', **caching})
+        try:
+            data = object_store().get_verified(key, sha) if sha else object_store().get_bytes(key)
+        except StoreNotFound:
+            raise NotFound(f"the preview of {slug}/{channel.value} v{version} is missing from the object store") from None
+        except (StoreUnavailable, ChecksumMismatch) as exc:
+            log.warning("preview %s unreadable: %s", key, type(exc).__name__)
+            raise StoreUnavailableError("the object store holding the previews cannot serve this one now") from None
+        etag = f'"{sha or hashlib.sha256(data).hexdigest()}"'
+        return cached(request, data, "image/png", etag=etag, **caching)
 
     # -------------------------------------------------------- HTML page
 

@@ -504,6 +504,11 @@ class Catalogue:
             row = self._version_row(s, self._medium(s, slug), channel, version)
             row.preview_image_key = image_key
 
+    def get_preview_key(self, slug: str, channel: Channel, version: int) -> str | None:
+        """The preview's object key (or URL) attached to a version, None when it has none."""
+        with self.sessions() as s:
+            return self._locate(s, slug, channel, int(version), light=True).preview_image_key
+
     def _follow_latest(
         self, s: Session, medium_id: int, channel: str, *, allow_backward: bool = False
     ) -> None:
@@ -826,7 +831,7 @@ class Catalogue:
             "parent_version": row.parent_version,
             "aliases": aliases.get(row.version, []),
             "measurement_id": row.measurement_id,
-            "preview_image_url": row.preview_image_key,
+            "preview_image_url": preview_url(slug, Channel(row.channel), row.version, row.preview_image_key),
             "created_at": row.created_at,
             "published_at": row.published_at,
             "retracted_at": row.retracted_at,
@@ -944,6 +949,15 @@ def _version_etag(row: PhaseVersionRow, aliases: list[str]) -> str:
         sorted(aliases),
     ]
     return '"v-' + canonical_sha256(basis)[:40] + '"'
+
+
+def preview_url(slug: str, channel: Channel, version: int, key: str | None) -> str | None:
+    """Where a version's preview is served: the API's ``…/preview.png`` (an external URL stays as set)."""
+    if key is None:
+        return None
+    if key.startswith(("http://", "https://")):
+        return key
+    return f"/api/v1/media/{slug}/phase-functions/{channel.value}/versions/{version}/preview.png"
 
 
 def alias_etag(revision: int) -> str:

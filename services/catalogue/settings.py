@@ -14,6 +14,9 @@
     ``true``: reads need a ``read`` (or ``write``) token too.
 ``PHASECAT_CATALOGUE_AUTO_MIGRATE``
     ``true`` (default): the app upgrades the database schema to head on start.
+``PHASECAT_STORE_URL``
+    the pipeline's object store, where the render worker keeps the preview PNGs the catalogue
+    serves (``services.settings``: ``file://…/phasecat-data/objects`` by default, or ``s3://…``).
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ class CatalogueSettings(BaseSettings):
     catalogue_read_requires_token: bool = Field(default=False, description="protect reads with a token")
     catalogue_auto_migrate: bool = Field(default=True, description="upgrade the schema to head on start")
     catalogue_public_url: str | None = Field(default=None, description="external base URL, for links")
+    store_url: str | None = Field(default=None, description="object store of the previews; the pipeline's if unset")
 
     @field_validator("api_tokens")
     @classmethod
@@ -78,3 +82,11 @@ class CatalogueSettings(BaseSettings):
 
     def tokens(self) -> tuple[TokenEntry, ...]:
         return parse_tokens(self.api_tokens.get_secret_value())
+
+    def resolved_store_url(self) -> str:
+        """``store_url``, else the pipeline's ``PHASECAT_STORE_URL`` (with its embedded default)."""
+        if self.store_url:
+            return self.store_url
+        from services.settings import PipelineSettings
+
+        return PipelineSettings().store_url

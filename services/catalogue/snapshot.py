@@ -1,9 +1,10 @@
-"""A static snapshot of the catalogue page: HTML, plots and every export, in one folder."""
+"""A static snapshot of the catalogue page: HTML, plots, previews and every export, in one folder."""
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 from schemas import Channel
 
@@ -13,13 +14,36 @@ from .repository import Catalogue, NotFound
 log = logging.getLogger(__name__)
 
 
-def write_static_snapshot(database_url: str, out_dir: str | Path) -> Path:
-    """Write ``index.html`` and ``media/<slug>/…`` (page, plots, exports) under ``out_dir``.
+def write_static_snapshot(database_url: str, out_dir: str | Path, *, store_url: str | None = None) -> Path:
+    """Write ``index.html`` and ``media/<slug>/…`` (page, plots, previews, exports) under ``out_dir``.
 
     Links are relative, so the folder can be opened from disk or served by any
-    static file server.  Returns the path of ``index.html``.
+    static file server.  Preview PNGs are copied from the object store at
+    ``store_url`` (``PHASECAT_STORE_URL`` by default; opened only when a version
+    has a preview); a preview missing from the store shows as "no render yet".
+    Returns the path of ``index.html``.
     """
     out = Path(out_dir)
+    store: Any = None
+
+    def copy_preview(key: str, target: Path) -> bool:
+        nonlocal store
+        from services.storage import NotFound as StoreNotFound
+        from services.storage import open_store
+
+        if key.startswith(("http://", "https://")):
+            return True  # the page links to it as it is
+        if store is None:
+            from .settings import CatalogueSettings
+
+            store = open_store(store_url or CatalogueSettings(database_url=database_url).resolved_store_url())
+        try:
+            target.write_bytes(store.get_bytes(key))
+        except StoreNotFound:
+            log.warning("preview %s is missing from %s: left out of the snapshot", key, store.where)
+            return False
+        return True
+
     out.mkdir(parents=True, exist_ok=True)
     catalogue = Catalogue.from_url(database_url)
     media = []
@@ -39,9 +63,13 @@ def write_static_snapshot(database_url: str, out_dir: str | Path) -> Path:
         histories = {}
         for ch in Channel:
             history = catalogue.list_versions(medium.slug, ch, limit=200).items
-            histories[ch] = history
             if history:
                 (mdir / ch.value).mkdir(exist_ok=True)
+            for k, summary in enumerate(history):
+                key = catalogue.get_preview_key(medium.slug, ch, summary.version) if summary.preview_image_url else None
+                if key is not None and not copy_preview(key, mdir / ch.value / f"v{summary.version}.preview.png"):
+                    history[k] = summary.model_copy(update={"preview_image_url": None})
+            histories[ch] = history
             for summary in history:
                 v = catalogue.get_version(medium.slug, ch, summary.version)
                 title = f"{medium.slug} · {ch.value} · v{v.version} ({v.status.value})"

@@ -49,6 +49,9 @@ class LiveLinks:
     def api_medium(self, slug: str) -> str:
         return f"/api/v1/media/{slug}"
 
+    def preview(self, slug: str, channel: str, version: int) -> str:
+        return f"/api/v1/media/{slug}/phase-functions/{channel}/versions/{version}/preview.png"
+
 
 @dataclass
 class StaticLinks:
@@ -75,12 +78,40 @@ class StaticLinks:
     def api_medium(self, slug: str) -> str:
         return f"{self.root}media/{slug}/medium.json"
 
+    def preview(self, slug: str, channel: str, version: int) -> str:
+        return f"{self.root}media/{slug}/{channel}/v{version}.preview.png"
+
 
 Links = LiveLinks | StaticLinks
 
 
 def render_index(media: Sequence[MediumPublic], *, q: str, links: Links) -> str:
     return _env.get_template("index.html").render(media=media, q=q, links=links)
+
+
+def featured_preview(
+    histories: dict[Channel, list[PhaseFunctionVersionSummary]],
+) -> PhaseFunctionVersionSummary | None:
+    """The version whose preview the page shows large: the newest ``latest`` with a preview (G first, the
+    channel the eye weighs most), else the newest version with one (drafts are previewed too)."""
+    order = (Channel.G, Channel.R, Channel.B)
+    for ch in order:
+        for v in histories.get(ch, []):
+            if "latest" in v.aliases and v.preview_image_url:
+                return v
+    with_preview = [v for ch in order for v in histories.get(ch, []) if v.preview_image_url]
+    return max(with_preview, key=lambda v: v.created_at, default=None)
+
+
+def preview_src(v: PhaseFunctionVersionSummary, links: Links) -> str | None:
+    """Where the page loads a version's preview from (an external URL as it is)."""
+    url = v.preview_image_url
+    if url is None or url.startswith(("http://", "https://")):
+        return url
+    return links.preview(v.medium, v.channel.value, v.version)
+
+
+_env.globals["preview_src"] = preview_src
 
 
 def render_medium(
@@ -97,6 +128,7 @@ def render_medium(
         medium=medium,
         histories=[(ch.value, histories.get(ch, [])) for ch in Channel],
         has_latest=has_latest,
+        featured=featured_preview(histories),
         coefficients=coeffs,
         formats=list(FORMATS),
         links=links,

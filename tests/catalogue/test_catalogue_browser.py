@@ -47,7 +47,7 @@ def _chromium() -> str:
     return path
 
 
-def _seed(url: str) -> None:
+def _seed(url: str, store_dir: Path | None = None) -> None:
     cat = Catalogue.from_url(url)
     coeff = {c: ChannelCoefficients(sigma_t=s, sigma_s=0.97 * s) for c, s in (("R", 0.021), ("G", 0.026), ("B", 0.033))}
     cat.upsert_medium(
@@ -61,6 +61,27 @@ def _seed(url: str) -> None:
     cat.publish("whole-milk", [hg_table(0.87, "R", seed=2)], measurement=m)
     cat.publish("whole-milk", [hg_table(0.875, "R", seed=3)], status="draft", measurement=m)
     cat.publish("orange-juice", [hg_table(0.7, "R"), hg_table(0.72, "G"), hg_table(0.75, "B")])
+    if store_dir is not None:  # a preview of the milk's G v1 (a gradient), as the render worker stores it
+        import io
+
+        import numpy as np
+        from PIL import Image
+
+        from schemas import Channel
+        from services.storage import LocalStore, sha256_bytes
+
+        ramp = np.linspace(0, 255, 48 * 64 * 3).reshape(48, 64, 3).astype(np.uint8)
+        buf = io.BytesIO()
+        Image.fromarray(ramp).save(buf, format="PNG")
+        png = buf.getvalue()
+        key = f"previews/{sha256_bytes(png)[:2]}/{sha256_bytes(png)}.png"
+        LocalStore(store_dir).put_bytes(key, png, content_type="image/png")
+        cat.set_preview("whole-milk", Channel.G, 1, key)
+
+
+def _image_width(page: Any, selector: str) -> int:
+    page.wait_for_function(f"document.querySelector({selector!r}) && document.querySelector({selector!r}).complete")
+    return int(page.evaluate(f"document.querySelector({selector!r}).naturalWidth"))
 
 
 @pytest.fixture
@@ -82,8 +103,8 @@ def browser() -> Iterator[Any]:
 
 
 def test_page_search_plot_and_downloads(sqlite_url: str, browser: Any, tmp_path: Path) -> None:
-    _seed(sqlite_url)
-    app = create_app(CatalogueSettings(database_url=sqlite_url, api_tokens=TOKENS))
+    _seed(sqlite_url, tmp_path / "objects")
+    app = create_app(CatalogueSettings(database_url=sqlite_url, api_tokens=TOKENS, store_url=f"file://{tmp_path / 'objects'}"))
     with LiveServer(app) as srv:
         page = browser.new_page(viewport={"width": 1200, "height": 900})
         page.goto(srv.url + "/")
@@ -110,6 +131,9 @@ def test_page_search_plot_and_downloads(sqlite_url: str, browser: Any, tmp_path:
             shutil.copyfile(shot, SCREENSHOT)
         assert page.locator("#channel-R tr[id^=v-R-]").count() == 3
         assert page.locator(".preview").count() == 5, "a preview slot per version"
+        assert _image_width(page, "img#preview") == 64, "the large preview did not load"
+        assert _image_width(page, "#v-G-1 .preview img") == 64, "the preview in G v1's slot did not load"
+        assert page.locator(".preview img").count() == 1, "the other versions have no preview"
 
         links = page.locator("a.download")
         hrefs = [links.nth(i).get_attribute("href") for i in range(links.count())]
@@ -131,8 +155,8 @@ def test_page_search_plot_and_downloads(sqlite_url: str, browser: Any, tmp_path:
 
 
 def test_static_snapshot_search_works_offline(sqlite_url: str, browser: Any, tmp_path: Path) -> None:
-    _seed(sqlite_url)
-    index = write_static_snapshot(sqlite_url, tmp_path / "snap")
+    _seed(sqlite_url, tmp_path / "objects")
+    index = write_static_snapshot(sqlite_url, tmp_path / "snap", store_url=f"file://{tmp_path / 'objects'}")
     page = browser.new_page()
     page.goto(index.as_uri())
     page.fill("#search", "juice")
@@ -142,4 +166,6 @@ def test_static_snapshot_search_works_offline(sqlite_url: str, browser: Any, tmp
     page.click("tr.medium-row:not([hidden]) a.medium-link")
     page.wait_for_function("document.getElementById('plot') && document.getElementById('plot').complete")
     assert page.evaluate("document.getElementById('plot').naturalWidth") > 400
+    page.goto((index.parent / "media" / "whole-milk" / "index.html").as_uri())
+    assert _image_width(page, "img#preview") == 64, "the snapshot's copy of the preview did not load"
     page.close()

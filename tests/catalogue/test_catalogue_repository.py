@@ -237,5 +237,6 @@ def test_preview_slot_changes_the_etag_not_the_content(db_url: str) -> None:
     before = cat.version_etag("milk", Channel.R, 1)
     cat.set_preview("milk", Channel.R, 1, "previews/milk-R-v1.png")
     got, etag = cat.get_version_with_etag("milk", Channel.R, 1)
-    assert got.preview_image_url == "previews/milk-R-v1.png" and got.content_sha256 == pv.content_sha256
+    assert got.preview_image_url == "/api/v1/media/milk/phase-functions/R/versions/1/preview.png"
+    assert got.content_sha256 == pv.content_sha256 and cat.get_preview_key("milk", Channel.R, 1) == "previews/milk-R-v1.png"
     assert etag != before and etag == cat.version_etag("milk", Channel.R, "latest")

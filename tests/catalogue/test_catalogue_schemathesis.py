@@ -11,6 +11,8 @@ run under pytest 9, so the operations are driven with Hypothesis directly.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
@@ -23,9 +25,15 @@ from schemas.catalogue import MediumCreate
 from services.catalogue.api import create_app
 from services.catalogue.repository import Catalogue
 from services.catalogue.settings import CatalogueSettings
+from services.storage import LocalStore, sha256_bytes
 from tests.catalogue.helpers import TOKENS, WRITE, hg_table
 
 MAX_EXAMPLES = 8
+#: a 1×1 grey PNG
+PNG_1X1 = (
+    "89504e470d0a1a0a0000000d4948445200000001000000010800000000"
+    "3a7e9b550000000a4944415478da63680000008200816ddcc5e10000000049454e44ae426082"
+)
 
 # The operations, read from a throw-away app (building the OpenAPI touches no database).
 _SPEC = create_app(CatalogueSettings(database_url="sqlite://")).openapi()
@@ -35,14 +43,20 @@ OPERATIONS = sorted(
 
 
 @pytest.fixture
-def seeded_schema(db_url: str) -> schemathesis.BaseSchema:
+def seeded_schema(db_url: str, tmp_path: Path) -> schemathesis.BaseSchema:
     cat = Catalogue.from_url(db_url)
     # Something to find: generated requests for "milk" and its channels hit real rows.
     cat.upsert_medium("milk", MediumCreate(name="Whole milk", tags=["dairy"]))
     cat.publish("milk", [hg_table(0.8, "R", n=181), hg_table(0.75, "G", n=181)])
     cat.publish("milk", [hg_table(0.82, "R", n=181)])
     cat.move_alias("milk", Channel.R, "recommended", 1, if_match=None)
-    app = create_app(CatalogueSettings(database_url=db_url, api_tokens=TOKENS), catalogue=cat)
+    # a preview for R v1, in a real local store, so that preview.png has something to serve
+    store = LocalStore(tmp_path / "objects")
+    png = bytes.fromhex(PNG_1X1)
+    key = f"previews/{sha256_bytes(png)[:2]}/{sha256_bytes(png)}.png"
+    store.put_bytes(key, png, content_type="image/png")
+    cat.set_preview("milk", Channel.R, 1, key)
+    app = create_app(CatalogueSettings(database_url=db_url, api_tokens=TOKENS), catalogue=cat, store=store)
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     schema.config.generation.update(deterministic=True, database="none")
     return schema
