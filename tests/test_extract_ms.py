@@ -76,10 +76,11 @@ def test_paper_setting_reports_how_far_it_gets(tmp_path: Path) -> None:
     cap = _capture(tmp_path, tau=3.8, albedo=1.0, depth_mm=200.0, pitch=0.4)
     off = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
                             options=ExtractionOptions(ms_correction="off", channels=["G"]))
+    assert "optically_thick" in {f.code for f in off.quality_flags}
     on = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
                            options=ExtractionOptions(ms_correction="on", channels=["G"]))
     rep = on.diagnostics[0].ms_correction
-    assert rep is not None and rep.applied and rep.iterations >= 1 and len(rep.history) == rep.iterations
+    assert rep is not None and rep.applied and rep.photons > 0 and len(rep.history) == rep.iterations
     codes = {f.code for f in on.quality_flags}
     before = rms(errors(off, cap, "G")["rel"])
     after = rms(errors(on, cap, "G")["rel"])

@@ -62,7 +62,9 @@ def find_beam_center(
     pv = preview(long_, factor)
     sm = ndimage.uniform_filter(pv, size=3)
     bg = float(np.median(sm))
-    noise = float(np.median(np.abs(sm - bg))) * 1.4826
+    # pixel noise from neighbour differences (a bright halo's large-scale variation is not noise)
+    diff = np.diff(pv, axis=1)
+    noise = float(np.median(np.abs(diff - np.median(diff)))) * 1.4826 / math.sqrt(2.0) / 3.0
     if noise <= 0:
         noise = float(np.std(sm)) or 1.0
     iy, ix = np.unravel_index(int(np.argmax(sm)), sm.shape)

@@ -178,7 +178,7 @@ def estimate_channel(
         est, lam_hint = previous, previous.regularisation
     # second pass: the prior's reference shape refitted to the first solution, so that the
     # smoothness prior does not pull towards the rough estimate's shape
-    ref2 = reference_shape(nodes, est, th_max)
+    ref2 = reference_shape(nodes, est, th_max, adapt=True)
     est = inverse_estimate(
         sel.lo, sel.hi, y, se, nodes=nodes, depth_mm=depth_mm, sigma_t=sigma_t,
         beam_radius_mm=beam_radius_mm, reference=ref2, rule=rule, kernel=K, lam_hint=lam_hint,
@@ -365,11 +365,19 @@ def _extract(
             )
         sigma_t = float(coef.sigma_t) if coef is not None else sigma_t_guess
         t1 = time.perf_counter()
-        outcome = _channel(
-            ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=sigma_t,
-            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-        )
-        if ref_profiles is not None:
+        first_error: ValueError | None = None
+        try:
+            outcome: ChannelOutcome | None = _channel(
+                ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=sigma_t,
+                beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+            )
+        except ValueError as exc:
+            # a profile dominated by multiple scattering may leave no single-scattering curve at all;
+            # the correction can still start from a parametric fit of every order
+            if opts.ms_correction == MsCorrection.OFF or coef is None or coef.sigma_s <= 0:
+                raise ValueError(f"channel {ch}: {exc} (is the medium optically thick?)") from exc
+            outcome, first_error = None, exc
+        if ref_profiles is not None and outcome is not None:
             est_coef = _coefficients_from_reference(
                 outcome, prof, ref_profiles[_CH_INDEX[ch]], sigma_t_guess=sigma_t, spot_mm=spot_mm,
                 depth_mm=L, calibration=calibration,
@@ -382,23 +390,28 @@ def _extract(
                     beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
                 )
         t_inv += time.perf_counter() - t1
-        ms_report = _ms_decision(opts.ms_correction, coef, L, outcome)
+        ms_report = _ms_decision(opts.ms_correction, coef, L, outcome, sel)
         if ms_report is not None and ms_report.applied:
             from .ms import correct_multiple_scattering
 
             t1 = time.perf_counter()
             outcome, ms_report = correct_multiple_scattering(
-                outcome, ch=ch, prof=prof, coef=coef, calibration=calibration, method=opts.method,
+                outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration, method=opts.method,
                 theta_out=theta_out, rule=rule, channel_fn=_channel, seed=int(opts.extra.get("ms_seed", 1)),
                 photons=int(opts.extra.get("ms_photons", 400_000)),
                 max_iterations=int(opts.extra.get("ms_max_iterations", 16)),
+                max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
             )
             t_ms += time.perf_counter() - t1
+        if outcome is None:
+            raise ValueError(f"channel {ch}: {first_error}; the multiple-scattering correction found no curve either")
         outcome.diagnostics.ms_correction = ms_report
         outcome.diagnostics.coefficients_estimated = est_coef
         _beam_normalisation(
             outcome, prof, coef, spot_mm=spot_mm, depth_mm=L, calibration=calibration,
-            mode=str(opts.extra.get("normalisation", "auto")),
+            # coefficients measured from a reference frame already rest on the sphere normalisation
+            # (σs = ∫x dω / P_ref): using them for the beam scale would be circular, so only report it
+            mode=str(opts.extra.get("normalisation", "auto" if _coefficient(coefficients, ch) else "sphere")),
         )
         outcome.flags += quality.channel_flags(
             ch, outcome.diagnostics, sel, coef=coef, depth_mm=L, ms=ms_report, spot_mm=spot_mm
@@ -481,7 +494,8 @@ def _channel(
 
 
 def _ms_decision(
-    mode: MsCorrection, coef: ChannelCoefficients | None, depth_mm: float, outcome: ChannelOutcome
+    mode: MsCorrection, coef: ChannelCoefficients | None, depth_mm: float, outcome: ChannelOutcome | None,
+    sel: Selection,
 ) -> MsCorrectionReport | None:
     """Whether to run the multiple-scattering correction, and why (or why not)."""
     if mode == MsCorrection.OFF:
@@ -493,9 +507,8 @@ def _ms_decision(
     tau_s = coef.sigma_s * depth_mm
     # E_ms/E1 ~ σs L / 2 for forward scattering; compare to the per-bin relative noise of the profile
     est_fraction = 0.5 * tau_s
-    sel = outcome.selection
-    rel_noise = float(np.median(sel.se / np.maximum(np.abs(sel.y), 1e-300))) if sel is not None else 0.0
-    rel_noise_angle = rel_noise / math.sqrt(max(sel.y.size / 50.0, 1.0)) if sel is not None else rel_noise
+    rel_noise = float(np.median(sel.se / np.maximum(np.abs(sel.y), 1e-300)))
+    rel_noise_angle = rel_noise / math.sqrt(max(sel.y.size / 50.0, 1.0))
     if mode == MsCorrection.AUTO and est_fraction < 0.3 * rel_noise_angle:
         return MsCorrectionReport(
             applied=False,

@@ -29,6 +29,8 @@ from .kernel import annulus_kernel
 
 #: θc of the smoothness variable t = ln(θ + θc), rad: log-like above a degree, linear below.
 THETA_C = 0.02
+#: Width (in t) of the smoothing that adapts the prior's reference shape to the first solution.
+REF_SMOOTH_T = 0.35
 
 
 @dataclass
@@ -46,7 +48,8 @@ class Estimate:
 
 
 def derivative_estimate(
-    r_mm: np.ndarray, y: np.ndarray, se: np.ndarray, *, depth_mm: float, kind: str, half_window: int = 3
+    r_mm: np.ndarray, y: np.ndarray, se: np.ndarray, *, depth_mm: float, kind: str, half_window: int = 3,
+    rel_window: float = 0.08,
 ) -> Estimate:
     """``paper`` or ``exact`` from bins (mean radius, mean, standard error)."""
     if kind not in ("paper", "exact"):
@@ -62,16 +65,26 @@ def derivative_estimate(
     if n < 2 * half_window + 1:
         raise ValueError(f"only {n} radial bins: too few for a derivative over {2 * half_window + 1} bins")
     wts = 1.0 / np.maximum(sF, 1e-300) ** 2
-    pad = half_window
+    # local-linear regression over a window that grows with r (±rel_window·r): the angular resolution
+    # needed falls with angle while the noise of a derivative rises; cumulative sums keep it O(n)
     idx = np.arange(n)
-    lo = np.clip(idx - pad, 0, n - 2 * pad - 1)
-    win = lo[:, None] + np.arange(2 * pad + 1)[None, :]
-    rw, Fw, ww = r[win], F[win], wts[win]
-    W = ww.sum(axis=1)
-    rbar = (ww * rw).sum(axis=1) / W
-    Fbar = (ww * Fw).sum(axis=1) / W
-    Sxx = (ww * (rw - rbar[:, None]) ** 2).sum(axis=1)
-    slope = (ww * (rw - rbar[:, None]) * (Fw - Fbar[:, None])).sum(axis=1) / Sxx
+    step = float(np.median(np.diff(r))) if n > 1 else 1.0
+    half = np.maximum(half_window, np.round(rel_window * r / step)).astype(int)
+    lo = np.clip(idx - half, 0, None)
+    hi = np.clip(idx + half, None, n - 1)
+    short = hi - lo < 2 * half_window
+    lo = np.where(short & (lo == 0), 0, lo)
+    hi = np.where(short & (lo == 0), np.minimum(2 * half_window, n - 1), hi)
+    lo = np.where(short & (hi == n - 1), np.maximum(n - 1 - 2 * half_window, 0), lo)
+
+    def csum(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([[0.0], np.cumsum(a)])
+
+    r0 = r - r.mean()  # centred for numerical stability
+    S = [csum(x) for x in (wts, wts * r0, wts * F, wts * r0 * r0, wts * r0 * F)]
+    W, Sr, Sf, Srr, Srf = (c[hi + 1] - c[lo] for c in S)
+    Sxx = Srr - Sr * Sr / W
+    slope = (Srf - Sr * Sf / W) / Sxx
     s_slope = 1.0 / np.sqrt(Sxx)
     theta = np.arctan2(r, depth_mm)
     if kind == "paper":
@@ -162,7 +175,7 @@ def _choose_lambda(
     n = b.size
     scale = float(np.trace(ne.AtA) / max(np.trace(ne.RtR), 1e-300))
     rank = R.shape[0]
-    need_dof = rule != "evidence"
+    need_dof = rule == "gcv"
 
     def objective(loglam: float) -> float:
         s = _solve(ne, scale * math.exp(loglam), need_dof=need_dof)
@@ -170,7 +183,8 @@ def _choose_lambda(
             return -_log_evidence(s, ne, rank)
         if rule == "gcv":
             return n * s.resid2 / max(n - s.dof, 1e-9) ** 2
-        return (s.resid2 - (n - s.dof)) ** 2 / n
+        # discrepancy principle: the largest weight whose misfit stays at the noise, ‖r‖² = n
+        return (math.log(max(s.resid2, 1e-300)) - math.log(n)) ** 2
 
     if hint is not None and hint > 0:
         # continuation (an iteration such as the ms correction): stay near the previous weight
@@ -287,8 +301,11 @@ def _kernel_for_bins(
     return Kall[rows]
 
 
-def reference_shape(theta_nodes: np.ndarray, rough: Estimate, measured_max: float) -> np.ndarray:
-    """A positive smooth shape for the prior: the best HG / 2HG fit to a rough estimate."""
+def reference_shape(
+    theta_nodes: np.ndarray, rough: Estimate, measured_max: float, *, adapt: bool = False
+) -> np.ndarray:
+    """A positive smooth shape for the prior: the best HG / 2HG fit to a rough estimate (with
+    ``adapt``, times a broad correction towards the estimate itself)."""
     m = (rough.theta <= measured_max) & np.isfinite(rough.values)
     fits = fit_models(rough.theta[m], rough.values[m], rough.sigma[m]) if m.sum() >= 6 else []
     if fits:
@@ -297,5 +314,28 @@ def reference_shape(theta_nodes: np.ndarray, rough: Estimate, measured_max: floa
         w = np.exp(-0.5 * np.clip(aic - aic.min(), 0.0, 700.0))
         ref = np.sum([wi / w.sum() * f.pdf(theta_nodes) for wi, f in zip(w, fits, strict=True)], axis=0)
         if np.all(np.isfinite(ref)) and np.all(ref > 0):
+            if adapt and np.array_equal(rough.theta, theta_nodes):
+                ref = ref * _broad_correction(theta_nodes, rough.values, ref, m)
             return ref
     return 1.0 / (theta_nodes + 0.05) ** 2
+
+
+def _broad_correction(theta: np.ndarray, values: np.ndarray, ref: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """exp of a broad Gaussian smoothing (in t = ln(θ + θc)) of ln(values / ref) over the measured
+    nodes: the prior's reference follows the estimate's large-scale departures from the HG family
+    (a Mie plateau, a steeper tail) and stays 1 where the family fits."""
+    t = np.log(theta + THETA_C)
+    good = m & (values > 0)
+    if good.sum() < 6:
+        return np.ones_like(theta)
+    lr = np.zeros_like(theta)
+    lr[good] = np.log(values[good] / ref[good])
+    width = REF_SMOOTH_T
+    k = np.exp(-0.5 * ((t[:, None] - t[None, :]) / width) ** 2) * good[None, :]
+    corr = (k @ lr) / np.maximum(k.sum(axis=1), 1e-300)
+    # outside the measured nodes hold the correction at its boundary value
+    ti = t[good]
+    corr = np.where(t < ti[0], corr[np.argmax(good)], corr)
+    last = len(good) - 1 - int(np.argmax(good[::-1]))
+    corr = np.where(t > ti[-1], corr[last], corr)
+    return np.exp(np.clip(corr, -3.0, 3.0))

@@ -27,6 +27,11 @@ from .estimators import kernel_for_bins
 
 #: Stop when max |Δp| / σ over the measured range falls below this.
 TOLERANCE_SIGMA = 0.5
+#: σs·L from which the iteration starts from a parametric all-orders fit.
+THICK_START = 1.5
+#: Bins where E_ms exceeds this multiple of the single scattering are dropped from the estimate
+#: (infinite by default: cutting the range makes the thick-medium iteration less stable, not more).
+MAX_MS_RATIO = math.inf
 #: ... and the rms relative change below this.
 MAX_REL_CHANGE = 0.01
 
@@ -64,6 +69,30 @@ def _forward_anchored(theta: np.ndarray, values: np.ndarray, measured: np.ndarra
     return np.where(theta > theta[fwd[-1]], model * ratio, values)
 
 
+def _single_scattering_range(sel: Any, ms_y: np.ndarray, max_ratio: float) -> tuple[Any, np.ndarray]:
+    """The bins from the inside out while E_ms stays below ``max_ratio`` × the single scattering left
+    (y − E_ms): beyond, E1 is a small difference of large numbers and no longer a measurement."""
+    keep_all = np.ones(sel.y.size, bool)
+    if not math.isfinite(max_ratio):
+        return sel, keep_all
+    e1 = sel.y - ms_y
+    ok = (ms_y <= max_ratio * np.maximum(e1, 0.0)) & (e1 > 0)
+    bad = np.nonzero(~ok)[0]
+    # tolerate isolated noisy bins: cut at the first run of 3 failing bins
+    cut = sel.y.size
+    for i in bad:
+        if i + 2 < sel.y.size and not ok[i + 1] and not ok[i + 2]:
+            cut = int(i)
+            break
+    cut = max(cut, min(10, sel.y.size))
+    keep = np.zeros(sel.y.size, bool)
+    keep[:cut] = True
+    if keep.all():
+        return sel, keep
+    return replace(sel, lo=sel.lo[keep], hi=sel.hi[keep], r=sel.r[keep], y=sel.y[keep], se=sel.se[keep],
+                   index=sel.index[keep]), keep
+
+
 def _positive_fraction(outcome: Any) -> float:
     t = outcome.table
     return float(np.mean(np.asarray(t.values)[np.asarray(t.measured, bool)] > 0))
@@ -99,10 +128,51 @@ def simulate_ms_profile(
     return _smooth(np.asarray(ch.radial[2], float), np.asarray(ch.radial_stderr[2], float))
 
 
+def parametric_start(
+    sel: Any,
+    *,
+    channel: str,
+    coef: ChannelCoefficients,
+    calibration: RigCalibration,
+    edges_mm: np.ndarray,
+    theta: np.ndarray,
+    photons: int,
+    seed: int,
+) -> tuple[float, int, np.ndarray, np.ndarray]:
+    """Best HG of every scattering order: g minimising χ² of s·(E1(g) + E_ms(g)) against the profile
+    (s fitted in closed form).  Returns (g, tracer runs, s·E_ms on the selected bins, its standard error)."""
+    from scipy.optimize import minimize_scalar
+
+    from .coverage import hg_pdf
+
+    L = float(calibration.depth_mm)
+    nodes = np.append(theta[theta < math.pi / 2], math.pi / 2)
+    K = kernel_for_bins(sel.lo, sel.hi, nodes, depth_mm=L, sigma_t=float(coef.sigma_t),
+                        beam_radius_mm=float(calibration.beam_radius_mm))
+    w = 1.0 / np.maximum(sel.se, 1e-300) ** 2
+    memo: dict[float, tuple[float, float, np.ndarray, np.ndarray]] = {}
+
+    def chi2(g: float) -> float:
+        e_ms, e_se = simulate_ms_profile(theta, hg_pdf(theta, g), channel=channel, coef=coef,
+                                         calibration=calibration, edges_mm=edges_mm, photons=photons, seed=seed)
+        model = float(coef.sigma_s) * (K @ hg_pdf(nodes, g)) + e_ms[sel.index]
+        s = float(np.sum(w * model * sel.y) / np.sum(w * model * model))
+        c = float(np.sum(w * (sel.y - s * model) ** 2))
+        memo[g] = (c, s, s * e_ms[sel.index], s * e_se[sel.index])
+        return c
+
+    res = minimize_scalar(chi2, bounds=(0.0, 0.99), method="bounded", options={"xatol": 0.005, "maxiter": 14})
+    g = min(memo, key=lambda k: memo[k][0])
+    _, _s, ms_y, ms_se = memo[g]
+    del res
+    return g, len(memo), ms_y, ms_se
+
+
 def correct_multiple_scattering(
     outcome: Any,
     *,
     ch: str,
+    sel: Any = None,
     prof: RadialProfile,
     coef: ChannelCoefficients | None,
     calibration: RigCalibration,
@@ -115,27 +185,55 @@ def correct_multiple_scattering(
     max_iterations: int = 16,
     tolerance: float = TOLERANCE_SIGMA,
     relaxation: float = 0.7,
+    max_ratio: float = MAX_MS_RATIO,
 ) -> tuple[Any, MsCorrectionReport]:
     """Iterate the correction from ``outcome`` (the uncorrected estimate of one channel).
 
     Returns (corrected outcome, report).  ``channel_fn`` re-runs the estimate with ``ms_profile``.
     """
     assert coef is not None and coef.sigma_s > 0
-    sel = outcome.selection
+    sel = outcome.selection if outcome is not None else sel
     last = int(sel.index[-1])
     edges = prof.edges_mm[: last + 2]
     L = float(calibration.depth_mm)
     history: list[float] = []
     fractions: list[float] = []
-    current = outcome
     converged = False
     total_photons = 0
     diverging = False
     failed = False
-    p_last_change = outcome.table.values_array()
     ms_y_prev: np.ndarray | None = None
     scale_prev: float | None = None
-    theta0 = outcome.table.theta_array()
+    theta0 = np.asarray(theta_out, float)
+    start_note = ""
+    if outcome is None or coef.sigma_s * L >= THICK_START:
+        # optically thick: start from the HG that explains every order, not from a single-scattering
+        # estimate that holds all of the multiple scattering (or that failed outright)
+        g0, n_runs, ms0, ms0_se = parametric_start(
+            sel, channel=ch, coef=coef, calibration=calibration, edges_mm=edges, theta=theta0,
+            photons=photons, seed=seed,
+        )
+        start_note = f"; started from the best all-orders HG (g = {g0:.3f})"
+        total_photons += n_runs * photons
+        sub, keep = _single_scattering_range(sel, ms0, max_ratio)
+        try:
+            outcome = channel_fn(
+                ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
+                beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+                ms_profile=ms0[keep], ms_stderr=ms0_se[keep],
+            )
+        except ValueError:
+            outcome = None
+        if outcome is None:
+            report = MsCorrectionReport(
+                applied=True, reason=f"σs·L = {coef.sigma_s * L:.3g}: even the best all-orders HG (g = {g0:.3f}) "
+                "leaves no single-scattering curve", iterations=0, converged=False, photons=total_photons,
+            )
+            return None, report
+        ms_y_prev = ms0
+    current = outcome
+    p_last_change = outcome.table.values_array()
+
     nodes = np.append(theta0[theta0 < math.pi / 2], math.pi / 2)
     K = kernel_for_bins(sel.lo, sel.hi, nodes, depth_mm=L, sigma_t=float(coef.sigma_t),
                         beam_radius_mm=float(calibration.beam_radius_mm))
@@ -171,11 +269,13 @@ def correct_multiple_scattering(
             if ms_y_prev is None and _try > 0:
                 ms_y = target * step / relaxation
             ms_se = scale * e_ms_se[sel.index]
+            sub, keep = _single_scattering_range(sel, ms_y, max_ratio)
             try:
                 cand = channel_fn(
-                    ch, sel, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
+                    ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
                     beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                    ms_profile=ms_y, ms_stderr=ms_se, previous=current.estimate if _it > 0 else None,
+                    ms_profile=ms_y[keep], ms_stderr=ms_se[keep],
+                    previous=current.estimate if _it > 0 else None,
                 )
             except ValueError:
                 cand = None
@@ -211,7 +311,7 @@ def correct_multiple_scattering(
         if len(history) >= 5 and min(history[-3:]) > 0.95 * min(history[:-3]):
             diverging = True
             break
-    reason = f"σs·L = {coef.sigma_s * L:.3g}: E_ms simulated with the current estimate and subtracted"
+    reason = f"σs·L = {coef.sigma_s * L:.3g}: E_ms simulated with the current estimate and subtracted{start_note}"
     if failed:
         reason += "; a step left no positive single-scattering signal (E_ms exceeds the data): stopped"
     elif diverging:
