@@ -26,6 +26,9 @@ from pipelines.rawio import read_raw  # noqa: E402
 from schemas import ExtractionOptions  # noqa: E402
 from tests.test_extract_helpers import all_orders_profile, errors, make_capture, rms  # noqa: E402
 
+#: The paper's small-angle approximation is judged on its own ground too: shape error below this angle.
+SMALL_ANGLE_DEG = 15.0
+
 OUT_MD = ROOT / "docs" / "benchmarks" / "extract.md"
 OUT_PNG = ROOT / "docs" / "benchmarks" / "extract_pareto.png"
 
@@ -49,9 +52,11 @@ VARIANTS: list[tuple[str, str, dict[str, Any]]] = [
 
 
 def shape_error(rel: np.ndarray) -> float:
-    """rms of ln(p/p_true) after the best constant scale (the paper's own Eq. 10 fits one)."""
-    lr = np.log(np.clip(1.0 + rel, 1e-6, None))
-    return rms(lr - np.mean(lr))
+    """rms relative error after the best constant scale α (least squares of α·p/p_true − 1; the
+    paper's own Eq. 10 fits such a scale to the truth)."""
+    q = 1.0 + np.asarray(rel, float)
+    alpha = float(np.sum(q) / np.sum(q * q))
+    return rms(alpha * q - 1.0)
 
 
 def timed_extract(frames: list[Any], cap: Any, *, method: str, fields: dict[str, Any], repeat: int = 1) -> tuple[Any, float]:
@@ -66,7 +71,7 @@ def timed_extract(frames: list[Any], cap: Any, *, method: str, fields: dict[str,
 
 
 def estimator_table(tmp: Path, quick: bool) -> tuple[list[str], dict[str, list[tuple[float, float, float]]]]:
-    rows = ["| case | estimator | time / frame (s) | rms rel. error | shape error (rms ln) | within 3σ |",
+    rows = ["| case | estimator | time / frame (s) | rms rel. error | shape error (best scale) | within 3σ |",
             "| --- | --- | ---: | ---: | ---: | ---: |"]
     points: dict[str, list[tuple[float, float, float]]] = {v[0]: [] for v in VARIANTS}
     for spec, tau in CASES[: 2 if quick else None]:
@@ -185,7 +190,10 @@ def paper_claim(tmp: Path, quick: bool) -> list[str]:
                 cells.append(f"fails: {str(res)[:60]}")
                 continue
             e = errors(res, cap, "G")
-            cells.append(f"{shape_error(e['rel']):.3f} / {rms(e['rel']):.3f}")
+            se = shape_error(e["rel"])
+            small = e["theta"] <= math.radians(SMALL_ANGLE_DEG)
+            se_small = shape_error(e["rel"][small]) if small.sum() >= 3 else math.nan
+            cells.append(f"{se_small:.3f} · {se:.3f} / {rms(e['rel']):.3f}{' ✓' if se < 0.1 else ''}")
         rep = None if isinstance(mb, Exception) else mb.diagnostics[0].ms_correction
         it = f" ({rep.iterations}, {'yes' if rep.converged else 'no'})" if rep else ""
         rows.append(f"| {g} | " + " | ".join(cells[:4]) + f" | {cells[4]}{it} |")
@@ -213,8 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         "Synthetic captures from `pipelines.synth` written as DNG and decoded by LibRaw: 800×600 Bayer, 0.1 mm "
         "pixels on the screen, L = 50 mm (θmax ≈ 45°), beam off-centre, shot + read noise, 14-bit clipping, "
         "single exposure (the spot saturates). Errors are over the measured range against the truth, averaged "
-        "over R, G, B: *rms rel. error* of the normalised p (what a user gets), *shape error* the rms of "
-        "ln(p/p_true) after the best constant scale (the paper's Eq. 10 fits that scale to the truth), and the "
+        "over R, G, B: *rms rel. error* of the normalised p (what a user gets), *shape error* the rms relative "
+        "error after the best constant scale (the paper's Eq. 10 fits that scale to the truth), and the "
         "share of measured angles within 3σ of the stated uncertainty. Time is the whole extraction of one "
         "decoded frame (3 channels), the decode excluded (it is done once and shared by every estimator).",
         "",
@@ -231,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "### The paper's claim over g",
         "",
-        "Cells: shape error (rms ln, best scale) / rms relative error of the normalised curve, G channel. "
+        f"Cells: shape error (rms relative, best scale) below {SMALL_ANGLE_DEG:g}° · over the whole measured range "
+        "/ rms relative error of the normalised curve, G channel; ✓ marks a whole-range shape error under 10 %. "
         "Single scattering: L = 50 mm, σt·L = 0.25, albedo 0.9, frames without multiple scattering. Paper's "
         "setting: L = 200 mm, σt = σs = 0.019 mm⁻¹ (σt·L = 3.8), frames holding every scattering order "
         "(exact E1 + the photon tracer's E_ms), 0.4 mm pixels. The paper reports its estimator agreeing with "

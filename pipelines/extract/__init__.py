@@ -2,6 +2,42 @@
 
 Public interface (docs/architecture.md): :data:`ALGORITHM_VERSION`, :func:`extract_frame_set`,
 :func:`plot_extraction`.
+
+Pipeline (modules):
+
+* ``frames``    — decode every input once (LibRaw / OpenImageIO / arrays), refuse bad input (corrupt or
+  truncated RAW, all-dark, all-saturated, mismatched bracket, NaN), crop to the region of interest,
+  subtract dark (or black per CFA colour), divide by the flat, merge a bracket into DN/s on the CFA
+  mosaic: Σ DN / Σ t over unsaturated exposures, then t²/(σ_read² + x̂·t/gain) weights from that pilot
+  when the rig's read noise and gain are known; samples above 90 % of full scale are left to shorter
+  exposures, samples saturated in every exposure are masked.
+* ``center``    — beam centre: peak of a strided preview (no-beam check against the pixel noise), spot
+  centroid, then a mean-shift centroid of the halo (green samples) that uses the radial symmetry.
+* ``binning``   — radial profiles per channel from the CFA samples with ``np.bincount`` (count, Σv, Σv²
+  per (channel, bin) key, row blocks on two threads); sample variance corrected for the radial ramp.
+* ``kernel``    — the exact single-scattering model as a matrix (hat functions in θ, slant
+  attenuation, top-hat beam convolution, annulus averaging): bin means = K @ p.
+* ``estimators``— ``paper`` (Eq. 8), ``exact`` (cos³θ), both a local-linear derivative over ±8 % of r;
+  ``inverse``: non-negative Tikhonov solve of K p = Ē whitened by the bins' standard errors, prior on
+  the second differences of p / p_ref in t = ln(θ + 0.02) (p_ref: the HG/2HG fit of a first solution,
+  broadly adapted to it), weight by maximum marginal likelihood (``extra['regularisation_rule']``:
+  'evidence' default, 'gcv', 'discrepancy'); 1σ from the posterior covariance, widened by χ²/dof > 1.
+* ``coverage``  — measured range from the data (core, saturation, screen, frame); HG and 2HG fits in
+  log space, Akaike-weighted fill of the unmeasured range matched to the data at each boundary;
+  ∫p dω = 1 with the fill; the scale's 1σ (statistics, model spread, boundary mismatch, ≥ 3 % of the
+  filled mass) is part of every sample's σ.
+* ``core``      — per channel: estimate, normalise, beam normalisation when a bracket recorded the spot
+  unsaturated (sample-area spot power minus the modelled halo under it; with caller-given
+  coefficients it replaces the sphere scale, ``extra['normalisation']`` = 'auto' | 'beam' | 'sphere'),
+  coefficients from a clear-water reference frame, quality flags.
+* ``ms``        — multiple-scattering correction with the photon tracer: relaxed fixed point on E_ms
+  with a data-fitted scale and a step line search, parametric all-orders HG start for σs·L ≥ 1.5,
+  convergence when the change is below 0.5σ and 1 % rms; non-convergence is an error flag.
+* ``quality``, ``plot`` — flags and the figure.
+
+``ExtractionOptions.extra`` keys: ``regularisation_rule``, ``normalisation``, ``ms_photons`` (400 000),
+``ms_seed`` (1), ``ms_max_iterations`` (16), ``ms_max_ratio`` (∞: drop bins where E_ms exceeds that
+multiple of E1).
 """
 
 from __future__ import annotations

@@ -233,6 +233,7 @@ def correct_multiple_scattering(
         ms_y_prev = ms0
     current = outcome
     p_last_change = outcome.table.values_array()
+    best: tuple[float, Any] | None = None
 
     nodes = np.append(theta0[theta0 < math.pi / 2], math.pi / 2)
     K = kernel_for_bins(sel.lo, sel.hi, nodes, depth_mm=L, sigma_t=float(coef.sigma_t),
@@ -257,6 +258,11 @@ def correct_multiple_scattering(
         if not (math.isfinite(scale_new) and scale_new > 0):
             failed = True
             break
+        # how well every order together explains the data with the current curve: the curve handed
+        # out without convergence is the best of these, never a worse later iterate
+        chi2_total = float(np.sum(wts * (sel.y - scale_new * model) ** 2))
+        if best is None or chi2_total < best[0]:
+            best = (chi2_total, current)
         new = None
         step = relaxation
         for _try in range(4):
@@ -328,6 +334,9 @@ def correct_multiple_scattering(
         history=history,
     )
     if not converged:
+        if best is not None and best[1] is not current:
+            current = best[1]
+            report.reason += "; returned the iterate that fits all orders best"
         # do not hand out a confident curve: widen the measured uncertainty by the last change
         t = current.table
         p = t.values_array()
