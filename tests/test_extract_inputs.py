@@ -135,6 +135,11 @@ def test_every_input_kind_gives_the_same_curve(cap: Capture, tmp_path: Path) -> 
     r_lin = extract_frame_set([tif], calibration=CAL, options=ExtractionOptions(ms_correction="off", channels=["R", "B"]))
     e = errors(r_lin, cap, "B")
     assert rms(e["rel"]) < 0.05, f"linear TIFF read as every channel: rms {rms(e['rel']):.3f}"
+    # an RGB image maps R, G, B plane by plane: scale the planes differently, the curves stay the same
+    rgb = np.stack([lin * 0.5, lin, lin * 2.0], axis=2)
+    r_rgb = extract_frame_set([rgb], calibration=CAL, options=ExtractionOptions(ms_correction="off"))
+    for ch in ("R", "G", "B"):
+        assert np.allclose(r_rgb.table(ch).values_array(), r_rgb.table("G").values_array(), rtol=0.05, atol=1e-3)
 
 
 def test_dark_frame_is_subtracted(tmp_path: Path) -> None:
