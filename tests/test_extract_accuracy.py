@@ -169,3 +169,20 @@ def test_kernel_matches_forward_model() -> None:
             )
             avg = np.trapezoid(ref * rr, rr) / np.trapezoid(rr, rr)
             assert abs(v / avg - 1) < 2e-3, f"ρ={rho} bin [{a}, {b}] mm: kernel {v:.6g} vs forward {avg:.6g}"
+
+
+@pytest.mark.parametrize("center", [(5.3, 8.1), (395.0, 150.2), (12.7, 290.1)])
+def test_beam_next_to_frame_edge(center: tuple[float, float], tmp_path: Path) -> None:
+    """A beam a few pixels from an edge or a corner: only partial annuli, the centre is found within a
+    third of a pixel, and the centre error is carried into the profile's noise (the truth stays within
+    3σ at ≥ 95 % of measured angles)."""
+    cap = make_capture(tmp_path, phase="hg:0.9", tau=0.2, size=(400, 300), center=center, seed=61)
+    res = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
+                            options=ExtractionOptions(ms_correction="off", channels=["G"]))
+    assert res.beam_center_px is not None
+    err = math.hypot(res.beam_center_px[0] - center[0], res.beam_center_px[1] - center[1])
+    assert err < 0.34, f"centre off by {err:.3f} px"
+    e = errors(res, cap, "G")
+    inside = float(np.mean(np.abs(e["z"]) <= COVERAGE_K))
+    assert inside >= COVERAGE_MIN, f"within 3σ at {100 * inside:.1f} %"
+    assert rms(e["rel"]) < 0.03, f"rms error {rms(e['rel']):.4f}"

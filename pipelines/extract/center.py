@@ -20,6 +20,9 @@ from pipelines.rawio import LinearFrame, RawFrame
 
 from .frames import preview
 
+#: Radius (px) of the window of the symmetry refinement.
+SYMMETRY_RADIUS_PX = 40.0
+
 
 @dataclass(frozen=True)
 class BeamCenter:
@@ -133,5 +136,60 @@ def find_beam_center(
         fx, fy = nx, ny
         if step < 1e-3:
             break
-    std = 0.5 * math.hypot(fx - sx, fy - sy) + 0.05
+    # symmetry refinement: the centre that makes the halo most nearly constant on circles (smallest
+    # within-annulus variance of ln v).  Partial annuli count too, so it works next to a frame edge,
+    # where the mean-shift window has to shrink.  Two window sizes give the uncertainty.
+    ests = []
+    near_edge = min(fx + 0.5, w - 0.5 - fx, fy + 0.5, h - 0.5 - fy) < 0.5 * R
+    for radius in (SYMMETRY_RADIUS_PX, 0.6 * SYMMETRY_RADIUS_PX) if near_edge else ():
+        c = _symmetry_center(long_, (fx, fy), radius)
+        if c is not None:
+            ests.append(c)
+    if ests:
+        nx, ny = ests[0]
+        spread = math.hypot(ests[0][0] - ests[-1][0], ests[0][1] - ests[-1][1]) if len(ests) > 1 else 0.5
+        std = 0.5 * spread + 0.25 * math.hypot(nx - fx, ny - fy) + 0.05
+        fx, fy = nx, ny
+    else:
+        std = 0.5 * math.hypot(fx - sx, fy - sy) + 0.05
     return BeamCenter(x=fx, y=fy, std_px=std, spot_xy=(sx, sy), peak_snr=snr)
+
+
+def _symmetry_center(frame: RawFrame | LinearFrame, start: tuple[float, float], radius: float) -> tuple[float, float] | None:
+    """Minimise Σ_annuli n·var(ln v) over the centre (Nelder–Mead from ``start``), green samples within
+    ``radius`` px, saturated samples and the spot (r < 3 px) excluded, 1-px annuli."""
+    from scipy.optimize import minimize
+
+    h, w = frame.shape
+    x0, y0 = start
+    R = float(radius)
+    ya, yb = max(0, int(y0 - R - 3)), min(h, int(y0 + R + 4))
+    xa, xb = max(0, int(x0 - R - 3)), min(w, int(x0 + R + 4))
+    v, use = _samples(frame, ya, yb, xa, xb)
+    if isinstance(frame, RawFrame):
+        use = use & (frame.cfa[ya:yb, xa:xb] < frame.white_level)
+    use = use & (v > 0)
+    if use.sum() < 200:
+        return None
+    yy, xx = np.nonzero(use)
+    lv = np.log(v[use].astype(np.float64))
+    px = xx.astype(np.float64) + xa
+    py = yy.astype(np.float64) + ya
+    nb = int(R) + 2
+
+    def cost(c: np.ndarray) -> float:
+        r = np.hypot(px - c[0], py - c[1])
+        m = (r >= 3.0) & (r < R)
+        k = r[m].astype(np.int64)
+        n = np.bincount(k, minlength=nb)
+        s1 = np.bincount(k, weights=lv[m], minlength=nb)
+        s2 = np.bincount(k, weights=lv[m] ** 2, minlength=nb)
+        ok = n > 1
+        return float(np.sum(s2[ok] - s1[ok] ** 2 / n[ok]) / max(int(m.sum()), 1))
+
+    res = minimize(cost, np.array([x0, y0]), method="Nelder-Mead",
+                   options={"xatol": 0.01, "fatol": 1e-9, "initial_simplex": np.array([[x0, y0], [x0 + 0.7, y0], [x0, y0 + 0.7]]), "maxiter": 200})
+    cx, cy = (float(v_) for v_ in res.x)
+    if not (math.isfinite(cx) and math.isfinite(cy)) or math.hypot(cx - x0, cy - y0) > 5.0:
+        return None
+    return cx, cy

@@ -113,6 +113,29 @@ def select_bins(
     return Selection(lo[idx], hi[idx], prof.r_mean_mm[idx], prof.mean[idx], prof.stderr[idx], idx, r_core, halo_sat_to)
 
 
+def _add_center_error(
+    prof: RadialProfile, center: tuple[float, float], std_mm: float, size: tuple[int, int], pitch: float
+) -> None:
+    """Widen each bin's standard error by what a centre error does to it: an annulus that the frame
+    covers only in part is biased to first order, slope·δ·A, with A the length of the mean unit vector
+    of its covered arc (0 for a full circle, 1 for a sliver)."""
+    w, h = size
+    r = prof.r_mean_mm / pitch
+    phi = np.linspace(0.0, 2 * math.pi, 256, endpoint=False)
+    px = center[0] + r[:, None] * np.cos(phi)[None, :]
+    py = center[1] + r[:, None] * np.sin(phi)[None, :]
+    inside = (px >= -0.5) & (px <= w - 0.5) & (py >= -0.5) & (py <= h - 0.5)
+    n = np.maximum(inside.sum(axis=1), 1)
+    ax = (inside * np.cos(phi)[None, :]).sum(axis=1) / n
+    ay = (inside * np.sin(phi)[None, :]).sum(axis=1) / n
+    asym = np.hypot(ax, ay)
+    slope = np.gradient(prof.mean, prof.r_mean_mm)
+    # second order for every annulus: the smear of a centre error, δ²/4·(f″ + f′/r)
+    curv = np.gradient(slope, prof.r_mean_mm) + slope / np.maximum(prof.r_mean_mm, 1e-9)
+    extra = np.hypot(slope * std_mm * asym, 0.25 * std_mm**2 * curv)
+    prof.stderr = np.hypot(prof.stderr, extra)
+
+
 def _interp_matrix(x_from: np.ndarray, x_to: np.ndarray) -> np.ndarray:
     """M with f(x_to) = M @ f(x_from) for linear interpolation (x_to within the range)."""
     M = np.zeros((x_to.size, x_from.size))
@@ -326,6 +349,9 @@ def _extract(
         mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, bin_mm=bin_mm, r_max_mm=r_max, channels=ch_idx
     )
     timings["binning"] = time.perf_counter() - t0
+    if center_std > 0:
+        for prof in profiles.values():
+            _add_center_error(prof, (cx, cy), center_std * pitch, (w, h), pitch)
 
     ref_profiles = None
     if ref_f is not None:
