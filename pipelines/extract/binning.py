@@ -31,6 +31,7 @@ class RadialProfile:
     stderr: np.ndarray
     saturated: np.ndarray  # saturated samples per bin
     r_mean_mm: np.ndarray
+    model_var_sum: np.ndarray | None = None  # Σ of the modelled per-sample variances (spot bins only)
 
     @property
     def centers_mm(self) -> np.ndarray:

@@ -113,6 +113,39 @@ def select_bins(
     return Selection(lo[idx], hi[idx], prof.r_mean_mm[idx], prof.mean[idx], prof.stderr[idx], idx, r_core, halo_sat_to)
 
 
+def _spot_noise_model(
+    profiles: dict[int, RadialProfile], mosaic: Mosaic, center: tuple[float, float], pitch: float, bin_mm: float,
+    spot_mm: float, e_per_dn: float, read_dn: float,
+) -> None:
+    """Per spot bin, Σ of the samples' modelled variances (DN/s)²: (x·Σt/gain + n·σ_read²)/(Σt)²."""
+    n_in = int(math.ceil(spot_mm / bin_mm)) + 1
+    rp = n_in * bin_mm / pitch + 2
+    cy0, cx0 = center[1] - mosaic.y0, center[0] - mosaic.x0
+    ya, yb = max(0, int(cy0 - rp)), min(mosaic.shape[0], int(cy0 + rp) + 1)
+    xa, xb = max(0, int(cx0 - rp)), min(mosaic.shape[1], int(cx0 + rp) + 1)
+    if ya >= yb or xa >= xb:
+        return
+    yy, xx = np.mgrid[ya:yb, xa:xb]
+    k = (np.hypot(xx - cx0, yy - cy0) * (pitch / bin_mm)).astype(np.int64)
+    ts_all = np.asarray(mosaic.time_sum, float)
+    nu_all = np.asarray(mosaic.n_used, float)
+    ts = np.maximum(ts_all if ts_all.ndim == 0 else ts_all[ya:yb, xa:xb], 1e-300)
+    nu = nu_all if nu_all.ndim == 0 else nu_all[ya:yb, xa:xb]
+    for c, prof in profiles.items():
+        if mosaic.channel_map is not None:
+            vals = mosaic.values[ya:yb, xa:xb]
+            use = mosaic.valid[ya:yb, xa:xb] & (mosaic.channel_map[ya:yb, xa:xb] == c) & (k < n_in)
+        else:
+            p = mosaic.plane_channels.index(c)
+            vals = mosaic.values[p, ya:yb, xa:xb]
+            use = mosaic.valid[p, ya:yb, xa:xb] & (k < n_in)
+        var = (np.maximum(vals, 0.0) * ts / e_per_dn + nu * read_dn**2) / ts**2
+        out = np.zeros(prof.mean.size)
+        sums = np.bincount(k[use], weights=np.broadcast_to(var, use.shape)[use], minlength=n_in)[:n_in]
+        out[: min(n_in, out.size)] = sums[: out.size]
+        prof.model_var_sum = out
+
+
 def _add_center_error(
     prof: RadialProfile, center: tuple[float, float], std_mm: float, size: tuple[int, int], pitch: float
 ) -> None:
@@ -349,6 +382,9 @@ def _extract(
         mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, bin_mm=bin_mm, r_max_mm=r_max, channels=ch_idx
     )
     timings["binning"] = time.perf_counter() - t0
+    if calibration.gain_e_per_dn and calibration.read_noise_dn is not None:
+        _spot_noise_model(profiles, mosaic, (cx, cy), pitch, bin_mm, _spot_extent_mm(calibration, pitch),
+                          float(calibration.gain_e_per_dn), float(calibration.read_noise_dn))
     if center_std > 0:
         for prof in profiles.values():
             _add_center_error(prof, (cx, cy), center_std * pitch, (w, h), pitch)
@@ -409,12 +445,16 @@ def _extract(
                 depth_mm=L, calibration=calibration,
             )
             if coef is None and est_coef is not None:
-                coef = est_coef
-                # the slant attenuation now uses the measured σt
+                # the attenuation now uses the measured σt; σs follows from the scale of that estimate
                 outcome = _channel(
-                    ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=float(coef.sigma_t),
+                    ch, sel, prof, method=opts.method, depth_mm=L, sigma_t=float(est_coef.sigma_t),
                     beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
                 )
+                est_coef = _coefficients_from_reference(
+                    outcome, prof, ref_profiles[_CH_INDEX[ch]], sigma_t_guess=float(est_coef.sigma_t),
+                    spot_mm=spot_mm, depth_mm=L, calibration=calibration,
+                ) or est_coef
+                coef = est_coef
         t_inv += time.perf_counter() - t1
         ms_report = _ms_decision(opts.ms_correction, coef, L, outcome, sel)
         if ms_report is not None and ms_report.applied:
@@ -561,7 +601,11 @@ def _spot_power(prof: RadialProfile, spot_mm: float, halo: np.ndarray | None) ->
     per_sample = float(np.sum(prof.area_mm2[near]) / max(np.sum(prof.count[near]), 1.0))
     area = prof.count[inside] * per_sample
     tot = float(np.sum(prof.mean[inside] * area))
-    var = float(np.sum((prof.stderr[inside] * area) ** 2))
+    if prof.model_var_sum is not None:
+        # shot + read noise of the summed samples (the bins' scatter also holds the spot's edge)
+        var = float(np.sum(prof.model_var_sum[inside])) * per_sample**2
+    else:
+        var = float(np.sum((prof.stderr[inside] * area) ** 2))
     if halo is not None:
         hsum = float(np.sum(halo[inside] * area))
         tot -= hsum
@@ -666,10 +710,14 @@ def _reference_profiles(
         max(0, int(math.floor(bc.x - rp))), min(w, int(math.ceil(bc.x + rp)) + 1),
     )
     mos: Mosaic = merge([ref], box, channels=chans, margin=margin)
-    return radial_profiles(
+    profs = radial_profiles(
         mos, center_xy=(bc.x, bc.y), pixel_pitch_mm=pitch, bin_mm=bin_mm,
         r_max_mm=min(r_max, rp * pitch - pitch), channels=tuple(_CH_INDEX[c] for c in chans),
     )
+    if calibration.gain_e_per_dn and calibration.read_noise_dn is not None:
+        _spot_noise_model(profs, mos, (bc.x, bc.y), pitch, bin_mm, _spot_extent_mm(calibration, pitch),
+                          float(calibration.gain_e_per_dn), float(calibration.read_noise_dn))
+    return profs
 
 
 def _coefficients_from_reference(

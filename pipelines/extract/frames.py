@@ -125,6 +125,8 @@ class Mosaic:
     y0: int
     exposure_s: tuple[float, ...]
     white_dn_per_s: float
+    time_sum: np.ndarray | float = 1.0  # Σ exposure (s) of the exposures each sample came from
+    n_used: np.ndarray | int = 1  # how many exposures each sample came from
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -264,17 +266,21 @@ def merge(
             valid = cfa < np.uint16(max(min(fr.white_level - margin, 65535), 0))
             saturated = ~valid
             v[saturated] = 0.0
-            return Mosaic(v, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white / t)
+            return Mosaic(v, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white / t, t, 1)
 
         # pass 1: Σ DN / Σ t over the unsaturated exposures (optimal when shot noise dominates)
         num: np.ndarray | None = None
         den: np.ndarray | None = None
+        n_used: np.ndarray | int = 0
         for k in order:
             v, ok, t = frame_values(int(k))
             vk = np.where(ok, v, np.float32(0.0))
             tk = np.where(ok, np.float32(t), np.float32(0.0))
             num = vk if num is None else num + vk
             den = tk if den is None else den + tk
+            n_used = n_used + ok.astype(np.uint8)
+        assert den is not None
+        time_sum: np.ndarray = den
         if len(frames) > 1 and read_noise_dn and gain_e_per_dn:
             # pass 2: weights t²/(σ_read² + x̂·t/gain) from the pass-1 estimate x̂ (not from each frame's
             # own value, which would correlate weight and value and bias the mean)
@@ -298,7 +304,8 @@ def merge(
         if not np.isfinite(values).all():
             raise ValueError(f"{frames[0].source}: NaN or infinite values after the bracket merge")
         white_rate = white / float(max(times))
-        return Mosaic(values, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white_rate)
+        return Mosaic(values, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white_rate,
+                      time_sum, n_used)
 
     # linear images: one plane per requested channel
     idx = tuple(CHANNEL_INDEX[c] for c in channels)
