@@ -141,6 +141,33 @@ def timing_24mp(tmp: Path, quick: bool) -> list[str]:
     return rows
 
 
+def ms_table(tmp: Path, quick: bool) -> list[str]:
+    """The multiple-scattering correction on frames holding every order (exact E1 + tracer E_ms), HG 0.9."""
+    from pipelines.phase import HenyeyGreenstein
+
+    rows = ["| σt·L | albedo | rms error without correction | with correction | iterations | converged | "
+            "tracer photons | correction time (s) |", "| ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |"]
+    cases = [(0.25, 0.8), (1.0, 1.0)] if quick else [(0.25, 0.8), (0.25, 1.0), (1.0, 0.8), (1.0, 1.0)]
+    for tau, albedo in cases:
+        print(f"bench_extract: ms correction τ = {tau}, a = {albedo}", flush=True)
+        st = tau / 50.0
+        prof = all_orders_profile(phase=HenyeyGreenstein(0.9), depth_mm=50.0, sigma_t=st, sigma_s=albedo * st,
+                                  beam_radius_mm=0.5, r_max_mm=math.hypot(800, 600) * 0.1)
+        cap = make_capture(tmp / f"ms{tau}{albedo}", phase="hg:0.9", tau=tau, albedo=albedo, center=(410.3, 290.7),
+                           seed=5, profiles={c: prof for c in "RGB"})
+        frames = [read_raw(p) for p in cap.frames]
+        off = extract_frame_set(frames, calibration=cap.calibration, coefficients=cap.coefficients,
+                                options=ExtractionOptions(ms_correction="off", channels=["G"]))
+        on = extract_frame_set(frames, calibration=cap.calibration, coefficients=cap.coefficients,
+                               options=ExtractionOptions(ms_correction="on", channels=["G"]))
+        rep = on.diagnostics[0].ms_correction
+        assert rep is not None
+        before, after = rms(errors(off, cap, "G")["rel"]), rms(errors(on, cap, "G")["rel"])
+        rows.append(f"| {tau} | {albedo} | {before:.4f} | {after:.4f} (×{before / after:.0f}) | {rep.iterations} | "
+                    f"{'yes' if rep.converged else 'no'} | {rep.photons:,} | {on.timings_s.get('ms_correction', 0):.1f} |")
+    return rows
+
+
 def _try(fn: Any, *args: Any, **kwargs: Any) -> Any:
     """The result, or the ValueError an extraction refused with (reported in the table)."""
     t0 = time.perf_counter()
@@ -212,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         pareto_plot(points)
         print(f"bench_extract: 24 MP timing ({time.perf_counter() - t0:.0f} s)", flush=True)
         big_rows = timing_24mp(tmp, args.quick)
+        ms_rows = ms_table(tmp, args.quick)
         print(f"bench_extract: paper claim ({time.perf_counter() - t0:.0f} s)", flush=True)
         claim_rows = paper_claim(tmp, args.quick)
         wall = time.perf_counter() - t0
@@ -236,6 +264,14 @@ def main(argv: list[str] | None = None) -> int:
         "The decode is done once per file and shared by every channel and estimator.",
         "",
         *big_rows,
+        "",
+        "### Multiple-scattering correction",
+        "",
+        "HG g = 0.9, L = 50 mm, frames holding every scattering order (exact E1 + E_ms from the photon tracer, "
+        "20 M photons, another seed than the correction's own). rms relative error of the G channel over the "
+        "measured range; the correction simulates E_ms with its current estimate (400 k photons per iteration).",
+        "",
+        *ms_rows,
         "",
         "### The paper's claim over g",
         "",
