@@ -600,6 +600,64 @@ def _model_spec(model: Any) -> str:
         return str(getattr(model, "name", type(model).__name__))
 
 
+def _add_multiple_scattering(
+    tabs: dict[str, RadialProfile],
+    *,
+    models: Mapping[str, Any],
+    sigma_t: Mapping[str, float],
+    sigma_s: Mapping[str, float],
+    depth_mm: float,
+    power: float,
+    beam_radius_mm: float,
+    beam_profile: BeamProfile,
+    r_min: float,
+    r_max: float,
+    pitch_mm: float,
+    engine: Literal["mc", "auto"],
+    photons: int,
+    seed: int,
+) -> tuple[dict[str, RadialProfile], str]:
+    """E1 (exact, already in ``tabs``) + E_ms traced by the photon engine, per channel.
+
+    Only orders ≥ 2 come from Monte Carlo: the exact E1 keeps the steep centre noise-free, and E_ms is
+    broad, so a running mean over neighbouring annuli removes the tracer's noise without bias.
+    Channels with identical media are traced once (the engine shares them).
+    """
+    from .photon import Beam, Medium, SlabScene, choose_engine, simulate
+    from .photon.tally import smooth_radial
+
+    beam = (
+        Beam("pencil", 0.0) if beam_radius_mm <= 0
+        else Beam("tophat" if beam_profile == "disc" else "gaussian", beam_radius_mm)
+    )
+    bins = int(min(4000, max(50, math.ceil(r_max / max(pitch_mm, 0.05)))))
+    scene = SlabScene(
+        depth_mm=depth_mm,
+        media=tuple(Medium(channel=c, sigma_t=sigma_t[c], sigma_s=sigma_s[c], phase=models[c]) for c in tabs),
+        beam=beam, r_max_mm=r_max, bins=bins,
+    )
+    chosen, reason = choose_engine(scene, engine)
+    if chosen != "mc":
+        return tabs, f"single_scattering ({reason})"
+    out = simulate(scene, photons=photons, seed=seed, engine="mc")
+    new: dict[str, RadialProfile] = {}
+    for ch in out.channels:
+        e_ms, _ = smooth_radial(ch.radial[2], ch.radial_stderr[2])
+        centres = 0.5 * (ch.r_edges_mm[1:] + ch.r_edges_mm[:-1])
+        single = tabs[ch.channel]
+
+        def halo(r: np.ndarray, single: RadialProfile = single, centres: np.ndarray = centres,
+                 e_ms: np.ndarray = power * e_ms) -> np.ndarray:
+            r = np.asarray(r, dtype=np.float64)
+            return np.asarray(single(r, 0.0)) + np.interp(r, centres, e_ms)
+
+        new[ch.channel] = RadialProfile.from_callable(
+            halo, r_min=r_min, r_max=r_max, breakpoints=[beam_radius_mm] if beam_radius_mm > 0 else [],
+            finite_at_zero=beam_radius_mm > 0, name=f"E1+E_ms[{ch.channel!r}]",
+        )
+    return new, f"single_scattering+monte_carlo_ms ({out.photons} photons, seed {seed}; {reason})"
+
+
 def synthesize_campaign_frame(
     *,
     phase: Any,
@@ -624,6 +682,9 @@ def synthesize_campaign_frame(
     cfa_pattern: str = "RGGB",
     profiles: Mapping[str, ProfileLike | RadialProfile] | None = None,
     profile_source: str | None = None,
+    orders: Literal["single", "all", "auto"] = "single",
+    ms_photons: int = 4_000_000,
+    ms_seed: int = 99,
     camera_model: str = "Phasecat Synthetic 14-bit",
     rig_id: str = "synthetic",
     medium_slug: str = "synthetic",
@@ -648,6 +709,10 @@ def synthesize_campaign_frame(
             explicit gain to compare frames of one rig (e.g. a clear-water reference).
         profiles: per channel radial halo profile (e.g. all scattering orders from the photon
             tracer) replacing the single-scattering E1(r).
+        orders: without ``profiles``, which scattering orders the halo holds: ``"single"`` (the exact
+            E1 only), ``"all"`` (E1 plus multiple scattering E_ms traced by the photon engine with
+            ``ms_photons`` photons and ``ms_seed``), ``"auto"`` (all orders unless the tracer's
+            engine choice finds multiple scattering below 1 % of single scattering).
         dark: also simulate one dark frame per exposure.
 
     Returns:
@@ -721,6 +786,15 @@ def synthesize_campaign_frame(
                 )
             tabs[c] = cache[key]
         source = "single_scattering"
+        if orders not in ("single", "all", "auto"):
+            raise ValueError(f"orders = {orders!r} must be 'single', 'all' or 'auto'")
+        if orders != "single":
+            tabs, source = _add_multiple_scattering(
+                tabs, models=models, sigma_t=st, sigma_s=ss, depth_mm=depth_mm, power=power,
+                beam_radius_mm=beam_radius_mm, beam_profile=beam_profile,
+                r_min=beam_radius_mm / 50 if beam_radius_mm > 0 else 1e-3 * h, r_max=r_max,
+                pitch_mm=h, engine="mc" if orders == "all" else "auto", photons=ms_photons, seed=ms_seed,
+            )
     spot = {c: float(forward.unscattered_power(depth_mm=depth_mm, sigma_t=st[c], power=power)) for c in channels}
 
     irradiance = render_screen(

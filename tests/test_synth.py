@@ -291,3 +291,25 @@ def test_mie_spec_is_evaluated_per_channel_wavelength() -> None:
     assert len(set(specs.values())) == 3, f"one wavelength per channel: {specs}"
     g = {c: fs.truth["phase"][c]["g"] for c in RGB}
     assert g["R"] != g["B"]
+
+
+def test_all_orders_halo_adds_multiple_scattering_only_where_it_matters() -> None:
+    """orders='all' adds the traced E_ms on top of the exact E1; 'auto' skips it for a thin medium."""
+    import numpy as np
+
+    from pipelines.synth import synthesize_campaign_frame
+
+    kw = dict(phase="hg:0.9", depth_mm=50.0, size=(200, 150), seed=1)
+    single = synthesize_campaign_frame(sigma_t=0.01, sigma_s=0.009, orders="single", **kw).truth["profile"]
+    every = synthesize_campaign_frame(sigma_t=0.01, sigma_s=0.009, orders="all", ms_photons=1_000_000, **kw)
+    allp = every.truth["profile"]
+    assert allp["source"].startswith("single_scattering+monte_carlo_ms")
+    r = np.asarray(single["r_mm"])
+    e1, e_all = np.asarray(single["irradiance"]["G"]), np.asarray(allp["irradiance"]["G"])
+    far = (r > 3.0) & (r < 8.0)
+    # σt·L = 0.5, albedo 0.9: multiple scattering is a sizeable, positive part of the halo off-axis.
+    ratio = e_all[far] / e1[far]
+    assert np.all(ratio > 1.02) and np.all(ratio < 2.0), ratio
+    assert np.all(np.isfinite(every.irradiance))
+    thin = synthesize_campaign_frame(sigma_t=1e-4, sigma_s=9e-5, orders="auto", **kw).truth["profile"]
+    assert thin["source"].startswith("single_scattering (analytic"), thin["source"]

@@ -93,3 +93,25 @@ class BatchTallies:
             t = self.scalar(name)
             out[name] = t.stderr / t.value if t.value > 0 else (0.0 if t.stderr == 0 else math.inf)
         return out
+
+
+def smooth_radial(values: np.ndarray, stderr: np.ndarray, *, rel_width: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+    """Running mean of a radial tally over ±``rel_width``·i bins around bin i.
+
+    Multiple scattering on the screen is broad, so averaging neighbouring annuli removes Monte Carlo
+    noise without biasing it; the window grows with radius, where the bins hold less signal.  The
+    standard errors are propagated (bins are independent tallies).
+    """
+    values = np.asarray(values, dtype=np.float64)
+    stderr = np.asarray(stderr, dtype=np.float64)
+    if values.shape != stderr.shape or values.ndim != 1:
+        raise ValueError(f"values {values.shape} and stderr {stderr.shape} must be equal 1-D shapes")
+    n = values.size
+    c = np.concatenate([[0.0], np.cumsum(values)])
+    c2 = np.concatenate([[0.0], np.cumsum(stderr**2)])
+    i = np.arange(n)
+    half = np.maximum(1, (rel_width * i).astype(int))
+    lo = np.clip(i - half, 0, n)
+    hi = np.clip(i + half + 1, 0, n)
+    cnt = hi - lo
+    return (c[hi] - c[lo]) / cnt, np.sqrt(c2[hi] - c2[lo]) / cnt

@@ -80,6 +80,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--cfa-pattern", default="RGGB", choices=("RGGB", "BGGR", "GRBG", "GBRG"), help="Bayer pattern")
     p.add_argument("--dark", action="store_true", help="also write one dark frame per exposure")
     p.add_argument("--dark-current", type=float, default=0.0, help="dark current, DN/s")
+    p.add_argument("--orders", choices=("auto", "all", "single"), default="auto",
+                   help="scattering orders in the halo: exact single scattering plus, with 'all' (or 'auto' "
+                   "unless it is below 1%% of single scattering), multiple scattering from the photon tracer")
+    p.add_argument("--ms-photons", type=lambda t: int(float(t)), default=4_000_000,
+                   help="photons traced for the multiple-scattering part of the halo")
     p.add_argument("--out", required=True, help="output NAME.dng (or a directory)")
     p.set_defaults(func=run)
 
@@ -108,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
         dark=args.dark,
         dark_current_dn_per_s=args.dark_current,
         cfa_pattern=args.cfa_pattern,
+        orders=args.orders,
+        ms_photons=args.ms_photons,
     )
     written = write_frame_set(args.out, frame_set)
     truth = frame_set.truth
