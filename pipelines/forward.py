@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._validation import finite_number
 from .phase import PhaseModel, TabulatedPhase, parse_phase_spec
 
 __all__ = [
@@ -59,14 +60,7 @@ _CHUNK = 1_500_000
 # --------------------------------------------------------------------------------------------
 
 
-def _num(name: str, value: Any, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number ({unit})") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {value!r} must be finite ({unit})")
-    return v
+_num = finite_number
 
 
 def _medium(depth_mm: Any, sigma_t: Any, sigma_s: Any | None, power: Any) -> tuple[float, float, float, float]:

@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .._validation import finite_number
 from ..phase import HenyeyGreenstein, PhaseModel, TwoLobeHG, parse_phase_spec
 
 __all__ = [
@@ -37,14 +38,7 @@ TankShape = Literal["slab", "cylinder", "box"]
 DEFAULT_TABLE_N = 16385
 
 
-def _num(name: str, value: Any, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number ({unit})") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {value!r} must be finite ({unit})")
-    return v
+_num = finite_number
 
 
 def _as_phase(phase: PhaseModel | str, channel: str) -> PhaseModel:
