@@ -5,9 +5,10 @@
 2. The frames go through the embedded pipeline exactly as in production: the capture-agent's outbox, the
    local object store, the SQLite broker, a real Celery worker process running the extraction, and the
    catalogue (SQLite), which publishes a version per medium and channel.
+   After publishing, the worker queues a preview render: the render worker draws the medium in a glass
+   with Mitsuba 3 and its catalogued (measured) phase functions and attaches the PNG to the versions.
 3. The results are compared with the truth — and with the paper's estimator on the same frames — as plots
-   and a table; the catalogue is written as a static site; a Mitsuba preview of each measured medium is
-   rendered with its measured phase functions.
+   and a table; the catalogue, previews included, is written as a static site.
 
 Everything lands in ``--out`` (default ``demo-output/``); ``demo-output/README.md`` says what is where.
 """
@@ -145,8 +146,13 @@ def measured_error(result: Any, truth: dict[str, Any]) -> dict[str, float]:
     return errors
 
 
+#: the demo's previews (the pipeline's default is smaller: 128 × 128, 32 spp)
+PREVIEW_OPTIONS: dict[str, Any] = {"scene": "glass", "width": 160, "height": 160, "samples": 48, "max_depth": 256,
+                                   "time_budget_s": 300}
+
+
 def run_pipeline(out: Path, written: dict[str, Any]) -> dict[str, Any]:
-    """Push every medium's frames through capture-agent → queue → worker → catalogue (embedded mode)."""
+    """Push every medium's frames through capture-agent → queue → worker → catalogue → render worker."""
     import schemas
     from services.pipeline_runner import run_embedded_campaign
 
@@ -168,12 +174,17 @@ def run_pipeline(out: Path, written: dict[str, Any]) -> dict[str, Any]:
             coefficients=coefficients,
             data_dir=data_dir,
             publish="published",
+            # The rig measures a diluted sample; the preview shows it more concentrated, closer to the
+            # liquid as poured (full strength would need thousands of bounces per path for a preview).
+            render_previews=True,
+            render_options={**PREVIEW_OPTIONS, "density_scale": m.preview_concentration},
         )
         if run.failed or not run.done:
             reasons = "; ".join(f"{s.frame_set_id}: {s.reason}" for s in run.failed) or "no frame set finished"
             raise RuntimeError(f"pipeline failed for {m.slug}: {reasons} (worker log: {run.worker_log})")
         runs[m.slug] = run
-        print(f"  {m.slug}: {len(run.done)} frame set(s) extracted by the worker in {run.wall_s:.0f} s")
+        print(f"  {m.slug}: {len(run.done)} frame set(s) extracted, published and previewed by the worker "
+              f"in {run.wall_s:.0f} s")
     return runs
 
 
@@ -221,23 +232,21 @@ def own_result(run: Any, slug: str) -> Any:
 
 
 def render_previews(out: Path, runs: dict[str, Any]) -> list[Path]:
-    """A Mitsuba preview of each medium, undiluted, with the measured per-channel phase functions."""
-    from pipelines.render import render_preview
+    """Copy the render worker's preview of each medium from the object store to ``preview_<slug>.png``."""
+    from services.storage import open_store
 
+    store = open_store(f"file://{(out / 'phasecat-data' / 'objects').absolute()}")
     paths = []
     for m in DEMO_MEDIA:
-        result = own_result(runs[m.slug], m.slug)
-        media = {t.channel.value: (t, m.sigma_t[i], m.sigma_s[i]) for i, t in enumerate(result.channels)}
-        # The rig measures a diluted sample; the preview shows it more concentrated, closer to the
-        # liquid as poured (full strength would need thousands of bounces per path for a preview).
-        preview = render_preview(
-            media, scene="glass", width=160, height=160, samples=48, max_depth=256,
-            density_scale=m.preview_concentration,
-        )
+        outcome = next(s for s in runs[m.slug].done if s.result is not None and s.result.medium == m.slug)
+        preview = outcome.preview
+        if preview is None:
+            raise RuntimeError(f"no preview of {m.slug}: {outcome.preview_error} (worker log: {runs[m.slug].worker_log})")
         path = out / f"preview_{m.slug}.png"
-        path.write_bytes(preview.png)
+        path.write_bytes(store.get_verified(preview.image_key, preview.image_sha256))
         paths.append(path)
-        print(f"  preview {path.name}: {preview.samples} spp in {preview.seconds:.1f} s ({preview.renderer})")
+        print(f"  preview {path.name} ({preview.image_key}): {preview.samples} spp in {preview.wall_seconds:.1f} s "
+              f"({preview.renderer})")
     return paths
 
 
@@ -255,17 +264,19 @@ def main(argv: list[str] | None = None) -> int:
     plots = plot_truth(out)
     table = truth_table()
     (out / "truth.md").write_text(table + "\n", encoding="utf-8")
-    print("2/5 capture-agent → object store → queue → extraction worker → catalogue (embedded mode)…")
+    print("2/5 capture-agent → object store → queue → extraction worker → catalogue → render worker (embedded)…")
     runs = run_pipeline(out, written)
     print("3/5 comparing with the truth and with the paper's estimator…")
     errors = compare(out, written, runs)
     (out / "errors.md").write_text(errors + "\n", encoding="utf-8")
-    print("4/5 writing the catalogue as a static site…")
+    print("4/5 copying the render worker's previews out of the object store…")
+    previews = render_previews(out, runs)
+    print("5/5 writing the catalogue (with the previews) as a static site…")
     from services.catalogue.snapshot import write_static_snapshot
 
-    index = write_static_snapshot(f"sqlite:///{(out / 'phasecat-data' / 'catalogue.sqlite').absolute()}", out / "catalogue")
-    print("5/5 rendering previews with the measured phase functions…")
-    previews = render_previews(out, runs)
+    data = (out / "phasecat-data").absolute()
+    index = write_static_snapshot(f"sqlite:///{data / 'catalogue.sqlite'}", out / "catalogue",
+                                  store_url=f"file://{data / 'objects'}")
     summary = {
         "media": [m.slug for m in DEMO_MEDIA],
         "frames": {slug: [str(p) for p in w["files"].frames] for slug, w in written.items()},
@@ -291,9 +302,9 @@ DEMO_README = """# Phasecat demo output
 - `extracted_<medium>.png` / `.json` — what the pipeline's worker extracted (`ExtractionResult`), with its
   uncertainty band, the measured range solid and the extrapolation dotted, truth dashed.
 - `errors.md` — relative rms error over the measured angles: Phasecat's inverse estimator vs the paper's Eq. 8.
-- `catalogue/index.html` — the catalogue as a static site (media, curves, versions, downloads).
-- `preview_<medium>.png` — Mitsuba 3 renders of the liquid in a glass (20–40× the measured concentration),
-  with the measured per-channel p(θ).
+- `catalogue/index.html` — the catalogue as a static site (media, curves, previews, versions, downloads).
+- `preview_<medium>.png` — the render worker's Mitsuba 3 renders of the liquid in a glass (20–40× the
+  measured concentration) with the catalogued per-channel p(θ), copied from `phasecat-data/objects/previews/`.
 - `phasecat-data/` — the embedded deployment's state: object store, SQLite broker, catalogue, logs.
 """
 

@@ -727,8 +727,10 @@ def create_app(
 
     @app.get("/", include_in_schema=False, dependencies=[Read])
     def index_page(request: Request, q: Annotated[str | None, Query(max_length=200)] = None) -> HTMLResponse:
-        page = cat().list_media(q=q, limit=200)
-        return HTMLResponse(web.render_index(page.items, q=q or "", links=web.LiveLinks()))
+        c = cat()
+        page = c.list_media(q=q, limit=200)
+        previews = c.featured_previews([m.slug for m in page.items])
+        return HTMLResponse(web.render_index(page.items, q=q or "", links=web.LiveLinks(), previews=previews))
 
     @app.get("/media/{slug}", include_in_schema=False, dependencies=[Read])
     def medium_page(slug: SlugPath) -> HTMLResponse:

@@ -509,6 +509,32 @@ class Catalogue:
         with self.sessions() as s:
             return self._locate(s, slug, channel, int(version), light=True).preview_image_key
 
+    def featured_previews(self, slugs: Sequence[str]) -> dict[str, tuple[Channel, int]]:
+        """Per medium, the version whose preview represents it (two queries for any number of media).
+
+        The ``latest`` version with a preview (G first, then R, B), else the newest version with one
+        (drafts included: reviewing drafts is what previews are for).  Media without a preview are absent.
+        """
+        if not slugs:
+            return {}
+        with self.sessions() as s:
+            rows = s.execute(
+                select(MediumRow.slug, PhaseVersionRow.channel, PhaseVersionRow.version, PhaseVersionRow.created_at)
+                .join(MediumRow, MediumRow.id == PhaseVersionRow.medium_id)
+                .where(MediumRow.slug.in_(list(slugs)), PhaseVersionRow.preview_image_key.is_not(None))
+            ).all()
+            latest = {
+                (slug, ch, v)
+                for slug, ch, v in s.execute(
+                    select(MediumRow.slug, AliasRow.channel, AliasRow.version)
+                    .join(MediumRow, MediumRow.id == AliasRow.medium_id)
+                    .where(MediumRow.slug.in_(list(slugs)), AliasRow.name == LATEST)
+                )
+            }
+        return pick_featured(
+            [(str(slug), Channel(ch), int(v), created, (slug, ch, v) in latest) for slug, ch, v, created in rows]
+        )
+
     def _follow_latest(
         self, s: Session, medium_id: int, channel: str, *, allow_backward: bool = False
     ) -> None:
@@ -949,6 +975,23 @@ def _version_etag(row: PhaseVersionRow, aliases: list[str]) -> str:
         sorted(aliases),
     ]
     return '"v-' + canonical_sha256(basis)[:40] + '"'
+
+
+#: the channel whose preview stands for a medium first (the eye weighs green most)
+FEATURED_ORDER = (Channel.G, Channel.R, Channel.B)
+
+
+def pick_featured(candidates: Sequence[tuple[str, Channel, int, Any, bool]]) -> dict[str, tuple[Channel, int]]:
+    """(slug, channel, version, created_at, is latest) of versions with a preview → the featured one per slug."""
+    best: dict[str, tuple[Any, tuple[Channel, int]]] = {}
+    for slug, ch, version, created, is_latest in candidates:
+        order = FEATURED_ORDER.index(ch)
+        # latest first (in channel order), then the newest; the channel order breaks ties
+        newest = -created.timestamp() if created is not None else 0.0
+        rank = (0, order, 0.0, -version) if is_latest else (1, newest, order, -version)
+        if slug not in best or rank < best[slug][0]:
+            best[slug] = (rank, (ch, version))
+    return {slug: pick for slug, (_, pick) in best.items()}
 
 
 def preview_url(slug: str, channel: Channel, version: int, key: str | None) -> str | None:

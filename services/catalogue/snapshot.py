@@ -9,7 +9,7 @@ from typing import Any
 from schemas import Channel
 
 from . import exports, plots, web
-from .repository import Catalogue, NotFound
+from .repository import Catalogue, NotFound, pick_featured
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +54,7 @@ def write_static_snapshot(database_url: str, out_dir: str | Path, *, store_url: 
         cursor = page.next_cursor
         if cursor is None:
             break
-    index = out / "index.html"
-    index.write_text(web.render_index(media, q="", links=web.StaticLinks(root="")), encoding="utf-8")
+    copied: list[tuple[str, Channel, int, Any, bool]] = []  # previews the snapshot holds a copy of
     for medium in media:
         mdir = out / "media" / medium.slug
         mdir.mkdir(parents=True, exist_ok=True)
@@ -67,7 +66,11 @@ def write_static_snapshot(database_url: str, out_dir: str | Path, *, store_url: 
                 (mdir / ch.value).mkdir(exist_ok=True)
             for k, summary in enumerate(history):
                 key = catalogue.get_preview_key(medium.slug, ch, summary.version) if summary.preview_image_url else None
-                if key is not None and not copy_preview(key, mdir / ch.value / f"v{summary.version}.preview.png"):
+                if key is None:
+                    continue
+                if copy_preview(key, mdir / ch.value / f"v{summary.version}.preview.png"):
+                    copied.append((medium.slug, ch, summary.version, summary.created_at, "latest" in summary.aliases))
+                else:
                     history[k] = summary.model_copy(update={"preview_image_url": None})
             histories[ch] = history
             for summary in history:
@@ -83,5 +86,9 @@ def write_static_snapshot(database_url: str, out_dir: str | Path, *, store_url: 
             pass
         page_html = web.render_medium(medium, histories, links=web.StaticLinks(root="../../"))
         (mdir / "index.html").write_text(page_html, encoding="utf-8")
+    # the index's thumbnails: each medium's featured preview among those copied (the live page's rule)
+    thumbs = pick_featured(copied)
+    index = out / "index.html"
+    index.write_text(web.render_index(media, q="", links=web.StaticLinks(root=""), previews=thumbs), encoding="utf-8")
     log.info("catalogue snapshot of %d media in %s", len(media), out)
     return index

@@ -18,6 +18,7 @@ from schemas import Channel
 from schemas.catalogue import MediumPublic, PhaseFunctionVersionSummary
 
 from .exports import FORMATS
+from .repository import pick_featured
 
 TEMPLATES = Path(__file__).with_name("templates")
 _env = Environment(
@@ -85,22 +86,21 @@ class StaticLinks:
 Links = LiveLinks | StaticLinks
 
 
-def render_index(media: Sequence[MediumPublic], *, q: str, links: Links) -> str:
-    return _env.get_template("index.html").render(media=media, q=q, links=links)
+def render_index(
+    media: Sequence[MediumPublic], *, q: str, links: Links, previews: dict[str, tuple[Channel, int]] | None = None
+) -> str:
+    """The media list; ``previews``: slug → (channel, version) of the preview shown as its thumbnail."""
+    thumbs = {slug: links.preview(slug, ch.value, n) for slug, (ch, n) in (previews or {}).items()}
+    return _env.get_template("index.html").render(media=media, q=q, links=links, thumbs=thumbs)
 
 
 def featured_preview(
     histories: dict[Channel, list[PhaseFunctionVersionSummary]],
 ) -> PhaseFunctionVersionSummary | None:
-    """The version whose preview the page shows large: the newest ``latest`` with a preview (G first, the
-    channel the eye weighs most), else the newest version with one (drafts are previewed too)."""
-    order = (Channel.G, Channel.R, Channel.B)
-    for ch in order:
-        for v in histories.get(ch, []):
-            if "latest" in v.aliases and v.preview_image_url:
-                return v
-    with_preview = [v for ch in order for v in histories.get(ch, []) if v.preview_image_url]
-    return max(with_preview, key=lambda v: v.created_at, default=None)
+    """The version whose preview the page shows large (the rule of :func:`repository.pick_featured`)."""
+    by_key = {(v.medium, v.channel, v.version): v for vs in histories.values() for v in vs if v.preview_image_url}
+    picks = pick_featured([(m, ch, n, v.created_at, "latest" in v.aliases) for (m, ch, n), v in by_key.items()])
+    return next((by_key[(m, ch, n)] for m, (ch, n) in picks.items()), None)
 
 
 def preview_src(v: PhaseFunctionVersionSummary, links: Links) -> str | None:

@@ -1,6 +1,6 @@
 """The catalogue page in headless Chromium (Debian's /usr/bin/chromium driven by Playwright; nothing downloaded).
 
-Search finds a medium, its plot image loads, the download links return the
+Search finds a medium, its plot image and its rendered preview load, the download links return the
 files.  ``PHASECAT_UPDATE_SCREENSHOT=1`` also writes ``docs/catalogue.png``.
 """
 
@@ -109,6 +109,7 @@ def test_page_search_plot_and_downloads(sqlite_url: str, browser: Any, tmp_path:
         page = browser.new_page(viewport={"width": 1200, "height": 900})
         page.goto(srv.url + "/")
         assert page.locator("tr.medium-row").count() == 3
+        assert page.locator("img.thumb").count() == 1 and _image_width(page, "img.thumb") == 64, "index thumbnail"
         page.fill("#search", "milk")
         page.click("#search-button")
         page.wait_for_url("**/?q=milk")

@@ -72,6 +72,8 @@ def test_preview_served_from_the_store(db_url: str, tmp_path: Path) -> None:
         latest = f"{PF}/R/versions/2/preview.png"
         assert f'id="preview" class="preview-large" src="{latest}"' in page, "large: the newest 'latest' with one"
         assert page.count(f'src="{url}"') == 1 and page.count(f'src="{latest}"') == 2, "a slot per version"
+        index = client.get("/").text
+        assert re.findall(r'class="thumb" src="([^"]+)"', index) == [latest], "the index's thumbnail"
 
 
 def test_snapshot_copies_the_previews(sqlite_url: str, tmp_path: Path) -> None:
@@ -90,3 +92,6 @@ def test_snapshot_copies_the_previews(sqlite_url: str, tmp_path: Path) -> None:
     assert (page_path.parent / next(iter(srcs))).resolve().read_bytes() == png
     assert not (page_path.parent / "G" / "v1.preview.png").exists()
     assert "no render yet" in page, "G's slot stays empty"
+    thumbs = re.findall(r'class="thumb" src="([^"]+)"', index.read_text(encoding="utf-8"))
+    assert thumbs == ["media/milk/R/v1.preview.png"], "G v1's preview is missing: R v1's is the thumbnail"
+    assert (index.parent / thumbs[0]).read_bytes() == png
