@@ -295,7 +295,7 @@ def preview_request(
     )
 
 
-#: sends a RenderRequest to the render queue under a task id; the extract task's is :func:`_send_render`
+#: sends a RenderRequest to the render queue under a task id; the extract task's is :func:`render_enqueuer`
 RenderEnqueuer = Callable[[RenderRequest, str], None]
 
 
@@ -417,7 +417,8 @@ def _request_preview(
         enqueue_render(render, render_task_id(result.result_key))
 
 
-def _send_render(celery_app: Any) -> RenderEnqueuer:
+def render_enqueuer(celery_app: Any) -> RenderEnqueuer:
+    """``enqueue_render`` of the extract task: ``phasecat.render`` on queue ``render`` under the given id."""
     def send(render: RenderRequest, task_id: str) -> None:
         # Once rendered, the result backend says so: a repeated extraction does not queue it again.
         # (Any other repeat is cheap: the render task finds its stored result and renders nothing.)
@@ -440,7 +441,7 @@ def extract(self: PipelineTask, request: dict[str, Any]) -> dict[str, Any]:
     req = ExtractionRequest.model_validate(request)
     outcome = run_extraction(
         req, store=self.store, jobs=self.jobs, settings=self.settings, worker=f"{socket.gethostname()}:{os.getpid()}",
-        enqueue_render=_send_render(self.app),
+        enqueue_render=render_enqueuer(self.app),
     )
     logger.info("result %s (%s)", outcome.object_key, "new" if outcome.created else "already stored")
     return outcome.as_dict()

@@ -10,12 +10,15 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from schemas import Channel, ChannelCoefficients, ExtractionOptions
+from schemas import Channel, ChannelCoefficients, ExtractionOptions, RenderRequest
 from services.catalogue.api import create_app
 from services.catalogue.repository import Catalogue
 from services.catalogue.settings import CatalogueSettings
+from services.celery_app import make_app, queue_lengths
 from services.pipeline_runner import run_embedded_campaign
+from services.settings import PipelineSettings
 from services.storage import open_store, sha256_bytes
+from services.tasks import render_enqueuer, render_task_id
 from tests.pipeline.synthetic import FrameFactory
 
 pytestmark = [pytest.mark.integration]
@@ -54,3 +57,15 @@ def test_embedded_extraction_ends_with_a_served_preview(tmp_path: Path, frame_fa
             assert got["status"] == "draft" and got["preview_image_url"], got
             r = c.get(got["preview_image_url"])
             assert r.status_code == 200 and r.content == png and r.headers["etag"] == f'"{preview.image_sha256}"'
+
+    # a repeated extraction does not queue the finished render again; another one is queued
+    settings = PipelineSettings(data_dir=data, database_url=url, broker_url=f"sqla+sqlite:///{data}/broker.sqlite",
+                                result_backend=f"db+sqlite:///{data}/results.sqlite")
+    app = make_app(settings)
+    send = render_enqueuer(app)
+    request = RenderRequest(medium="test-milk", versions=preview.attached, **SMALL)
+    assert outcome.result is not None and outcome.result.result_key is not None
+    send(request, render_task_id(outcome.result.result_key))
+    assert queue_lengths(app, ("render",)) == {"render": 0}, "already rendered: nothing queued"
+    send(request, "render-another-extraction")
+    assert queue_lengths(app, ("render",)) == {"render": 1}
