@@ -98,6 +98,8 @@ def synthesise(out: Path, media: tuple[DemoMedium, ...] = DEMO_MEDIA, *, seed: i
             dark=True,
             rig_id=RIG.rig_id,
             medium_slug=m.slug,
+            # Every scattering order: the exact E1 plus multiple scattering traced by the photon engine.
+            orders="auto",
         )
         files = write_frame_set(out / "frames" / m.slug / f"{m.slug}.dng", frame_set)
         written[m.slug] = {"files": files, "truth": frame_set.truth, "seconds": time.perf_counter() - t0}

@@ -160,6 +160,12 @@ class Outbox:
                 (path, os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t),
             )
             if cur.rowcount == 0:
+                # The same bytes at the same path, rewritten (a rig re-exporting a folder): remember the
+                # new size/mtime so the watcher stops re-hashing it on every scan.
+                db.execute(
+                    "UPDATE frames SET size_bytes = ?, mtime_ns = ? WHERE path = ? AND sha256 = ?",
+                    (size, mtime_ns, path, sha256),
+                )
                 return False
             db.execute(
                 "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at) VALUES (?, 'open', ?, ?, ?) "

@@ -171,6 +171,17 @@ def test_outbox_survives_reopening(tmp_path: Path) -> None:
     assert box.idle()
 
 
+def test_rewritten_identical_frame_is_recognised(tmp_path: Path) -> None:
+    """A folder re-exported with the same bytes (new mtimes) is known again after one hash, not every scan."""
+    box = Outbox(tmp_path / "outbox.sqlite")
+    kw = dict(sha256="a" * 64, size=10, set_key="d/s1", role="signal", exposure_time_s=0.01, expected=1)
+    assert box.add_frame(path="/r/s1.dng", mtime_ns=5, **kw)  # type: ignore[arg-type]
+    assert not box.known("/r/s1.dng", 10, 7)
+    assert not box.add_frame(path="/r/s1.dng", mtime_ns=7, **kw), "same bytes: no second entry"  # type: ignore[arg-type]
+    assert box.known("/r/s1.dng", 10, 7), "the new mtime is remembered"
+    assert len(box.due_uploads()) == 1
+
+
 # ---------------------------------------------------------------- watcher and grouping
 
 
