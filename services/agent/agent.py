@@ -98,9 +98,6 @@ class CaptureAgent:
         if expected is None and self.cfg.frames_per_set is not None:
             expected = self.cfg.frames_per_set
         state = self.outbox.set_state(place.set_key)
-        if state not in (None, "open"):
-            log.warning("%s arrived after its set %s was %s: it is stored but not part of that extraction",
-                        os.path.basename(p), place.set_key, state)
         try:
             added = self.outbox.add_frame(
                 path=p, sha256=sha, size=size, mtime_ns=st.st_mtime_ns, set_key=place.set_key, role=place.role,
@@ -108,8 +105,13 @@ class CaptureAgent:
             )
         except OutboxError as exc:  # disk full, read-only: nothing is safe until a person fixes it
             raise AgentFatal(f"{p}: not taken: {exc}") from exc
-        if added:
+        if added and state not in (None, "open"):
+            log.warning("%s arrived after its set %s was %s: it is stored but not part of that extraction",
+                        os.path.basename(p), place.set_key, state)
+        elif added:
             log.info("captured %s (%s, set %s, %d bytes)", os.path.basename(p), place.role, place.set_key, size)
+        else:
+            log.debug("%s is unchanged (same bytes already in the outbox)", os.path.basename(p))
         return added
 
     def scan(self, now: float) -> int:
