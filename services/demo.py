@@ -153,12 +153,37 @@ PREVIEW_OPTIONS: dict[str, Any] = {"scene": "glass", "width": 160, "height": 160
                                    "time_budget_s": 300}
 
 
+def register_media(data_dir: Path) -> None:
+    """Describe the demo media in the catalogue (name, description, tags, coefficients) before the
+    workers publish their phase functions into it."""
+    import schemas
+    from schemas.catalogue import MediumCreate
+    from services.catalogue.repository import Catalogue
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    catalogue = Catalogue.from_url(f"sqlite:///{(data_dir / 'catalogue.sqlite').absolute()}")
+    for m in DEMO_MEDIA:
+        catalogue.upsert_medium(
+            m.slug,
+            MediumCreate(
+                name=m.name,
+                description=m.description,
+                tags=["demo", "synthetic", m.slug.split("-")[0]],
+                coefficients={
+                    schemas.Channel(c): schemas.ChannelCoefficients(sigma_t=m.sigma_t[i], sigma_s=m.sigma_s[i])
+                    for i, c in enumerate(CHANNELS)
+                },
+            ),
+        )
+
+
 def run_pipeline(out: Path, written: dict[str, Any]) -> dict[str, Any]:
     """Push every medium's frames through capture-agent → queue → worker → catalogue → render worker."""
     import schemas
     from services.pipeline_runner import run_embedded_campaign
 
     data_dir = out / "phasecat-data"
+    register_media(data_dir)
     runs = {}
     for m in DEMO_MEDIA:
         truth = written[m.slug]["truth"]
