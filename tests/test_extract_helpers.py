@@ -67,15 +67,15 @@ def all_orders_profile(
     """Screen halo of every scattering order: exact E1 (forward model) + E_ms from the photon tracer
     (a different seed from the extraction's own simulations), as a callable r_mm → E for synth."""
     from pipelines import forward
-    from pipelines.extract.ms import _smooth
     from pipelines.photon import Beam, Medium, SlabScene, simulate
+    from pipelines.photon.tally import smooth_radial
 
     scene = SlabScene(
         depth_mm=depth_mm, media=(Medium(channel="G", sigma_t=sigma_t, sigma_s=sigma_s, phase=phase),),
         beam=Beam("tophat", beam_radius_mm), r_max_mm=r_max_mm, bins=int(r_max_mm / 0.25),
     )
     ch = simulate(scene, photons=photons, seed=seed, engine="mc").channels[0]
-    e_ms, _ = _smooth(np.asarray(ch.radial[2]), np.asarray(ch.radial_stderr[2]))
+    e_ms, _ = smooth_radial(np.asarray(ch.radial[2]), np.asarray(ch.radial_stderr[2]))
     centres = 0.5 * (ch.r_edges_mm[1:] + ch.r_edges_mm[:-1])
 
     def profile(r: np.ndarray) -> np.ndarray:

@@ -39,10 +39,19 @@ from .estimators import (
 )
 from .frames import FrameInput, Mosaic, check_signal, decode, merge
 from .kernel import annulus_kernel
+from .spot import channel_levels, correct_lattice_sampling, measure_spot
 
-ALGORITHM_VERSION = "extract-1.0.0"
+ALGORITHM_VERSION = "extract-1.1.0"
 
 _CH_INDEX = {"R": 0, "G": 1, "B": 2}
+
+#: Relative difference between the calibrated and the measured beam radius above which the measured
+#: one is used (the second moment of a sampled disc is good to a few per cent).
+BEAM_RADIUS_TOLERANCE = 0.15
+
+#: Spot levels come from the samples within this fraction of the beam radius (a measured radius is
+#: good to a few per cent; a pixel half outside the disc would bias its channel's level).
+SPOT_INNER_FRACTION = 0.95
 
 #: Fewest samples a bin needs to give a usable variance.
 MIN_BIN_COUNT = 12
@@ -382,8 +391,35 @@ def _extract(
         mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, bin_mm=bin_mm, r_max_mm=r_max, channels=ch_idx
     )
     timings["binning"] = time.perf_counter() - t0
+    # the spot as the frames show it: an unset (0) or wrong beam radius would cut the spot power, let
+    # the spot's edge into the halo bins and drop the beam convolution from the kernel
+    rig_calibration = calibration
+    spot = measure_spot(mosaic, profiles, center_xy=(cx, cy), pixel_pitch_mm=pitch,
+                        max_mm=min(max(5.0, 3.0 * _spot_extent_mm(calibration, pitch)), 0.25 * r_max))
+    spot_flags: list[QualityFlag] = []
+    a_cal = float(calibration.beam_radius_mm)
+    if spot.radius_mm is not None and abs(spot.radius_mm - a_cal) > max(BEAM_RADIUS_TOLERANCE * a_cal, pitch):
+        calibration = calibration.model_copy(update={"beam_radius_mm": float(spot.radius_mm)})
+        spot_flags.append(QualityFlag(
+            code="beam_radius_measured", severity="info" if a_cal == 0 else "warning",
+            message=f"the unscattered spot has a radius of {spot.radius_mm:.3g} mm (second moment, "
+            f"{spot.samples} samples); the calibration says {a_cal:.3g} mm; used the measured radius",
+        ))
+    elif spot.radius_mm is None and a_cal == 0:
+        sat_to = max((float(p.edges_mm[1:][np.nonzero(p.saturated > 0)[0][-1]]) for p in profiles.values()
+                      if np.any(p.saturated > 0)), default=0.0)
+        if sat_to > 2.0 * pitch:
+            spot_flags.append(QualityFlag(
+                code="beam_radius_unknown", severity="warning",
+                message=f"calibration.beam_radius_mm is 0 but the spot is saturated out to r = {sat_to:.3g} mm "
+                "in every exposure, so its radius cannot be measured: the kernel leaves out the beam's "
+                "width (small angles biased); set beam_radius_mm or add a shorter exposure",
+            ))
+    correct_lattice_sampling(profiles, mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch,
+                             from_mm=max(_spot_extent_mm(calibration, pitch), spot.edge_mm))
     if calibration.gain_e_per_dn and calibration.read_noise_dn is not None:
-        _spot_noise_model(profiles, mosaic, (cx, cy), pitch, bin_mm, _spot_extent_mm(calibration, pitch),
+        _spot_noise_model(profiles, mosaic, (cx, cy), pitch, bin_mm,
+                          max(_spot_extent_mm(calibration, pitch), spot.edge_mm),
                           float(calibration.gain_e_per_dn), float(calibration.read_noise_dn))
     if center_std > 0:
         for prof in profiles.values():
@@ -394,13 +430,14 @@ def _extract(
         ref_profiles = _reference_profiles(ref_f, calibration, chans, margin, bin_mm, r_max)
 
     theta_out = output_grid(opts.n_theta)
-    spot_mm = _spot_extent_mm(calibration, pitch)
+    spot_mm = max(_spot_extent_mm(calibration, pitch), spot.edge_mm)
     r_core_min = max(float(opts.beam_core_radius_mm or 0.0), spot_mm, 2.0 * bin_mm)
     tables: list[PhaseFunctionTable] = []
     diags: list[ChannelDiagnostics] = []
-    flags: list[QualityFlag] = []
+    flags: list[QualityFlag] = list(spot_flags)
     t_inv = 0.0
     t_ms = 0.0
+    done: list[tuple[str, ChannelOutcome, RadialProfile, ChannelCoefficients | None, Selection, Any]] = []
     if center_std * pitch > max(0.5 * bin_mm, 0.25 * spot_mm):
         flags.append(
             QualityFlag(
@@ -473,11 +510,21 @@ def _extract(
             raise ValueError(f"channel {ch}: {first_error}; the multiple-scattering correction found no curve either")
         outcome.diagnostics.ms_correction = ms_report
         outcome.diagnostics.coefficients_estimated = est_coef
+        done.append((ch, outcome, prof, coef, sel, ms_report))
+    # the spot powers of all channels together (they share one spot shape), then the beam scale
+    levels = channel_levels(mosaic, ch_idx, center_xy=(cx, cy), pixel_pitch_mm=pitch,
+                            inner_mm=SPOT_INNER_FRACTION * float(calibration.beam_radius_mm))
+    spot_powers = _joint_spot_powers(
+        [(ch, o, pr, cf) for ch, o, pr, cf, _, _ in done], levels, spot_mm=spot_mm, depth_mm=L,
+        calibration=calibration,
+    )
+    for ch, outcome, prof, coef, sel, ms_report in done:
         _beam_normalisation(
             outcome, prof, coef, spot_mm=spot_mm, depth_mm=L, calibration=calibration,
             # coefficients measured from a reference frame already rest on the sphere normalisation
             # (σs = ∫x dω / P_ref): using them for the beam scale would be circular, so only report it
             mode=str(opts.extra.get("normalisation", "auto" if _coefficient(coefficients, ch) else "sphere")),
+            spot=spot_powers.get(ch),
         )
         outcome.flags += quality.channel_flags(
             ch, outcome.diagnostics, sel, coef=coef, depth_mm=L, ms=ms_report, spot_mm=spot_mm
@@ -496,12 +543,12 @@ def _extract(
         quality_flags=flags,
         beam_center_px=(float(cx), float(cy)),
         beam_center_std_px=float(center_std),
-        calibration=calibration,
+        calibration=rig_calibration,
         algorithm_version=ALGORITHM_VERSION,
         timings_s={k: float(v) for k, v in timings.items()},
         provenance=Provenance(
             source="extraction", algorithm_version=ALGORITHM_VERSION, method=opts.method.value,
-            parameters=opts.model_dump(mode="json"), rig_id=calibration.rig_id,
+            parameters=opts.model_dump(mode="json"), rig_id=rig_calibration.rig_id,
         ),
     )
 
@@ -637,6 +684,56 @@ def _halo_under_spot(
     return halo
 
 
+def _joint_spot_powers(
+    items: Sequence[tuple[str, ChannelOutcome, RadialProfile, ChannelCoefficients | None]],
+    levels: Mapping[int, tuple[float, float, int]],
+    *,
+    spot_mm: float,
+    depth_mm: float,
+    calibration: RigCalibration,
+) -> dict[str, tuple[float, float]]:
+    """Spot power (profile units × mm²) and 1σ of every channel from the spot shape of all samples.
+
+    Each channel alone sums its own samples (:func:`_spot_power`); a sparse channel then depends on
+    which of its lattice points the spot's edge covers.  All channels see one spot shape, each at its
+    own level q_c (mean of the samples well inside the spot, :func:`channel_levels`), so
+    T = Σ_c Σ_samples (v − halo)/q_c counts the spot in samples of the full mosaic and
+    P_c = q_c·T·(area per sample).  Needs R, G and B (which tile the screen) with their levels;
+    otherwise every channel keeps its own sum.
+    """
+    own: dict[str, tuple[float, float]] = {}
+    parts: dict[str, tuple[float, float, float, RadialProfile]] = {}  # S_c, q_c, σ_q, profile
+    for ch, outcome, prof, coef in items:
+        if coef is None or coef.sigma_s <= 0:
+            continue
+        halo = _halo_under_spot(outcome, prof, sigma_t=coef.sigma_t, spot_mm=spot_mm, depth_mm=depth_mm,
+                                calibration=calibration)
+        sp = _spot_power(prof, spot_mm, halo)
+        if sp is None:
+            continue
+        own[ch] = sp
+        lev = levels.get(_CH_INDEX[ch])
+        if lev is None or halo is None:
+            continue
+        inside = prof.edges_mm[1:] <= spot_mm + 1e-9
+        s_c = float(np.sum((prof.mean[inside] - halo[inside]) * prof.count[inside]))
+        q_c = lev[0] - float(halo[0])
+        if s_c > 0 and q_c > 0:
+            parts[ch] = (s_c, q_c, lev[1], prof)
+    if set(parts) != {"R", "G", "B"}:
+        return own
+    t_sum = sum(s / q for s, q, _, _ in parts.values())
+    near_area = [float(np.sum(p.area_mm2[p.edges_mm[1:] <= 3.0 * spot_mm + 1e-9])) for *_, p in parts.values()]
+    near_count = sum(float(np.sum(p.count[p.edges_mm[1:] <= 3.0 * spot_mm + 1e-9])) for *_, p in parts.values())
+    per_sample = near_area[0] / max(near_count, 1.0)
+    # T's noise: each channel's own relative error, weighted by its share of T
+    rel_t = math.sqrt(sum(((s / q) / t_sum * own[ch][1] / own[ch][0]) ** 2 for ch, (s, q, _, _) in parts.items()))
+    return {
+        ch: (q * t_sum * per_sample, q * t_sum * per_sample * math.hypot(sq / q, rel_t))
+        for ch, (_, q, sq, _) in parts.items()
+    }
+
+
 def _beam_normalisation(
     outcome: ChannelOutcome,
     prof: RadialProfile,
@@ -646,14 +743,18 @@ def _beam_normalisation(
     depth_mm: float,
     calibration: RigCalibration,
     mode: str = "auto",
+    spot: tuple[float, float] | None = None,
 ) -> None:
     """Absolute scale from the unscattered spot when a bracket recorded it unsaturated; with ``mode``
-    'auto' or 'beam' it replaces the sphere normalisation ('sphere': only reported)."""
+    'auto' or 'beam' it replaces the sphere normalisation ('sphere': only reported).  ``spot``: the
+    channel's spot power and 1σ when already measured (:func:`_joint_spot_powers`)."""
     if coef is None or coef.sigma_s <= 0:
         return
-    halo = _halo_under_spot(outcome, prof, sigma_t=coef.sigma_t, spot_mm=spot_mm, depth_mm=depth_mm,
-                            calibration=calibration)
-    sp = _spot_power(prof, spot_mm, halo)
+    sp = spot
+    if sp is None:
+        halo = _halo_under_spot(outcome, prof, sigma_t=coef.sigma_t, spot_mm=spot_mm, depth_mm=depth_mm,
+                                calibration=calibration)
+        sp = _spot_power(prof, spot_mm, halo)
     if sp is None:
         return
     kP0 = sp[0] * math.exp(coef.sigma_t * depth_mm)

@@ -36,20 +36,6 @@ MAX_MS_RATIO = math.inf
 MAX_REL_CHANGE = 0.01
 
 
-def _smooth(values: np.ndarray, stderr: np.ndarray, rel_width: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
-    """Running mean over ±rel_width·i bins (E_ms is broad: smoothing trades Monte Carlo noise for
-    nothing); the standard error shrinks with the window."""
-    n = values.size
-    c = np.concatenate([[0.0], np.cumsum(values)])
-    c2 = np.concatenate([[0.0], np.cumsum(stderr**2)])
-    i = np.arange(n)
-    half = np.maximum(1, (rel_width * i).astype(int))
-    lo = np.clip(i - half, 0, n)
-    hi = np.clip(i + half + 1, 0, n)
-    cnt = hi - lo
-    return (c[hi] - c[lo]) / cnt, np.sqrt(c2[hi] - c2[lo]) / cnt
-
-
 def _forward_anchored(theta: np.ndarray, values: np.ndarray, measured: np.ndarray) -> np.ndarray:
     """The first guess for the tracer: multiple scattering contaminates the estimate most at large
     angles (E_ms/E1 grows with r), so beyond the middle of the measured range use the HG fitted to
@@ -112,6 +98,7 @@ def simulate_ms_profile(
     """E_ms per unit beam power (mm⁻²) on the annuli ``edges_mm`` (uniform from 0) for the table p."""
     from pipelines.phase import TabulatedPhase
     from pipelines.photon import Beam, Medium, SlabScene, simulate
+    from pipelines.photon.tally import smooth_radial
 
     phase = TabulatedPhase(theta, np.clip(values, 0.0, None))
     rho = float(calibration.beam_radius_mm)
@@ -125,7 +112,7 @@ def simulate_ms_profile(
     )
     out = simulate(scene, photons=int(photons), seed=int(seed), engine="mc")
     ch = out.channels[0]
-    return _smooth(np.asarray(ch.radial[2], float), np.asarray(ch.radial_stderr[2], float))
+    return smooth_radial(np.asarray(ch.radial[2], float), np.asarray(ch.radial_stderr[2], float))
 
 
 def parametric_start(
