@@ -15,6 +15,11 @@ Pipeline (modules):
   centroid, then a mean-shift centroid of the halo (green samples) that uses the radial symmetry.
 * ``binning``   — radial profiles per channel from the CFA samples with ``np.bincount`` (count, Σv, Σv²
   per (channel, bin) key, row blocks on two threads); sample variance corrected for the radial ramp.
+* ``spot``      — the unscattered spot as the frames show it: its edge (end of the steep drop) and its
+  radius (second moment, halo and pixel size removed), used instead of the calibration's beam radius
+  when that is unset or off by more than 15 % (flag ``beam_radius_measured``; ``beam_radius_unknown``
+  when the spot is saturated in every exposure); per-channel spot levels; the inner bins rescaled from
+  the channel's lattice samples to annulus averages (R and B sit on every other pixel).
 * ``kernel``    — the exact single-scattering model as a matrix (hat functions in θ, slant
   attenuation, top-hat beam convolution, annulus averaging): bin means = K @ p.
 * ``estimators``— ``paper`` (Eq. 8), ``exact`` (cos³θ), both a local-linear derivative over ±8 % of r;
@@ -27,16 +32,19 @@ Pipeline (modules):
   ∫p dω = 1 with the fill; the scale's 1σ (statistics, model spread, boundary mismatch, ≥ 3 % of the
   filled mass) is part of every sample's σ.
 * ``core``      — per channel: estimate, normalise, beam normalisation when a bracket recorded the spot
-  unsaturated (sample-area spot power minus the modelled halo under it; with caller-given
+  unsaturated (spot power minus the modelled halo under it, from the spot shape of all CFA samples
+  times each channel's level, so that a sparse channel's lattice does not decide it; with caller-given
   coefficients it replaces the sphere scale, ``extra['normalisation']`` = 'auto' | 'beam' | 'sphere'),
   coefficients from a clear-water reference frame, quality flags.
 * ``ms``        — multiple-scattering correction with the photon tracer: relaxed fixed point on E_ms
   with a data-fitted scale and a step line search, parametric all-orders HG start for σs·L ≥ 1.5,
-  convergence when the change is below 0.5σ and 1 % rms; non-convergence is an error flag.
+  convergence when the change is below 0.5σ and 1 % rms (or when steps under 1 % rms stop shrinking:
+  the Monte Carlo noise floor); then one full step with E_ms from 4× the photons
+  (``ms_final_photons``); non-convergence is an error flag.
 * ``quality``, ``plot`` — flags and the figure.
 
 ``ExtractionOptions.extra`` keys: ``regularisation_rule``, ``normalisation``, ``ms_photons`` (400 000),
-``ms_seed`` (1), ``ms_max_iterations`` (16), ``ms_max_ratio`` (∞: drop bins where E_ms exceeds that
+``ms_seed`` (1), ``ms_final_photons`` (4 × ``ms_photons``), ``ms_max_iterations`` (16), ``ms_max_ratio`` (∞: drop bins where E_ms exceeds that
 multiple of E1).
 """
 

@@ -53,6 +53,9 @@ BEAM_RADIUS_TOLERANCE = 0.15
 #: good to a few per cent; a pixel half outside the disc would bias its channel's level).
 SPOT_INNER_FRACTION = 0.95
 
+#: Smallest factor by which the beam normalisation may rescale the fill of the unmeasured range.
+MIN_FILL_SCALE = 0.05
+
 #: Fewest samples a bin needs to give a usable variance.
 MIN_BIN_COUNT = 12
 
@@ -504,6 +507,7 @@ def _extract(
                 photons=int(opts.extra.get("ms_photons", 400_000)),
                 max_iterations=int(opts.extra.get("ms_max_iterations", 16)),
                 max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
+                final_photons=int(opts.extra["ms_final_photons"]) if "ms_final_photons" in opts.extra else None,
             )
             t_ms += time.perf_counter() - t1
         if outcome is None:
@@ -777,7 +781,9 @@ def _beam_normalisation(
     measured_mass = float(np.sum(w[m] * p[m])) * ratio
     unmeasured = float(np.sum(w[~m] * p[~m]))
     fill_scale = (1.0 - measured_mass) / unmeasured if unmeasured > 0 else math.nan
-    if not (0.2 <= fill_scale <= 5.0):
+    # the fill is an extrapolation (broad when the data are noisy); only a beam scale that leaves it
+    # almost nothing (or more than five times its mass) is implausible
+    if not (MIN_FILL_SCALE <= fill_scale <= 5.0):
         outcome.flags.append(
             QualityFlag(
                 code="normalisation_disagreement", channel=t.channel, severity="warning",

@@ -34,6 +34,10 @@ THICK_START = 1.5
 MAX_MS_RATIO = math.inf
 #: ... and the rms relative change below this.
 MAX_REL_CHANGE = 0.01
+#: Steps that stop shrinking while all below this rms relative change count as converged (noise floor).
+NOISE_FLOOR_REL_CHANGE = MAX_REL_CHANGE
+#: After convergence, E_ms is traced once more with this many times the iterations' photons.
+FINAL_PHOTON_FACTOR = 4
 
 
 def _forward_anchored(theta: np.ndarray, values: np.ndarray, measured: np.ndarray) -> np.ndarray:
@@ -155,6 +159,39 @@ def parametric_start(
     return g, len(memo), ms_y, ms_se
 
 
+def _final_step(
+    current: Any, *, ch: str, sel: Any, prof: RadialProfile, coef: ChannelCoefficients,
+    calibration: RigCalibration, method: EstimatorMethod, theta_out: np.ndarray, rule: str,
+    channel_fn: Callable[..., Any], edges: np.ndarray, nodes: np.ndarray, K: np.ndarray, photons: int,
+    seed: int, max_ratio: float,
+) -> Any | None:
+    """One full step at the fixed point with a better-sampled E_ms; None when it leaves no curve."""
+    table = current.table
+    theta = table.theta_array()
+    values = table.values_array()
+    e_ms, e_ms_se = simulate_ms_profile(
+        theta, values, channel=ch, coef=coef, calibration=calibration, edges_mm=edges, photons=photons, seed=seed,
+    )
+    model = float(coef.sigma_s) * (K @ np.interp(nodes, theta, values)) + e_ms[sel.index]
+    wts = 1.0 / np.maximum(sel.se, 1e-300) ** 2
+    scale = float(np.sum(wts * model * sel.y) / np.sum(wts * model * model))
+    if not (math.isfinite(scale) and scale > 0):
+        return None
+    ms_y = scale * e_ms[sel.index]
+    sub, keep = _single_scattering_range(sel, ms_y, max_ratio)
+    try:
+        cand = channel_fn(
+            ch, sub, prof, method=method, depth_mm=float(calibration.depth_mm), sigma_t=float(coef.sigma_t),
+            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+            ms_profile=ms_y[keep], ms_stderr=scale * e_ms_se[sel.index][keep], previous=current.estimate,
+        )
+    except ValueError:
+        return None
+    if _positive_fraction(cand) < min(0.9, _positive_fraction(current)) - 0.05:
+        return None
+    return cand
+
+
 def correct_multiple_scattering(
     outcome: Any,
     *,
@@ -173,8 +210,14 @@ def correct_multiple_scattering(
     tolerance: float = TOLERANCE_SIGMA,
     relaxation: float = 0.7,
     max_ratio: float = MAX_MS_RATIO,
+    final_photons: int | None = None,
 ) -> tuple[Any, MsCorrectionReport]:
     """Iterate the correction from ``outcome`` (the uncorrected estimate of one channel).
+
+    ``final_photons`` (default :data:`FINAL_PHOTON_FACTOR` × ``photons``): once converged, E_ms is
+    traced once more with that many photons (the first ``photons`` are the iterations' own, the same
+    seed) and subtracted in full: at the fixed point a step only moves the estimate by the Monte Carlo
+    noise of E_ms, so this last step halves that noise for the price of a few iterations.
 
     Returns (corrected outcome, report).  ``channel_fn`` re-runs the estimate with ``ms_profile``.
     """
@@ -302,8 +345,25 @@ def correct_multiple_scattering(
             # a line search on the relaxation: back off when the change grew, speed up while it shrinks
             relaxation = max(0.15, 0.5 * relaxation) if history[-1] > history[-2] else min(0.85, 1.2 * relaxation)
         if len(history) >= 5 and min(history[-3:]) > 0.95 * min(history[:-3]):
-            diverging = True
+            if max(history[-3:]) < NOISE_FLOOR_REL_CHANGE:
+                # the steps no longer shrink but stay tiny: the iterates wander by the Monte Carlo noise
+                # of E_ms (a new estimate traces new paths), which the final step below reduces
+                converged = True
+                start_note += f"; changes stalled at the Monte Carlo noise ({100 * max(history[-3:]):.2g} % rms)"
+            else:
+                diverging = True
             break
+    n_final = int(final_photons) if final_photons is not None else FINAL_PHOTON_FACTOR * int(photons)
+    if converged and n_final > photons:
+        polished = _final_step(
+            current, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration, method=method,
+            theta_out=theta_out, rule=rule, channel_fn=channel_fn, edges=edges, nodes=nodes, K=K,
+            photons=n_final, seed=seed, max_ratio=max_ratio,
+        )
+        if polished is not None:
+            current = polished
+            total_photons += n_final
+            start_note += f"; final E_ms from {n_final} photons"
     reason = f"σs·L = {coef.sigma_s * L:.3g}: E_ms simulated with the current estimate and subtracted{start_note}"
     if failed:
         reason += "; a step left no positive single-scattering signal (E_ms exceeds the data): stopped"
