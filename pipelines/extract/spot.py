@@ -241,13 +241,18 @@ def correct_lattice_sampling(
             use = mosaic.valid[mosaic.plane_channels.index(c), ya:yb, xa:xb] & (k < nb)
         m = prof.mean[:nb]
         rm = prof.r_mean_mm[:nb]
-        good = (m > 0) & (prof.count[:nb] > 0) & (lo >= from_mm - 1e-9)
+        # bins past the spot and past every saturated sample (a partly masked bin keeps only its outer
+        # samples, and its neighbour's slope is the spot's edge, not the halo's)
+        sat = np.nonzero(prof.saturated[:nb] > 0)[0]
+        start = max(from_mm, float(hi[sat[-1]]) if sat.size else 0.0)
+        good = (m > 0) & (prof.count[:nb] > 0) & (lo >= start - 1e-9)
         if good.sum() < 3:
             continue
-        with np.errstate(invalid="ignore", divide="ignore"):
-            lm = np.where(m > 0, np.log(np.where(m > 0, m, 1.0)), np.nan)
-            s = np.gradient(lm, np.log(rm))
-        s = np.clip(np.nan_to_num(s, nan=-1.0), -4.0, 0.0)
+        # local log-log slope from the good bins only (one-sided at the first one)
+        gi = np.nonzero(good)[0]
+        s = np.full(nb, -1.0)
+        s[gi] = np.gradient(np.log(m[gi]), np.log(rm[gi]))
+        s = np.clip(s, -4.0, 0.0)
         kk, rs = k[use], r[use]
         s_k = s[kk]
         cnt = np.bincount(kk, minlength=nb)[:nb]
