@@ -630,11 +630,14 @@ def _add_multiple_scattering(
         Beam("pencil", 0.0) if beam_radius_mm <= 0
         else Beam("tophat" if beam_profile == "disc" else "gaussian", beam_radius_mm)
     )
-    bins = int(min(4000, max(50, math.ceil(r_max / max(pitch_mm, 0.05)))))
+    # Tally well past the frame's corner: the running mean is one-sided in the last bins, and a falling
+    # E_ms would be biased high there.
+    r_tally = 1.5 * r_max
+    bins = int(min(6000, max(50, math.ceil(r_tally / max(pitch_mm, 0.05)))))
     scene = SlabScene(
         depth_mm=depth_mm,
         media=tuple(Medium(channel=c, sigma_t=sigma_t[c], sigma_s=sigma_s[c], phase=models[c]) for c in tabs),
-        beam=beam, r_max_mm=r_max, bins=bins,
+        beam=beam, r_max_mm=r_tally, bins=bins,
     )
     chosen, reason = choose_engine(scene, engine)
     if chosen != "mc":

@@ -76,7 +76,9 @@ class DemoRig:
 
 
 RIG = DemoRig()
-EXPOSURES_S = (1 / 400, 1 / 50, 1 / 8)
+# The shortest exposure records the unscattered spot unsaturated (absolute normalisation by the beam),
+# the longest the faint halo at the largest angles.
+EXPOSURES_S = (1 / 4000, 1 / 125, 1 / 8)
 
 
 def synthesise(out: Path, media: tuple[DemoMedium, ...] = DEMO_MEDIA, *, seed: int = 7) -> dict[str, Any]:

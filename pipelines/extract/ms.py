@@ -108,15 +108,21 @@ def simulate_ms_profile(
     rho = float(calibration.beam_radius_mm)
     beam = Beam("tophat", rho) if rho > 0 else Beam()
     n_med = float(calibration.n_medium)
+    # Tally half as far again past the last annulus: the running mean is one-sided in the last bins,
+    # and a falling E_ms would be biased high exactly at the largest measured angles.
+    n_bins = int(edges_mm.size - 1)
+    extra = max(1, n_bins // 2)
+    width = float(edges_mm[-1]) / n_bins
     scene = SlabScene(
         depth_mm=float(calibration.depth_mm),
         media=(Medium(channel=channel, sigma_t=float(coef.sigma_t), sigma_s=float(coef.sigma_s), phase=phase),),
         n_above=1.0 if n_med == 1.0 else 1.0, n_medium=n_med, n_below=n_med,
-        beam=beam, r_max_mm=float(edges_mm[-1]), bins=int(edges_mm.size - 1),
+        beam=beam, r_max_mm=width * (n_bins + extra), bins=n_bins + extra,
     )
     out = simulate(scene, photons=int(photons), seed=int(seed), engine="mc")
     ch = out.channels[0]
-    return smooth_radial(np.asarray(ch.radial[2], float), np.asarray(ch.radial_stderr[2], float))
+    e_ms, err = smooth_radial(np.asarray(ch.radial[2], float), np.asarray(ch.radial_stderr[2], float))
+    return e_ms[:n_bins], err[:n_bins]
 
 
 def parametric_start(
