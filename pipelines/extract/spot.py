@@ -43,6 +43,20 @@ class SpotMeasurement:
     samples: int
 
 
+
+def _window_samples(
+    mosaic: Mosaic, channel: int, win: np.ndarray, ya: int, yb: int, xa: int, xb: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(values, saturated, usable) of one channel inside the window ``win`` of rows ya:yb, columns
+    xa:xb — for a CFA mosaic (one plane, a channel map) or a multi-plane linear image."""
+    if mosaic.channel_map is not None:
+        vals = mosaic.values[ya:yb, xa:xb]
+        sel = win & (mosaic.channel_map[ya:yb, xa:xb] == channel)
+        return vals, mosaic.saturated[ya:yb, xa:xb] & sel, sel & mosaic.valid[ya:yb, xa:xb]
+    p = mosaic.plane_channels.index(channel)
+    vals = mosaic.values[p, ya:yb, xa:xb]
+    return vals, mosaic.saturated[p, ya:yb, xa:xb] & win, win & mosaic.valid[p, ya:yb, xa:xb]
+
 def spot_edge_mm(prof: RadialProfile, *, max_mm: float) -> float:
     """Outer edge (mm) of the contiguous steep drop that starts within the first bins; 0 if none.
 
@@ -123,16 +137,7 @@ def _second_moment_radius(
     num = den = 0.0
     n_tot = 0
     for c, prof in profiles.items():
-        if mosaic.channel_map is not None:
-            vals = mosaic.values[ya:yb, xa:xb]
-            sel = win & (mosaic.channel_map[ya:yb, xa:xb] == c)
-            sat = mosaic.saturated[ya:yb, xa:xb] & sel
-            use = sel & mosaic.valid[ya:yb, xa:xb]
-        else:
-            p = mosaic.plane_channels.index(c)
-            vals = mosaic.values[p, ya:yb, xa:xb]
-            sat = mosaic.saturated[p, ya:yb, xa:xb] & win
-            use = win & mosaic.valid[p, ya:yb, xa:xb]
+        vals, sat, use = _window_samples(mosaic, c, win, ya, yb, xa, xb)
         if sat.any() or int(use.sum()) < MIN_SPOT_SAMPLES:
             continue
         rs = r[use]
@@ -177,16 +182,7 @@ def channel_levels(
     yy, xx = np.mgrid[ya:yb, xa:xb]
     win = np.hypot(xx - cx0, yy - cy0) * pitch <= r_in
     for c in channels:
-        if mosaic.channel_map is not None:
-            vals = mosaic.values[ya:yb, xa:xb]
-            sel = win & (mosaic.channel_map[ya:yb, xa:xb] == c)
-            sat = mosaic.saturated[ya:yb, xa:xb] & sel
-            use = sel & mosaic.valid[ya:yb, xa:xb]
-        else:
-            p = mosaic.plane_channels.index(c)
-            vals = mosaic.values[p, ya:yb, xa:xb]
-            sat = mosaic.saturated[p, ya:yb, xa:xb] & win
-            use = win & mosaic.valid[p, ya:yb, xa:xb]
+        vals, sat, use = _window_samples(mosaic, c, win, ya, yb, xa, xb)
         n = int(use.sum())
         if sat.any() or n < 1:
             continue
