@@ -16,19 +16,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ._argtypes import coefficients
+
 log = logging.getLogger(__name__)
-
-
-def _triple(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected R,G,B numbers in mm⁻¹, got {text!r}") from None
-    if len(values) == 1:
-        values = values * 3
-    if len(values) != 3:
-        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
-    return values
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -40,8 +30,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     cal.add_argument("--depth-mm", type=float, help="liquid depth L, mm")
     cal.add_argument("--pixel-pitch-mm", type=float, help="pixel size on the screen, mm")
     cal.add_argument("--screen-radius-mm", type=float, help="usable screen radius, mm")
-    p.add_argument("--sigma-t", type=_triple, help="extinction coefficients R,G,B in mm⁻¹")
-    p.add_argument("--sigma-s", type=_triple, help="scattering coefficients R,G,B in mm⁻¹")
+    p.add_argument("--sigma-t", type=coefficients, help="extinction coefficients R,G,B in mm⁻¹")
+    p.add_argument("--sigma-s", type=coefficients, help="scattering coefficients R,G,B in mm⁻¹")
     p.add_argument("--method", choices=["paper", "exact", "inverse"], help="estimator (default: inverse)")
     p.add_argument("--frames-per-set", type=int, help="signal frames in one bracket (else manifest or quiet period)")
     p.add_argument("--group-timeout-s", type=float, default=30.0, help="close a set after this quiet period, s")

@@ -15,44 +15,12 @@ import tempfile
 import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
-from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from ._argtypes import center, channels, coefficients, numbers
+
 ARCHIVE_SUFFIXES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz")
-
-
-def _floats(text: str, name: str) -> list[float]:
-    try:
-        vals = [float(Fraction(part.strip())) for part in text.split(",") if part.strip()]
-    except (ValueError, ZeroDivisionError):
-        raise argparse.ArgumentTypeError(f"{name}: expected numbers separated by commas, got {text!r}") from None
-    if any(not math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"{name}: values must be finite, got {text!r}")
-    return vals
-
-
-def _rgb(text: str) -> list[float]:
-    vals = _floats(text, "coefficient")
-    if len(vals) not in (1, 3):
-        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
-    if any(v < 0 for v in vals):
-        raise argparse.ArgumentTypeError(f"coefficients must be ≥ 0 mm⁻¹, got {text!r}")
-    return vals * 3 if len(vals) == 1 else vals
-
-
-def _center(text: str) -> tuple[float, float]:
-    vals = _floats(text, "center")
-    if len(vals) != 2:
-        raise argparse.ArgumentTypeError(f"center must be X,Y in pixels, got {text!r}")
-    return vals[0], vals[1]
-
-
-def _channels(text: str) -> list[str]:
-    chans = [c.strip().upper() for c in text.split(",") if c.strip()]
-    if not chans or any(c not in ("R", "G", "B") for c in chans) or len(set(chans)) != len(chans):
-        raise argparse.ArgumentTypeError(f"channels must be distinct letters of R,G,B, got {text!r}")
-    return chans
 
 
 def register(subparsers: Any) -> None:
@@ -71,18 +39,18 @@ def register(subparsers: Any) -> None:
     p.add_argument("--calibration", default=None, help="RigCalibration JSON; the options below override it")
     p.add_argument("--screen-radius-mm", type=float, default=None, help="usable screen radius, mm")
     p.add_argument("--beam-radius-mm", type=float, default=None, help="beam radius, mm (top-hat)")
-    p.add_argument("--center", type=_center, default=None, help="beam centre X,Y in pixels (default: found)")
+    p.add_argument("--center", type=center, default=None, help="beam centre X,Y in pixels (default: found)")
     p.add_argument("--dark", default=None, help="dark frame")
     p.add_argument("--flat", default=None, help="flat field")
     p.add_argument("--reference", default=None, help="clear-water frame of the same rig (σt, σs from it)")
-    p.add_argument("--sigma-t", type=_rgb, default=None, help="extinction σt, mm⁻¹: one value or R,G,B")
-    p.add_argument("--sigma-s", type=_rgb, default=None, help="scattering σs, mm⁻¹: one value or R,G,B")
+    p.add_argument("--sigma-t", type=coefficients, default=None, help="extinction σt, mm⁻¹: one value or R,G,B")
+    p.add_argument("--sigma-s", type=coefficients, default=None, help="scattering σs, mm⁻¹: one value or R,G,B")
     p.add_argument("--method", choices=("inverse", "exact", "paper"), default="inverse", help="estimator")
-    p.add_argument("--channels", type=_channels, default=["R", "G", "B"], help="channels to extract")
+    p.add_argument("--channels", type=channels, default=["R", "G", "B"], help="channels to extract")
     p.add_argument("--ms-correction", choices=("auto", "on", "off"), default="auto",
                    help="multiple-scattering correction with the photon tracer")
     p.add_argument("--n-theta", type=int, default=181, help="samples of the output θ grid")
-    p.add_argument("--exposures", type=lambda t: _floats(t, "exposures"), default=None,
+    p.add_argument("--exposures", type=lambda t: numbers(t, "exposures"), default=None,
                    help="exposure times, s, one per frame, when the files do not carry them")
     p.add_argument("--truth", default=None, help="synthetic truth sidecar JSON (for the plot and the error report)")
     p.add_argument("--out", required=True, help="output ExtractionResult JSON")

@@ -19,29 +19,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ._argtypes import coefficients, size_type
+
 CHANNELS = ("R", "G", "B")
 
 
-def _floats3(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers R,G,B (or one for all), got {text!r}") from None
-    if len(values) == 1:
-        values *= 3
-    if len(values) != 3:
-        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
-    return values
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, e.g. 256x256, got {text!r}") from None
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise argparse.ArgumentTypeError(f"size must lie between 16x16 and 4096x4096, got {text!r}")
-    return w, h
+_size = size_type(minimum=16, maximum=4096, example="256x256")
 
 
 #: The scenes of :data:`pipelines.render.SCENES`, repeated so that ``phasecat --help`` does not import
@@ -64,8 +47,8 @@ def register(subparsers: Any) -> None:
     src.add_argument("--phase", help="phase spec for every channel: hg:G | 2hg:W,G1,G2 | mie:… | table:FILE")
     src.add_argument("--medium", help="catalogue medium slug (database from PHASECAT_DATABASE_URL)")
     p.add_argument("--version", type=int, default=None, help="catalogue version of every channel for --medium; latest if absent")
-    p.add_argument("--sigma-t", type=_floats3, default=None, help="extinction σt, mm⁻¹: R,G,B or one value")
-    p.add_argument("--sigma-s", type=_floats3, default=None, help="scattering σs, mm⁻¹: R,G,B or one value")
+    p.add_argument("--sigma-t", type=coefficients, default=None, help="extinction σt, mm⁻¹: R,G,B or one value")
+    p.add_argument("--sigma-s", type=coefficients, default=None, help="scattering σs, mm⁻¹: R,G,B or one value")
     p.add_argument("--scene", choices=SCENES, default="tank", help="preview scene")
     p.add_argument("--size", type=_size, default=(256, 256), help="image WIDTHxHEIGHT")
     p.add_argument("--samples", type=int, default=64, help="samples per pixel (the first passes, with --target-noise)")

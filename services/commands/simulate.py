@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-CHANNELS = ("R", "G", "B")
+from ._argtypes import CHANNELS, channels, coefficients
 
 
 def _photons(text: str) -> int:
@@ -24,26 +24,6 @@ def _photons(text: str) -> int:
     return int(v)
 
 
-def _coefficients(text: str) -> list[float]:
-    try:
-        values = [float(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected one number or three (R,G,B) in mm⁻¹, got {text!r}") from None
-    if len(values) not in (1, 3):
-        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
-    return values
-
-
-def _channels(text: str) -> list[str]:
-    chans = [c.strip().upper() for c in text.split(",") if c.strip()]
-    bad = [c for c in chans if c not in CHANNELS]
-    if not chans or bad:
-        raise argparse.ArgumentTypeError(f"channels must be a comma list of R, G, B, got {text!r}")
-    if len(set(chans)) != len(chans):
-        raise argparse.ArgumentTypeError(f"channel listed twice in {text!r}")
-    return chans
-
-
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "simulate",
@@ -54,14 +34,14 @@ def register(subparsers: Any) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--depth-mm", type=float, required=True, help="liquid depth L, mm")
-    p.add_argument("--sigma-t", type=_coefficients, required=True, help="extinction σt, mm⁻¹: one value or R,G,B")
-    p.add_argument("--sigma-s", type=_coefficients, required=True, help="scattering σs, mm⁻¹: one value or R,G,B")
+    p.add_argument("--sigma-t", type=coefficients, required=True, help="extinction σt, mm⁻¹: one value or R,G,B")
+    p.add_argument("--sigma-s", type=coefficients, required=True, help="scattering σs, mm⁻¹: one value or R,G,B")
     p.add_argument("--phase", default="hg:0.9",
                    help="phase function: hg:G | 2hg:W,G1,G2 | table:FILE | mie:d=…,m=…[,wl=…]")
     p.add_argument("--photons", type=_photons, default=1_000_000,
                    help="photons per distinct channel (first round with --target-rel-error)")
     p.add_argument("--seed", type=int, default=1, help="RNG seed; results depend only on seed and photon index")
-    p.add_argument("--channels", type=_channels, default=list(CHANNELS), help="comma list of channels")
+    p.add_argument("--channels", type=channels, default=list(CHANNELS), help="comma list of channels")
     p.add_argument("--n-above", type=float, default=1.0, help="refractive index above the liquid")
     p.add_argument("--n-medium", type=float, default=1.0, help="refractive index of the liquid")
     p.add_argument("--n-below", type=float, default=1.0, help="refractive index below the liquid (screen side)")

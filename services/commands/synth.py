@@ -5,46 +5,20 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from fractions import Fraction
 from typing import Any
 
-
-def _floats(text: str, name: str) -> list[float]:
-    try:
-        return [float(Fraction(part.strip())) for part in text.split(",") if part.strip()]
-    except (ValueError, ZeroDivisionError):
-        raise argparse.ArgumentTypeError(f"{name}: expected numbers separated by commas, got {text!r}") from None
-
-
-def _coefficients(text: str) -> list[float]:
-    values = _floats(text, "coefficient")
-    if len(values) not in (1, 3):
-        raise argparse.ArgumentTypeError(f"expected one value or three (R,G,B), got {text!r}")
-    return values
+from ._argtypes import center, coefficients, numbers, size_type
 
 
 def _exposures(text: str) -> list[float]:
-    values = _floats(text, "exposures")
+    values = numbers(text, "exposures")
     if not values or any(v <= 0 for v in values):
         raise argparse.ArgumentTypeError(f"exposure times must be positive seconds (e.g. 1/100,1/25), got {text!r}")
     return values
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, e.g. 1200x800, got {text!r}") from None
-    if w < 22 or h < 22:
-        raise argparse.ArgumentTypeError(f"size must be at least 22x22 (LibRaw's minimum), got {text!r}")
-    return w, h
-
-
-def _center(text: str) -> tuple[float, float]:
-    values = _floats(text, "center")
-    if len(values) != 2:
-        raise argparse.ArgumentTypeError(f"center must be X,Y in pixels, got {text!r}")
-    return values[0], values[1]
+#: LibRaw refuses smaller frames.
+_size = size_type(minimum=22, maximum=100_000, example="1200x800", why=" (LibRaw's minimum is 22)")
 
 
 def register(subparsers: Any) -> None:
@@ -60,11 +34,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--phase", required=True,
                    help="phase function: hg:G | 2hg:W,G1,G2 | mie:… (per channel at 610/540/465 nm) | table:FILE")
     p.add_argument("--depth-mm", type=float, required=True, help="liquid depth L, mm")
-    p.add_argument("--sigma-t", type=_coefficients, required=True, help="extinction σt, mm⁻¹: R[,G,B]")
-    p.add_argument("--sigma-s", type=_coefficients, required=True, help="scattering σs, mm⁻¹: R[,G,B]")
+    p.add_argument("--sigma-t", type=coefficients, required=True, help="extinction σt, mm⁻¹: R[,G,B]")
+    p.add_argument("--sigma-s", type=coefficients, required=True, help="scattering σs, mm⁻¹: R[,G,B]")
     p.add_argument("--pixel-pitch-mm", type=float, default=0.1, help="pixel size on the screen, mm")
     p.add_argument("--size", type=_size, default=(1200, 800), help="sensor WIDTHxHEIGHT in samples")
-    p.add_argument("--center", type=_center, default=None, help="beam centre X,Y in pixels (default: frame centre)")
+    p.add_argument("--center", type=center, default=None, help="beam centre X,Y in pixels (default: frame centre)")
     p.add_argument("--exposures", type=_exposures, default=[1 / 25], help="exposure times, s, e.g. 1/100,1/25")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed → identical frames)")
     p.add_argument("--beam-radius-mm", type=float, default=0.5, help="beam radius, mm (disc, or Gaussian 1/e²)")
