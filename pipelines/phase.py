@@ -193,6 +193,18 @@ class _Frozen:
         object.__setattr__(self, "_frozen", True)
 
 
+class _ModelMethods:
+    """``to_table`` and ``sampling_table`` shared by the models; each needs ``pdf`` and ``cap_mass``
+    (the exact distribution P(1 − μ < x)), and a model with a closed form overrides them."""
+
+    def to_table(self, theta: ArrayLike | None = None) -> TabulatedPhase:
+        th = grid_for(self) if theta is None else np.asarray(theta, dtype=np.float64)  # type: ignore[arg-type]
+        return TabulatedPhase(th, self.pdf(th))  # type: ignore[attr-defined]
+
+    def sampling_table(self, n: int = DEFAULT_SAMPLING_N) -> FloatArray:
+        return _invert_cap_mass(self.cap_mass, _check_n(n))  # type: ignore[attr-defined]
+
+
 # --------------------------------------------------------------------------------------------
 # Henyey–Greenstein and two-lobe HG
 # --------------------------------------------------------------------------------------------
@@ -217,7 +229,7 @@ def _hg_cap_mass(g: float, x: FloatArray) -> FloatArray:
 
 
 @dataclass(frozen=True)
-class HenyeyGreenstein:
+class HenyeyGreenstein(_ModelMethods):
     """p(μ) = (1 − g²) / (4π (1 + g² − 2gμ)^{3/2}), sr⁻¹; |g| < 1."""
 
     g: float
@@ -249,16 +261,12 @@ class HenyeyGreenstein:
         mu[0], mu[-1] = -1.0, 1.0
         return _monotone_mu(mu)
 
-    def to_table(self, theta: ArrayLike | None = None) -> TabulatedPhase:
-        th = grid_for(self) if theta is None else np.asarray(theta, dtype=np.float64)
-        return TabulatedPhase(th, self.pdf(th))
-
     def spec(self) -> str:
         return f"hg:{_fmt(self.g)}"
 
 
 @dataclass(frozen=True)
-class TwoLobeHG:
+class TwoLobeHG(_ModelMethods):
     """p = w·HG(g1) + (1 − w)·HG(g2), 0 ≤ w ≤ 1 (g2 < 0 gives a backward lobe)."""
 
     weight: float
@@ -291,13 +299,6 @@ class TwoLobeHG:
         xa = np.asarray(x, dtype=np.float64)
         w = self.weight
         return w * _hg_cap_mass(self.g1, xa) + (1.0 - w) * _hg_cap_mass(self.g2, xa)
-
-    def sampling_table(self, n: int = DEFAULT_SAMPLING_N) -> FloatArray:
-        return _invert_cap_mass(self.cap_mass, _check_n(n))
-
-    def to_table(self, theta: ArrayLike | None = None) -> TabulatedPhase:
-        th = grid_for(self) if theta is None else np.asarray(theta, dtype=np.float64)
-        return TabulatedPhase(th, self.pdf(th))
 
     def spec(self) -> str:
         return f"2hg:{_fmt(self.weight)},{_fmt(self.g1)},{_fmt(self.g2)}"
@@ -534,7 +535,7 @@ def _parse_m(value: Any) -> complex:
     return complex(m.real, -abs(m.imag))
 
 
-class MiePhase(_Frozen):
+class MiePhase(_ModelMethods, _Frozen):
     """Mie phase function of spheres in a medium (miepython), optionally a log-normal polydispersion.
 
     ``m_rel``: particle index / medium index (complex allowed, absorption as ±ik);
@@ -667,13 +668,6 @@ class MiePhase(_Frozen):
     def cap_mass(self, x: ArrayLike) -> FloatArray:
         xa = np.clip(np.asarray(x, dtype=np.float64), 0.0, 2.0)
         return np.asarray(np.clip(1.0 - _leg.legval(1.0 - xa, self._cdf_coef), 0.0, 1.0))
-
-    def sampling_table(self, n: int = DEFAULT_SAMPLING_N) -> FloatArray:
-        return _invert_cap_mass(self.cap_mass, _check_n(n))
-
-    def to_table(self, theta: ArrayLike | None = None) -> TabulatedPhase:
-        th = grid_for(self) if theta is None else np.asarray(theta, dtype=np.float64)
-        return TabulatedPhase(th, self.pdf(th))
 
     def spec(self) -> str:
         m = self.m_rel
