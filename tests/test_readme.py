@@ -59,6 +59,8 @@ def test_the_readme_has_the_blocks_this_test_knows() -> None:
 
 @pytest.mark.slow
 @pytest.mark.integration
+# the demo alone takes minutes on a 2-CPU machine: the suite-wide 600 s limit is for single tests
+@pytest.mark.timeout(3600)
 def test_every_readme_block_runs(tmp_path: Path) -> None:
     """The set-up block (``make demo`` for real), then every other block in order."""
     require(shutil.which("make") is not None, "make is not installed")
