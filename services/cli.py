@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.render",
     "phasecat.services.commands.campaign",
     "phasecat.services.commands.reextract",
+    "phasecat.services.commands.requeue",
     "phasecat.services.commands.lineage",
 )
 

@@ -72,7 +72,7 @@ ENVIRONMENT: dict[str, tuple[str | None, str]] = {
     "TASK_SOFT_TIME_LIMIT_S": ("worker", "task_soft_time_limit_s"),
     "TASK_TIME_LIMIT_S": ("worker", "task_time_limit_s"),
     "MAX_DELIVERIES": ("worker", "max_deliveries"),
-    "MAX_RETRIES": ("worker", "max_retries"),
+    "TRANSIENT_RETRY_HORIZON_S": ("worker", "transient_retry_horizon_s"),
     "RETRY_BACKOFF_MAX_S": ("worker", "retry_backoff_max_s"),
     "EXTRA_TASK_MODULES": ("worker", "extra_task_modules"),
     "RENDER_PREVIEWS": ("render", "previews"),
@@ -138,8 +138,10 @@ class WorkerSection(_Section):
     task_soft_time_limit_s: float = Field(default=540.0, gt=0, description="SoftTimeLimitExceeded, s")
     task_time_limit_s: float = Field(default=600.0, gt=0, description="hard limit: child killed, s")
     max_deliveries: int = Field(default=3, ge=1, description="deliveries of one task before it is failed")
-    max_retries: int = Field(default=5, ge=0, description="retries of a transient error")
-    retry_backoff_max_s: int = Field(default=120, ge=1, description="longest wait between two retries, s")
+    transient_retry_horizon_s: float = Field(
+        default=600.0, ge=0, description="how long a transient error (store, broker or database unreachable) is "
+        "retried before its frame set parks as failed (transient), s")
+    retry_backoff_max_s: float = Field(default=60.0, gt=0, description="longest wait between two retries, s")
     extra_task_modules: tuple[str, ...] = Field(default=(), description="modules whose register(app) adds tasks")
 
     _split = field_validator("queues", "extra_task_modules", mode="before")(_comma_list)

@@ -5,11 +5,15 @@ the catalogue's (whose Alembic environment ignores them); they are created with
 ``metadata.create_all``. States move forward only::
 
     captured → uploaded → queued → extracting → done
-                                             ↘ failed (with a readable reason)
+                                             ↘ failed (with a readable reason and a kind)
 
 so a late or duplicated message (a re-published set, a ``FrameCaptured``
 arriving after its extraction started) never moves a set backwards; ``done``
-and ``failed`` are final.
+and ``failed`` are final — except through :meth:`JobStore.requeue`, the one way back: a failed set whose
+task payload was kept (``pipeline_failures``: the kind of the failure — ``transient`` for a store, broker
+or database that stayed unreachable past the retry horizon, ``permanent`` for invalid input, or
+``time_limit``, ``redelivery_cap``, ``internal`` — and each failed task's message) returns to ``queued``
+and its tasks are sent again (``phasecat requeue``).
 
 Deliveries are counted per (task id, retry number): the Redis transport sets
 no ``redelivered`` flag, so this table is how a task that kills its worker is
@@ -32,6 +36,7 @@ from sqlalchemy import (
     Integer,
     String,
     Text,
+    delete,
     func,
     select,
     update,
@@ -126,6 +131,30 @@ class DeliveryRow(PipelineBase):
     deliveries: Mapped[int] = mapped_column(Integer, default=0)
     first_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
     last_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+
+
+class FailureRow(PipelineBase):
+    """The kind of a set's failure and the message of each task that failed it (sent again on requeue)."""
+
+    __tablename__ = "pipeline_failures"
+
+    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    task_name: Mapped[str] = mapped_column(String(200), primary_key=True)
+    kind: Mapped[str] = mapped_column(String(32), index=True)
+    queue: Mapped[str] = mapped_column(String(64))
+    payload: Mapped[str] = mapped_column(Text)  # the task's first argument, JSON
+    failed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+
+
+@dataclass(frozen=True)
+class ParkedTask:
+    """A failed task that :meth:`JobStore.requeue` can send again."""
+
+    frame_set_id: str
+    task_name: str
+    kind: str
+    queue: str
+    payload: str
 
 
 @dataclass(frozen=True)
@@ -321,8 +350,53 @@ class JobStore:
         with self.session() as s:
             s.execute(update(FrameSetRow).where(FrameSetRow.frame_set_id == frame_set_id).values(updated_at=now(), **fields))
 
-    def fail(self, frame_set_id: str, reason: str) -> bool:
-        return self.advance(frame_set_id, State.FAILED, reason=reason)
+    def fail(self, frame_set_id: str, reason: str, *, kind: str | None = None,
+             task: tuple[str, str, str] | None = None) -> bool:
+        """End the set ``failed`` with ``reason``; with ``kind`` the failure's kind is kept, and with ``task``
+        (task name, queue, JSON payload) the message that ``requeue`` sends again. True if the set moved."""
+        moved = self.advance(frame_set_id, State.FAILED, reason=reason)
+        if kind is not None:
+            with self.session() as s:
+                name, queue, payload = task or ("", "", "")
+                row = s.get(FailureRow, (frame_set_id, name), with_for_update=True)
+                if row is None:
+                    s.add(FailureRow(frame_set_id=frame_set_id, task_name=name, kind=kind, queue=queue,
+                                     payload=payload, failed_at=now()))
+                else:
+                    row.kind, row.queue, row.payload, row.failed_at = kind, queue, payload, now()
+        return moved
+
+    def failure_kinds(self, frame_set_ids: Sequence[str] | None = None) -> dict[str, str]:
+        """The kind of each failed set that has one (``transient`` wins over others of the same set)."""
+        with self.session() as s:
+            q = select(FailureRow.frame_set_id, FailureRow.kind)
+            if frame_set_ids is not None:
+                q = q.where(FailureRow.frame_set_id.in_(list(frame_set_ids)))
+            out: dict[str, str] = {}
+            for fsid, kind in s.execute(q):
+                if out.get(fsid) != "transient":
+                    out[fsid] = kind
+            return out
+
+    def parked(self, frame_set_id: str) -> list[ParkedTask]:
+        """The failed tasks of a set that can be sent again (those whose message was kept)."""
+        with self.session() as s:
+            rows = s.scalars(select(FailureRow).where(FailureRow.frame_set_id == frame_set_id,
+                                                      FailureRow.task_name != "")
+                             .order_by(FailureRow.failed_at))
+            return [ParkedTask(r.frame_set_id, r.task_name, r.kind, r.queue, r.payload) for r in rows]
+
+    def requeue(self, frame_set_id: str, *, reason: str) -> bool:
+        """The one way out of ``failed``: back to ``queued`` (its failure records removed); True if it moved."""
+        with self.session() as s:
+            row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+            if row is None or row.state != State.FAILED.value:
+                return False
+            t = now()
+            row.state, row.reason, row.updated_at, row.finished_at = State.QUEUED.value, reason[:MAX_REASON], t, None
+            row.queued_at = row.queued_at or t
+            s.execute(delete(FailureRow).where(FailureRow.frame_set_id == frame_set_id))
+            return True
 
     def get(self, frame_set_id: str) -> FrameSetStatus | None:
         with self.session() as s:

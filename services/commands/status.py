@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         sets = jobs.list_sets(campaign=args.campaign, states=args.state)
     counts = jobs.counts(campaign=args.campaign)
+    kinds = jobs.failure_kinds([s.frame_set_id for s in sets if s.state == "failed"])
     outbox = None
     if args.outbox:
         from ..agent.outbox import Outbox
@@ -64,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         outbox = box.depth()
         box.close()
     if args.json:
-        print(json.dumps({"counts": counts, "frame_sets": [s.as_dict() for s in sets], "outbox": outbox}, indent=1))
+        rows = [{**s.as_dict(), "failure_kind": kinds.get(s.frame_set_id)} for s in sets]
+        print(json.dumps({"counts": counts, "frame_sets": rows, "outbox": outbox}, indent=1))
         return 0
     summary = ", ".join(f"{n} {st}" for st in STATES if (n := counts.get(st, 0)))
     print(f"{len(sets)} frame set(s){' in campaign ' + args.campaign if args.campaign else ''}: {summary or 'none'}")
@@ -72,9 +74,13 @@ def run(args: argparse.Namespace) -> int:
         print("outbox: " + ", ".join(f"{k} {v}" for k, v in outbox.items()))
     if sets:
         width = max(len(s.frame_set_id) for s in sets)
-        print(f"{'FRAME SET':<{width}}  {'STATE':<10}  FRAMES  UPDATED     REASON")
+        labels = {s.frame_set_id: f"{s.state} ({kinds[s.frame_set_id]})" if s.frame_set_id in kinds else str(s.state)
+                  for s in sets}
+        sw = max(10, *(len(v) for v in labels.values()))
+        print(f"{'FRAME SET':<{width}}  {'STATE':<{sw}}  FRAMES  UPDATED     REASON")
         for s in sets:
             frames = f"{s.frames_uploaded}/{s.frames_expected}"
             reason = (s.reason or "").replace("\n", " ")
-            print(f"{s.frame_set_id:<{width}}  {s.state:<10}  {frames:>6}  {_age(s.updated_at):<10}  {reason}")
+            print(f"{s.frame_set_id:<{width}}  {labels[s.frame_set_id]:<{sw}}  {frames:>6}  {_age(s.updated_at):<10}  "
+                  f"{reason}")
     return 0

@@ -6,8 +6,11 @@ Error classes decide what happens to a failure:
 
 * :class:`PermanentError` (and invalid input: ``ValidationError``, ``ValueError``, a missing or corrupt
   frame): fail now with a readable reason, never retry;
-* :func:`transient_errors` (store or database briefly unreachable, broker blips): retry with exponential
-  backoff and jitter, at most ``worker.max_retries`` times, then fail;
+* :func:`transient_errors` (store, broker or database unreachable): retry with exponential backoff
+  (capped at ``worker.retry_backoff_max_s``) and jitter for as long as ``worker.transient_retry_horizon_s``
+  from the first such failure, the reason shown by ``phasecat status`` meanwhile; past the horizon the set
+  parks as ``failed (transient)`` with its task's message kept, and ``phasecat requeue --transient`` sends
+  it again;
 * a task delivered more than ``worker.max_deliveries`` times (its worker process died each time) fails
   with reason ``redelivery cap`` instead of running again.
 """
@@ -15,6 +18,7 @@ Error classes decide what happens to a failure:
 from __future__ import annotations
 
 import contextvars
+import json
 import logging
 import os
 import time
@@ -45,6 +49,13 @@ class PermanentError(Exception):
 
 class TransientError(Exception):
     """Worth retrying later (store or database briefly unreachable)."""
+
+
+#: the keyword argument a retried task carries: when its first transient failure happened (epoch s).
+#: :meth:`PipelineTask.__call__` removes it before the task function runs.
+TRANSIENT_SINCE = "_phasecat_transient_since"
+#: failure category (metrics label) → the kind kept with a failed set (``failed (<kind>)`` in status)
+FAILURE_KINDS = {"transient": "transient", "invalid_input": "permanent"}
 
 
 class RedeliveryCapExceeded(Exception):
@@ -105,14 +116,18 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
     * **delivery cap**: each delivery of (task id, retry number) is counted in
       ``pipeline_task_deliveries`` before any work; past ``max_deliveries`` the task fails with reason
       ``redelivery cap`` instead of running (and killing its worker) again;
-    * **retries**: only :func:`transient_errors`, exponential backoff with jitter, at most
-      ``max_retries``; everything else fails at once;
-    * **failures** end the frame set as ``failed`` with a readable reason and count
+    * **retries**: only :func:`transient_errors`, exponential backoff with jitter, over
+      ``transient_retry_horizon_s`` from the first transient failure; everything else fails at once;
+    * **failures** end the frame set as ``failed`` with a readable reason and a kind (``transient``,
+      ``permanent``, ``time_limit``, ``redelivery_cap``, ``internal``), keep the task's message for
+      ``phasecat requeue``, and count
       ``phasecat_task_failures_total{task, reason}``;
     * **time limits** come from the app configuration (hard < visibility timeout).
     """
 
     abstract = True
+    max_retries = None  # the retry horizon, not a count, ends the retries (see _retry_or_fail)
+    typing = False  # a retry carries TRANSIENT_SINCE, which __call__ removes before the task function sees it
     acks_late = True
     reject_on_worker_lost = True
     _resources = _Resources()
@@ -151,6 +166,7 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
         return None
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        since = kwargs.pop(TRANSIENT_SINCE, None)
         frame_set_id = self.frame_set_of(args[0] if args else None)
         token = current_frame_set.set(frame_set_id or "-")
         t0 = time.perf_counter()
@@ -172,7 +188,7 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
             raise
         except transient_errors() as exc:
             outcome = "retry"  # unless _retry_or_fail gives up: then "failed" and the error stands
-            outcome = self._retry_or_fail(frame_set_id, exc)
+            outcome = self._retry_or_fail(frame_set_id, exc, since, kwargs)
             raise
         except Exception as exc:
             outcome = self._fail(frame_set_id, f"internal error: {readable(exc)}", "internal")
@@ -196,27 +212,48 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
             self._fail(frame_set_id, reason, "redelivery_cap")
             raise RedeliveryCapExceeded(reason)
 
-    def _retry_or_fail(self, frame_set_id: str | None, exc: BaseException) -> str:
-        """Raise celery's Retry (backoff with jitter) or record the failure; returns the outcome label."""
+    def _retry_or_fail(self, frame_set_id: str | None, exc: BaseException, since: Any,
+                       kwargs: dict[str, Any]) -> str:
+        """Raise celery's Retry (backoff with jitter) while within the retry horizon, or park the set as
+        ``failed (transient)``; returns the outcome label."""
         w = self.settings.worker
         retries = int(self.request.retries or 0)
-        if self.request.is_eager or retries >= w.max_retries:
-            return self._fail(frame_set_id, f"gave up after {retries} retries: {readable(exc)}", "transient")
+        first = float(since) if isinstance(since, (int, float)) else time.time()
+        elapsed = max(0.0, time.time() - first)
+        left = w.transient_retry_horizon_s - elapsed
+        if self.request.is_eager or left <= 0:
+            reason = (f"gave up after {retries} retries over {elapsed:.0f} s (PHASECAT_TRANSIENT_RETRY_HORIZON_S = "
+                      f"{w.transient_retry_horizon_s:g}): {readable(exc)}; `phasecat requeue --transient` runs it again")
+            return self._fail(frame_set_id, reason, "transient")
         metrics.TASK_RETRIES.labels(self.name).inc()
-        countdown = min(w.retry_backoff_max_s, 2**retries) * (0.5 + _jitter())
+        # exponential from 1 s, capped, with jitter; the last retry lands at the horizon, not beyond it
+        countdown = min(left, min(w.retry_backoff_max_s, 2.0 ** min(retries, 30)) * (0.5 + _jitter()))
         if frame_set_id:
-            self._note(frame_set_id, reason=f"retrying in {countdown:.0f} s: {readable(exc)}")
-        raise self.retry(exc=exc, countdown=countdown, max_retries=w.max_retries) from exc
+            self._note(frame_set_id, reason=(f"retrying in {countdown:.0f} s (retry {retries + 1}, transient, gives up "
+                                             f"in {left:.0f} s): {readable(exc)}"))
+        raise self.retry(exc=exc, countdown=countdown, kwargs={**kwargs, TRANSIENT_SINCE: first}) from exc
 
     def _fail(self, frame_set_id: str | None, reason: str, category: str) -> str:
         metrics.TASK_FAILURES.labels(self.name, category).inc()
         logger.error("failed (%s): %s", category, reason)
         if frame_set_id:
             try:
-                self.jobs.fail(frame_set_id, reason)
+                self.jobs.fail(frame_set_id, reason, kind=FAILURE_KINDS.get(category, category),
+                               task=self._parked_message())
             except Exception:  # the failure itself is what matters; the status write is best effort
                 logger.exception("could not record the failure of %s", frame_set_id)
         return "failed"
+
+    def _parked_message(self) -> tuple[str, str, str] | None:
+        """(task name, queue, JSON of the first argument) of the task failing now, for ``phasecat requeue``."""
+        args = self.request.args or ()
+        if not args:
+            return None
+        queue = str((self.request.delivery_info or {}).get("routing_key") or "extract")
+        try:
+            return self.name, queue, json.dumps(args[0])
+        except (TypeError, ValueError):  # not JSON (an eager call with objects): nothing to send again
+            return None
 
     def _note(self, frame_set_id: str, *, reason: str) -> None:
         try:

@@ -1,0 +1,176 @@
+"""A store outage longer than a handful of retries: retried over the horizon, then parked and requeued.
+
+The worker retries a transient error (store, broker or database unreachable) for
+``PHASECAT_TRANSIENT_RETRY_HORIZON_S`` from its first failure, the reason in ``phasecat status``; past
+the horizon the set parks as ``failed (transient)`` and ``phasecat requeue --transient`` runs it again,
+while a set failed for a permanent cause (a corrupt RAW) stays failed.  The horizon and the backoff are
+made small here so that an outage outlasting the five retries of a fixed budget takes seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from phasecat.services.jobs import JobStore
+from phasecat.services.requeue import requeue
+from tests.services.servers import (
+    Process,
+    VersityGW,
+    agent_argv,
+    settings_for,
+    wait_for,
+    worker,
+    worker_ready,
+)
+from tests.services.synthetic import FrameFactory
+
+#: retries a fixed budget allowed before giving up (the outage below outlasts them)
+OLD_RETRY_BUDGET = 5
+
+
+def _upload(tmp_path: Path, env: dict[str, str], files: list[Path], cal: Path, name: str) -> None:
+    p = Process(agent_argv("upload", [str(f) for f in files], extra=["--calibration", str(cal), "--timeout-s", "60"]),
+                log=tmp_path / f"{name}.log", env=env).start()
+    assert p.proc is not None
+    assert p.proc.wait(90) == 0, p.output()
+
+
+def _cli(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "phasecat.services.cli", *args], env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+def _retry_number(reason: str | None) -> int:
+    m = re.search(r"\(retry (\d+),", reason or "")
+    return int(m.group(1)) if m else 0
+
+
+def _held_in_extraction(tmp_path: Path, env: dict[str, str], hold: Path, frame_factory: FrameFactory,
+                        jobs: JobStore, name: str, seed: int) -> str:
+    """Upload a set while the store is up and hold its extraction until the caller stops the store."""
+    hold.write_text("hold")
+    ws = frame_factory.write_set(tmp_path / "in", name, seed=seed)
+    _upload(tmp_path, env, ws.frames, frame_factory.write_calibration(tmp_path / "rig.json"), name)
+    st = wait_for(lambda: next((x for x in jobs.list_sets(campaign="c1")
+                                if f"/{name}:" in x.frame_set_id and x.state == "extracting"), None),
+                  timeout=60, what="the extraction to start")
+    return str(st.frame_set_id)
+
+
+@pytest.mark.integration
+def test_store_outage_beyond_the_old_budget_is_retried_until_the_store_returns(
+        tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW, frame_factory: FrameFactory) -> None:
+    hold = tmp_path / "hold"
+    env = dict(distributed_env, PHASECAT_TEST_HOLD_FILE=str(hold), PHASECAT_TRANSIENT_RETRY_HORIZON_S="300",
+               PHASECAT_RETRY_BACKOFF_MAX_S="0.2", PHASECAT_STORE_TIMEOUT_S="1")
+    w = worker(env, tmp_path / "worker.log", concurrency=1)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        jobs = JobStore(settings_for(env).database.url)
+        fsid = _held_in_extraction(tmp_path, env, hold, frame_factory, jobs, "outage", seed=61)
+        s3_server.stop()
+        hold.unlink()
+        # more retries than a fixed budget of five allowed, the reason visible in `phasecat status` meanwhile
+        wait_for(lambda: _retry_number((x := jobs.get(fsid)) and x.reason) > OLD_RETRY_BUDGET + 1, timeout=120,
+                 what=f"more than {OLD_RETRY_BUDGET} retries\n{w.output()[-3000:]}")
+        shown = _cli(env, "status", "--set", fsid)
+        assert shown.returncode == 0, shown.stderr
+        assert "retrying in" in shown.stdout and "transient" in shown.stdout and "unreachable" in shown.stdout, \
+            shown.stdout
+        st = jobs.get(fsid)
+        assert st is not None and st.state not in ("failed", "done"), st
+        s3_server.start()
+        done = wait_for(lambda: (x := jobs.get(fsid)) is not None and x.state in ("done", "failed") and x,
+                        timeout=120, what=f"the set to finish once the store is back\n{w.output()[-3000:]}")
+        assert done.state == "done", done.reason
+        assert done.reason is None
+    finally:
+        w.stop()
+
+
+@pytest.mark.integration
+def test_past_the_horizon_a_set_parks_as_transient_and_requeue_publishes_it(
+        tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW, frame_factory: FrameFactory) -> None:
+    hold = tmp_path / "hold"
+    env = dict(distributed_env, PHASECAT_TEST_HOLD_FILE=str(hold), PHASECAT_TRANSIENT_RETRY_HORIZON_S="3",
+               PHASECAT_RETRY_BACKOFF_MAX_S="0.2", PHASECAT_STORE_TIMEOUT_S="1", PHASECAT_PUBLISH="published")
+    w = worker(env, tmp_path / "worker.log", concurrency=1)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        jobs = JobStore(settings_for(env).database.url)
+        # a corrupt RAW: a permanent cause, failed at once
+        bad = frame_factory.write_set(tmp_path / "in", "bad", seed=62, corrupt=True)
+        _upload(tmp_path, env, bad.frames, frame_factory.write_calibration(tmp_path / "rig.json"), "bad")
+        bad_st = wait_for(lambda: next((x for x in jobs.list_sets(campaign="c1") if x.state == "failed"), None),
+                          timeout=60, what=f"the corrupt set to fail\n{w.output()[-3000:]}")
+        fsid = _held_in_extraction(tmp_path, env, hold, frame_factory, jobs, "parked", seed=63)
+        s3_server.stop()
+        hold.unlink()
+        parked = wait_for(lambda: (x := jobs.get(fsid)) is not None and x.state == "failed" and x, timeout=120,
+                          what=f"the set to park after the horizon\n{w.output()[-3000:]}")
+        assert parked.reason and "PHASECAT_TRANSIENT_RETRY_HORIZON_S" in parked.reason, parked.reason
+        assert jobs.failure_kinds() == {fsid: "transient", bad_st.frame_set_id: "permanent"}
+        shown = _cli(env, "status", "--campaign", "c1")
+        assert shown.returncode == 0, shown.stderr
+        line = next(ln for ln in shown.stdout.splitlines() if ln.startswith(fsid))
+        assert "failed (transient)" in line, shown.stdout
+        assert "failed (permanent)" in next(ln for ln in shown.stdout.splitlines()
+                                            if ln.startswith(bad_st.frame_set_id))
+        s3_server.start()
+        out = _cli(env, "requeue", "--campaign", "c1", "--transient", "--json")
+        assert out.returncode == 0, out.stderr
+        report = json.loads(out.stdout)
+        assert report["requeued"] == 1
+        actions = {i["frame_set_id"]: i["action"] for i in report["items"]}
+        assert actions == {fsid: "requeued", bad_st.frame_set_id: "skipped"}
+        done = wait_for(lambda: (x := jobs.get(fsid)) is not None and x.state in ("done", "failed") and x,
+                        timeout=120, what=f"the requeued set to finish\n{w.output()[-3000:]}")
+        assert done.state == "done", done.reason
+        assert done.published and "published" in done.published, done
+        assert jobs.failure_kinds() == {bad_st.frame_set_id: "permanent"}
+        still = jobs.get(bad_st.frame_set_id)
+        assert still is not None and still.state == "failed"
+    finally:
+        w.stop()
+
+
+def test_requeue_takes_only_what_it_is_asked_for(tmp_path: Path) -> None:
+    """Selection and state, without a broker: the sender records what it is given."""
+    jobs = JobStore(f"sqlite:///{tmp_path}/jobs.sqlite")
+    for fsid, kind in (("c:a", "transient"), ("c:b", "permanent"), ("d:c", "transient")):
+        jobs.ensure_set(fsid, campaign=fsid.split(":")[0], medium="m", frames_expected=1)
+        jobs.fail(fsid, "x", kind=kind, task=("phasecat.extract", "extract", json.dumps({"frame_set_id": fsid})))
+    jobs.ensure_set("c:ok", campaign="c", medium="m", frames_expected=1)
+    sent: list[tuple[str, object, str]] = []
+
+    def send(name: str, payload: object, queue: str) -> None:
+        sent.append((name, payload, queue))
+
+    dry = requeue(jobs, send=send, campaign="c", transient_only=True, dry_run=True)
+    assert [(i.frame_set_id, i.action) for i in dry.items] == [("c:a", "would requeue"), ("c:b", "skipped")]
+    assert sent == [] and jobs.get("c:a").state == "failed"  # type: ignore[union-attr]
+    report = requeue(jobs, send=send, campaign="c", transient_only=True)
+    assert report.requeued == ["c:a"]
+    assert sent == [("phasecat.extract", {"frame_set_id": "c:a"}, "extract")]
+    a = jobs.get("c:a")
+    assert a is not None and a.state == "queued" and a.finished_at is None
+    assert jobs.failure_kinds() == {"c:b": "permanent", "d:c": "transient"}
+    # named sets are taken whatever their kind; a set that is not failed is reported, not touched
+    named = requeue(jobs, send=send, frame_set_ids=["c:b", "c:ok", "nope"])
+    assert [(i.frame_set_id, i.action) for i in named.items] == [("c:b", "requeued"), ("c:ok", "skipped"),
+                                                                ("nope", "skipped")]
+    assert jobs.get("c:ok").state == "captured"  # type: ignore[union-attr]
+
+    def broken(name: str, payload: object, queue: str) -> None:
+        raise ConnectionError("broker down")
+
+    with pytest.raises(ConnectionError):
+        requeue(jobs, send=broken, frame_set_ids=["d:c"])
+    d = jobs.get("d:c")
+    assert d is not None and d.state == "failed" and jobs.failure_kinds(["d:c"]) == {"d:c": "transient"}
