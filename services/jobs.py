@@ -343,7 +343,7 @@ class JobStore:
                 continue
         raise RuntimeError(f"could not record the start of {frame_set_id}")
 
-    def note(self, frame_set_id: str, **fields: Any) -> None:
+    def note(self, frame_set_id: str, /, **fields: Any) -> None:
         """Update informational fields (reason, worker, attempts…) without changing the state."""
         if "reason" in fields and fields["reason"] is not None:
             fields["reason"] = str(fields["reason"])[:MAX_REASON]

@@ -49,6 +49,10 @@ class AgentConfig:
     recursive: bool = False
     frames_per_set: int | None = None
     settle_s: float = 2.0
+    #: completeness by the file's own structure too (TIFF IFDs and strips within its size, else LibRaw)
+    check_structure: bool = True
+    #: a file unchanged this long but never whole is taken anyway (its set fails with the reason), s
+    incomplete_after_s: float = 300.0
     group_timeout_s: float = 30.0
     poll_s: float = 1.0
     retry_base_s: float = 0.5
@@ -78,7 +82,9 @@ class CaptureAgent:
         self.celery_app = celery_app
         self.jobs = jobs
         self.clock = clock
-        self.tracker = CompletenessTracker(config.settle_s)
+        self.tracker = CompletenessTracker(config.settle_s, incomplete_after_s=config.incomplete_after_s,
+                                           **({} if config.check_structure else {"check": None}))
+        self._draining = False
         self.grouper = Grouper(frames_per_set=config.frames_per_set)
         self.store_backoff = Backoff(config.retry_base_s, config.retry_max_s)
         self.broker_backoff = Backoff(config.retry_base_s, config.retry_max_s)
@@ -104,6 +110,7 @@ class CaptureAgent:
         if expected is None and self.cfg.frames_per_set is not None:
             expected = self.cfg.frames_per_set
         state = self.outbox.set_state(place.set_key)
+        before = self.outbox.taken_at(p)
         try:
             added = self.outbox.add_frame(
                 path=p, sha256=sha, size=size, mtime_ns=st.st_mtime_ns, set_key=place.set_key, role=place.role,
@@ -111,7 +118,14 @@ class CaptureAgent:
             )
         except OutboxError as exc:  # disk full, read-only: nothing is safe until a person fixes it
             raise AgentFatal(f"{p}: not taken: {exc}") from exc
-        if added and state not in (None, "open"):
+        if added and before is not None and before[0] != sha:
+            # the file changed after it was taken (a partial write completed): its set runs again with it
+            log.warning("%s changed after it was taken (%d bytes now): it replaces the earlier content in set "
+                        "%s, which is extracted again", os.path.basename(p), size, place.set_key)
+            if before[1]:
+                self._record(JobStore.note, before[1], reason=f"superseded: {os.path.basename(p)} changed after "
+                             "it was taken; its set is extracted again with the new content")
+        elif added and state not in (None, "open"):
             log.warning("%s arrived after its set %s was %s: it is stored but not part of that extraction",
                         os.path.basename(p), place.set_key, state)
         elif added:
@@ -128,7 +142,7 @@ class CaptureAgent:
         except OSError as exc:
             raise AgentFatal(f"{self.cfg.watch_dir}: cannot list the folder: {exc}") from exc
         added = 0
-        for f in self.tracker.complete(files, now):
+        for f in self.tracker.complete(files, now, final=self._draining):
             if self.outbox.known(f.path, f.size, f.mtime_ns):
                 continue
             added += int(self.add_file(f.path, now=now))
@@ -247,6 +261,7 @@ class CaptureAgent:
         """Run until ``stop()``; with ``drain``, return once the folder is empty of new frames and the
         outbox is empty (every set published). Returns 0, or 1 when ``timeout_s`` ran out first."""
         self._wakeup = Wakeup(self.cfg.watch_dir, self.cfg.recursive) if not drain else None
+        self._draining = drain  # a drain takes the folder as written: settled files are final
         started = time.monotonic()
         try:
             while True:

@@ -151,9 +151,37 @@ class Outbox:
         expected: int | None,
         now: float | None = None,
     ) -> bool:
-        """Add a frame (and open its set); False when this (path, sha256) is already in the outbox."""
+        """Add a frame (and open its set); False when this (path, sha256) is already in the outbox.
+
+        A path already in the outbox with other bytes (the file changed after it was taken: a partial
+        write completed) keeps its one row, which takes the new content and goes back to ``pending``;
+        its set is opened again, to be closed, published and extracted anew with the complete frame.
+        """
         t = time.time() if now is None else now
         with self.tx() as db:
+            same = db.execute("SELECT 1 FROM frames WHERE path = ? AND sha256 = ?", (path, sha256)).fetchone()
+            older = [] if same else db.execute("SELECT id, set_key FROM frames WHERE path = ? ORDER BY id",
+                                               (path,)).fetchall()
+            if older:
+                keep = int(older[0]["id"])
+                db.execute(
+                    "UPDATE frames SET filename = ?, sha256 = ?, size_bytes = ?, mtime_ns = ?, set_key = ?, role = ?, "
+                    "exposure_time_s = ?, captured_at = ?, state = 'pending', object_key = NULL, bytes_sent = 0, "
+                    "uploads = 0, attempts = 0, last_error = NULL, next_try = 0, stored_at = NULL WHERE id = ?",
+                    (os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t, keep),
+                )
+                db.execute("DELETE FROM frames WHERE path = ? AND id != ?", (path, keep))
+                for key in {str(r["set_key"]) for r in older} - {set_key}:  # a set left behind, if regrouped
+                    db.execute("UPDATE sets SET state = 'open', frame_set_id = NULL, last_frame_at = ? "
+                               "WHERE set_key = ?", (t, key))
+                db.execute(
+                    "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at) VALUES (?, 'open', ?, ?, ?) "
+                    "ON CONFLICT (set_key) DO UPDATE SET state = 'open', frame_set_id = NULL, closed_at = NULL, "
+                    "published_at = NULL, attempts = 0, last_error = NULL, next_try = 0, "
+                    "last_frame_at = excluded.last_frame_at, expected = COALESCE(excluded.expected, sets.expected)",
+                    (set_key, expected, t, t),
+                )
+                return True
             cur = db.execute(
                 "INSERT OR IGNORE INTO frames (path, filename, sha256, size_bytes, mtime_ns, set_key, role, "
                 "exposure_time_s, captured_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -178,6 +206,13 @@ class Outbox:
     def set_state(self, set_key: str) -> str | None:
         row = self.db.execute("SELECT state FROM sets WHERE set_key = ?", (set_key,)).fetchone()
         return str(row[0]) if row is not None else None
+
+    def taken_at(self, path: str) -> tuple[str, str | None] | None:
+        """(sha256, frame set id of its set) of the content taken for ``path``, or None when it is new."""
+        row = self.db.execute(
+            "SELECT f.sha256, s.frame_set_id FROM frames f LEFT JOIN sets s ON s.set_key = f.set_key "
+            "WHERE f.path = ? ORDER BY f.id DESC LIMIT 1", (path,)).fetchone()
+        return (str(row[0]), row[1]) if row is not None else None
 
     def due_uploads(self, now: float | None = None, limit: int = 100) -> list[OutboxFrame]:
         t = time.time() if now is None else now

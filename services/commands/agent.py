@@ -55,7 +55,11 @@ def register(subparsers: Any) -> None:
     watch.add_argument("dir", type=Path, help="directory the camera writes frames into")
     _common(watch)
     watch.add_argument("--recursive", action="store_true", help="also watch its sub-directories")
-    watch.add_argument("--settle-s", type=float, default=2.0, help="a file unchanged this long is complete, s")
+    watch.add_argument("--settle-s", type=float, default=2.0,
+                       help="a whole file (its own structure: TIFF IFDs and strips, else LibRaw) unchanged this "
+                       "long is complete, s")
+    watch.add_argument("--incomplete-after-s", type=float, default=300.0,
+                       help="a file unchanged this long but never whole is taken anyway (its set fails), s")
     watch.add_argument("--poll-s", type=float, default=1.0, help="scan period, s")
     watch.add_argument("--drain", "--once", dest="drain", action="store_true",
                        help="exit once every frame now in DIR is uploaded and published")
@@ -65,7 +69,7 @@ def register(subparsers: Any) -> None:
     upload = sub.add_parser("upload", help="upload FILES (one or more frame sets) and exit")
     upload.add_argument("files", nargs="+", type=Path, help="frame files to upload (one capture or several)")
     _common(upload)
-    upload.set_defaults(func=run_upload, drain=True, settle_s=0.0, poll_s=0.2, recursive=False,
+    upload.set_defaults(func=run_upload, drain=True, settle_s=0.0, incomplete_after_s=0.0, poll_s=0.2, recursive=False,
                         delete_after_upload=False)
 
 
@@ -121,7 +125,8 @@ def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:
     cfg = AgentConfig(
         rig_id=args.rig, campaign=args.campaign, medium=args.medium, calibration=load_calibration(args),
         coefficients=load_coefficients(args), options=options, watch_dir=watch_dir, recursive=args.recursive,
-        frames_per_set=args.frames_per_set, settle_s=args.settle_s, group_timeout_s=args.group_timeout_s,
+        frames_per_set=args.frames_per_set, settle_s=args.settle_s, incomplete_after_s=args.incomplete_after_s,
+        group_timeout_s=args.group_timeout_s,
         poll_s=args.poll_s, retry_max_s=args.retry_max_s, delete_after_publish=args.delete_after_upload,
         publish_to_catalogue=not args.no_catalogue,
     )

@@ -188,10 +188,11 @@ def test_rewritten_identical_frame_is_recognised(tmp_path: Path) -> None:
 
 
 def test_completeness_needs_a_settled_file(tmp_path: Path) -> None:
+    """The timing condition alone (the structural one has its own tests in test_pipeline_completeness.py)."""
     f = tmp_path / "a.dng"
     f.write_bytes(b"half")
     os.utime(f, ns=(1_000_000_000_000, 1_000_000_000_000))  # mtime = t 1000 s
-    t = CompletenessTracker(settle_s=2.0)
+    t = CompletenessTracker(settle_s=2.0, check=None)
     state = list_candidates(tmp_path)
     assert t.complete(state, now=1001.0) == [], "written 1 s ago: still being written"
     f.write_bytes(b"half and the rest")
@@ -237,6 +238,7 @@ def test_agent_uploads_and_publishes_into_the_embedded_broker(tmp_path: Path) ->
         (incoming / name).write_bytes(name.encode() * 100)
         os.utime(incoming / name, ns=(1_000_000_000_000, 1_000_000_000_000))
     cfg = AgentConfig(rig_id="r", campaign="c", medium="m", watch_dir=incoming, settle_s=1.0, group_timeout_s=5.0,
+                      check_structure=False,  # placeholder bytes, not RAW files
                       frames_per_set=None, calibration=RigCalibration(rig_id="r", depth_mm=20, pixel_pitch_mm=0.1))
     store = LocalStore(tmp_path / "objects")
     clock = [2000.0]
@@ -292,6 +294,7 @@ def test_an_incomplete_set_times_out_and_fails_with_a_reason(tmp_path: Path) -> 
         (incoming / name).write_bytes(name.encode() * 100)
         os.utime(incoming / name, ns=(1_000_000_000_000, 1_000_000_000_000))
     cfg = AgentConfig(rig_id="r", campaign="c", medium="m", watch_dir=incoming, settle_s=1.0, group_timeout_s=5.0,
+                      check_structure=False,  # placeholder bytes, not RAW files
                       frames_per_set=3, calibration=RigCalibration(rig_id="r", depth_mm=20, pixel_pitch_mm=0.1))
     clock = [2000.0]
     box = Outbox(tmp_path / "outbox.sqlite")
