@@ -26,7 +26,7 @@ from phasecat.schemas import Channel, ExtractionResult, PhaseFunctionTable, Prov
 from phasecat.schemas.campaign import CampaignManifest, CampaignReport, MediumReport
 
 from .config import PhasecatSettings
-from .jobs import TERMINAL, FrameSetStatus, JobStore, State
+from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
 from .reextract import RX_MARK, parent_versions_of
 from .storage import ObjectStore, open_store
 
@@ -134,38 +134,6 @@ def run_campaign(
         result.states = wait_for_sets(jobs, result.frame_set_ids, timeout_s=timeout_s, progress=progress, check=check)
     result.wall_s = time.monotonic() - t0
     return result
-
-
-def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: bool = False,
-                  check: Callable[[], None] | None = None) -> dict[str, str]:
-    """Block until every set is done or failed (a tqdm bar with ``progress``); returns id → state."""
-    bar = None
-    if progress and ids:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(ids), desc="extracting", unit="set")
-    finished: dict[str, str] = {}
-    deadline = time.monotonic() + timeout_s
-    try:
-        while True:
-            for i in ids:
-                if i in finished:
-                    continue
-                st = jobs.get(i)
-                if st is not None and st.state in TERMINAL:
-                    finished[i] = str(st.state)
-                    if bar is not None:
-                        bar.update(1)
-            if len(finished) == len(ids):
-                return finished
-            if check is not None:
-                check()
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"{len(ids) - len(finished)} frame set(s) unfinished after {timeout_s:.0f} s")
-            time.sleep(0.2)
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def campaign_status(manifest: CampaignManifest, settings: PhasecatSettings) -> dict[str, Any]:

@@ -23,7 +23,8 @@ guarantee").
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -86,15 +87,20 @@ class PipelineBase(DeclarativeBase):
     pass
 
 
-class FrameSetRow(PipelineBase):
-    __tablename__ = "pipeline_frame_sets"
+class SetColumns:
+    """What every row about a frame set carries: its campaign, medium, rig, state and reason."""
 
-    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
     campaign: Mapped[str] = mapped_column(String(200), index=True)
     medium: Mapped[str] = mapped_column(String(64))
     rig_id: Mapped[str | None] = mapped_column(String(100), nullable=True)
     state: Mapped[str] = mapped_column(String(16), index=True)
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+class FrameSetRow(SetColumns, PipelineBase):
+    __tablename__ = "pipeline_frame_sets"
+
+    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
     frames_expected: Mapped[int] = mapped_column(Integer, default=0)
     frames_uploaded: Mapped[int] = mapped_column(Integer, default=0)
     result_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
@@ -303,10 +309,7 @@ class JobStore:
         for _ in range(3):
             try:
                 with self.session() as s:
-                    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
-                    if row is None:
-                        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
-                        s.add(row)
+                    row = _locked_set(s, frame_set_id, campaign, medium, rig_id, frames_expected)
                     row.frames_expected = max(row.frames_expected or 0, frames_expected)
                     for sha256, object_key, filename, size_bytes in frames:
                         if s.get(FrameRow, (frame_set_id, sha256)) is None:
@@ -330,11 +333,7 @@ class JobStore:
         for _ in range(3):
             try:
                 with self.session() as s:
-                    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
-                    if row is None:
-                        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
-                        s.add(row)
-                        s.flush()
+                    row = _locked_set(s, frame_set_id, campaign, medium, rig_id, frames_expected)
                     before = _status(row)
                     if _advance_row(row, State.EXTRACTING, None, fields):
                         row.attempts = (row.attempts or 0) + 1
@@ -458,6 +457,17 @@ def _new_set(frame_set_id: str, campaign: str, medium: str, rig_id: str | None, 
                        captured_at=t)
 
 
+def _locked_set(s: Session, frame_set_id: str, campaign: str, medium: str, rig_id: str | None,
+                frames_expected: int) -> FrameSetRow:
+    """The set's row, locked for this transaction, created (and flushed) when it does not exist yet."""
+    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+    if row is None:
+        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
+        s.add(row)
+        s.flush()
+    return row
+
+
 def _advance_row(row: FrameSetRow, state: State, reason: str | None, fields: dict[str, Any]) -> bool:
     """The forward-only state rule (see the module docstring), applied to one row."""
     current = State(row.state)
@@ -484,6 +494,45 @@ def _status(row: FrameSetRow) -> FrameSetStatus:
     values = {name: getattr(row, name) for name in FrameSetStatus.__dataclass_fields__}
     values["state"] = State(values["state"])
     return FrameSetStatus(**values)
+
+
+def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: bool = False,
+                  check: Callable[[], None] | None = None, desc: str = "extracting",
+                  on_finished: Callable[[FrameSetStatus], None] | None = None) -> dict[str, str]:
+    """Block until every set is done or failed (a tqdm bar with ``progress``); returns id → state.
+
+    ``check()`` runs between polls (it raises when a worker it watches died); ``on_finished(status)`` is
+    called once per set as it finishes.
+    """
+    bar = None
+    if progress and ids:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(ids), desc=desc, unit="set")
+    finished: dict[str, str] = {}
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            for i in ids:
+                if i in finished:
+                    continue
+                st = jobs.get(i)
+                if st is not None and st.state in TERMINAL:
+                    finished[i] = str(st.state)
+                    if on_finished is not None:
+                        on_finished(st)
+                    if bar is not None:
+                        bar.update(1)
+            if len(finished) == len(ids):
+                return finished
+            if check is not None:
+                check()
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{len(ids) - len(finished)} frame set(s) unfinished after {timeout_s:.0f} s")
+            time.sleep(0.2)
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def job_store(settings: PhasecatSettings) -> JobStore:

@@ -27,16 +27,16 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 from sqlalchemy import DateTime, Integer, String, Text, func, select
-from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from phasecat.schemas import Channel, EstimatorMethod, ExtractionOptions, ExtractionRequest, MsCorrection
 
 from . import metrics
 from .config import PhasecatSettings
-from .jobs import TERMINAL, JobStore, State
+from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
 from .keys import request_object_key, result_object_key
 from .sql import get_engine
 from .storage import ObjectStore
@@ -48,31 +48,18 @@ ITEM_STATES = ("planned", "submitted", "done", "skipped", "failed")
 RX_MARK = "~rx-"
 
 
-def _now() -> datetime:
-    return datetime.now(UTC)
-
-
-class _Base(DeclarativeBase):
-    pass
-
-
-class ReextractItemRow(_Base):
+class ReextractItemRow(SetColumns, PipelineBase):
     __tablename__ = "pipeline_reextract_items"
 
     content_key: Mapped[str] = mapped_column(String(64), primary_key=True)
     source_frame_set_id: Mapped[str] = mapped_column(String(200), index=True)
     source_result_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
     frame_set_id: Mapped[str] = mapped_column(String(250))
-    campaign: Mapped[str] = mapped_column(String(200), index=True)
-    medium: Mapped[str] = mapped_column(String(64))
-    rig_id: Mapped[str | None] = mapped_column(String(100), nullable=True)
-    state: Mapped[str] = mapped_column(String(16), index=True)
-    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     why: Mapped[str | None] = mapped_column(Text, nullable=True)
     task_id: Mapped[str | None] = mapped_column(String(250), nullable=True)
     submissions: Mapped[int] = mapped_column(Integer, default=0)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
-    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
 
 
 class ItemStore:
@@ -80,7 +67,7 @@ class ItemStore:
 
     def __init__(self, database_url: str) -> None:
         self.engine = get_engine(database_url)
-        _Base.metadata.create_all(self.engine)
+        PipelineBase.metadata.create_all(self.engine)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
@@ -100,7 +87,7 @@ class ItemStore:
             else:
                 for k, v in fields.items():
                     setattr(row, k, v)
-                row.updated_at = _now()
+                row.updated_at = now()
 
     def counts(self) -> dict[str, int]:
         with self.sessions() as s:
@@ -306,42 +293,27 @@ def wait_for_items(
     progress: bool = False,
     check: Callable[[], None] | None = None,
 ) -> ReextractReport:
-    """Wait until every submitted item is done or failed; record each in the items table."""
+    """Wait until every submitted item is done or failed; record each in the items table as it finishes."""
     items_db = ItemStore(settings.database.url)
-    pending = {i.content_key: i for i in report.items if i.action in ("submit", "resubmit") and i.content_key}
-    bar = None
-    if progress and pending:
-        from tqdm import tqdm
+    pending = {i.frame_set_id: i for i in report.items
+               if i.action in ("submit", "resubmit") and i.content_key and i.frame_set_id}
 
-        bar = tqdm(total=len(pending), desc="re-extracting", unit="set")
-    deadline = time.monotonic() + timeout_s
+    def finished(st: FrameSetStatus) -> None:
+        item = pending[st.frame_set_id]
+        assert item.content_key is not None
+        if st.state == State.DONE:
+            items_db.upsert(item.content_key, state="done")
+            report.done += 1
+        else:
+            items_db.upsert(item.content_key, state="failed", reason=st.reason)
+            item.action, item.reason = "failed", st.reason
+            report.failed += 1
+
     try:
-        while pending:
-            for key, item in list(pending.items()):
-                assert item.frame_set_id is not None
-                st = jobs.get(item.frame_set_id)
-                if st is None or st.state not in TERMINAL:
-                    continue
-                if st.state == State.DONE:
-                    items_db.upsert(key, state="done")
-                    report.done += 1
-                else:
-                    items_db.upsert(key, state="failed", reason=st.reason)
-                    item.action, item.reason = "failed", st.reason
-                    report.failed += 1
-                del pending[key]
-                if bar is not None:
-                    bar.update(1)
-            if not pending:
-                break
-            if check is not None:
-                check()
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"{len(pending)} re-extraction item(s) unfinished after {timeout_s:.0f} s")
-            time.sleep(0.2)
-    finally:
-        if bar is not None:
-            bar.close()
+        wait_for_sets(jobs, list(pending), timeout_s=timeout_s, progress=progress, check=check, desc="re-extracting",
+                      on_finished=finished)
+    except TimeoutError as exc:
+        raise TimeoutError(f"re-extraction: {exc}") from None
     return report
 
 
@@ -354,30 +326,36 @@ def celery_sender(celery_app: Any) -> Callable[[ExtractionRequest, str], None]:
     return send
 
 
+class PlanOptions(TypedDict, total=False):
+    """The choices of a re-extraction (the keyword arguments of :func:`plan_and_submit`)."""
+
+    campaign: str | None
+    since: datetime | None
+    method: EstimatorMethod | None
+    ms_correction: MsCorrection | None
+    dry_run: bool
+    publish_status: str | None
+
+
 def reextract(
     settings: PhasecatSettings,
     *,
-    campaign: str | None = None,
-    since: datetime | None = None,
-    method: EstimatorMethod | None = None,
-    ms_correction: MsCorrection | None = None,
-    dry_run: bool = False,
-    publish_status: str | None = None,
     wait: bool = False,
     progress: bool = False,
     timeout_s: float = 3600.0,
     check: Callable[[], None] | None = None,
+    **plan: Unpack[PlanOptions],
 ) -> ReextractReport:
-    """Plan, submit and (``wait``) follow a re-extraction of the archive (see the module doc)."""
+    """Plan (``plan``: as :func:`plan_and_submit`), submit and (``wait``) follow a re-extraction of the
+    archive (see the module doc)."""
     from .storage import open_store
     from .worker.app import client_app
 
     store = open_store(settings)
     jobs = JobStore(settings.database.url)
+    dry_run = bool(plan.get("dry_run", False))
     send = None if dry_run else celery_sender(client_app(settings))
-    report = plan_and_submit(settings, store=store, jobs=jobs, send=send, campaign=campaign, since=since,
-                             method=method, ms_correction=ms_correction, dry_run=dry_run,
-                             publish_status=publish_status)
+    report = plan_and_submit(settings, store=store, jobs=jobs, send=send, **plan)
     if wait and not dry_run:
         t0 = time.perf_counter()
         wait_for_items(settings, report, jobs=jobs, timeout_s=timeout_s, progress=progress, check=check)
@@ -385,5 +363,5 @@ def reextract(
     return report
 
 
-__all__ = ["ITEM_STATES", "RX_MARK", "ItemStore", "ReextractItemRow", "ReextractReport", "items_collector",
+__all__ = ["ITEM_STATES", "RX_MARK", "ItemStore", "PlanOptions", "ReextractItemRow", "ReextractReport", "items_collector",
            "parent_versions_of", "plan_and_submit", "reextract", "wait_for_items"]

@@ -19,7 +19,8 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser("requeue", help="send failed frame sets to the workers again (--transient: only "
                               "those the store, broker or database failed)", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("frame_sets", nargs="*", metavar="SET_ID", help="these frame sets (default: every failed set)")
+    p.add_argument("frame_sets", nargs="*", metavar="SET_ID",
+                   help="these frame sets (without any: the failed sets that --campaign and --transient choose)")
     p.add_argument("--campaign", help="only this campaign's failed sets")
     p.add_argument("--transient", action="store_true", help="only sets failed (transient)")
     p.add_argument("--dry-run", action="store_true", help="print what would be requeued; send nothing")

@@ -19,26 +19,13 @@ import pytest
 
 from phasecat.services.jobs import JobStore
 from phasecat.services.requeue import requeue
-from tests.services.servers import (
-    Process,
-    VersityGW,
-    agent_argv,
-    settings_for,
-    wait_for,
-    worker,
-    worker_ready,
-)
+from tests.services import servers
+from tests.services.servers import VersityGW, wait_for
 from tests.services.synthetic import FrameFactory
+from tests.services.test_pipeline_faults import _upload
 
 #: retries a fixed budget allowed before giving up (the outage below outlasts them)
 OLD_RETRY_BUDGET = 5
-
-
-def _upload(tmp_path: Path, env: dict[str, str], files: list[Path], cal: Path, name: str) -> None:
-    p = Process(agent_argv("upload", [str(f) for f in files], extra=["--calibration", str(cal), "--timeout-s", "60"]),
-                log=tmp_path / f"{name}.log", env=env).start()
-    assert p.proc is not None
-    assert p.proc.wait(90) == 0, p.output()
 
 
 def _cli(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
@@ -69,10 +56,10 @@ def test_store_outage_beyond_the_old_budget_is_retried_until_the_store_returns(
     hold = tmp_path / "hold"
     env = dict(distributed_env, PHASECAT_TEST_HOLD_FILE=str(hold), PHASECAT_TRANSIENT_RETRY_HORIZON_S="300",
                PHASECAT_RETRY_BACKOFF_MAX_S="0.2", PHASECAT_STORE_TIMEOUT_S="1")
-    w = worker(env, tmp_path / "worker.log", concurrency=1)
+    w = servers.worker(env, tmp_path / "worker.log", concurrency=1)
     try:
-        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
-        jobs = JobStore(settings_for(env).database.url)
+        wait_for(lambda: servers.worker_ready(w), timeout=60, what="worker ready")
+        jobs = JobStore(servers.settings_for(env).database.url)
         fsid = _held_in_extraction(tmp_path, env, hold, frame_factory, jobs, "outage", seed=61)
         s3_server.stop()
         hold.unlink()
@@ -100,10 +87,10 @@ def test_past_the_horizon_a_set_parks_as_transient_and_requeue_publishes_it(
     hold = tmp_path / "hold"
     env = dict(distributed_env, PHASECAT_TEST_HOLD_FILE=str(hold), PHASECAT_TRANSIENT_RETRY_HORIZON_S="3",
                PHASECAT_RETRY_BACKOFF_MAX_S="0.2", PHASECAT_STORE_TIMEOUT_S="1", PHASECAT_PUBLISH="published")
-    w = worker(env, tmp_path / "worker.log", concurrency=1)
+    w = servers.worker(env, tmp_path / "worker.log", concurrency=1)
     try:
-        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
-        jobs = JobStore(settings_for(env).database.url)
+        wait_for(lambda: servers.worker_ready(w), timeout=60, what="worker ready")
+        jobs = JobStore(servers.settings_for(env).database.url)
         # a corrupt RAW: a permanent cause, failed at once
         bad = frame_factory.write_set(tmp_path / "in", "bad", seed=62, corrupt=True)
         _upload(tmp_path, env, bad.frames, frame_factory.write_calibration(tmp_path / "rig.json"), "bad")
