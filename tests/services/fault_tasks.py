@@ -3,7 +3,9 @@
 * ``phasecat.test.poison``: kills its own worker process on every delivery;
 * an extraction hook that holds an extraction (already in state ``extracting``)
   for as long as the file named by ``PHASECAT_TEST_HOLD_FILE`` exists, so a
-  test can SIGKILL the worker process mid-extraction without racing.
+  test can SIGKILL the worker process mid-extraction without racing;
+* an extraction hook that raises a :class:`TransientError` for as long as the file named by
+  ``PHASECAT_TEST_TRANSIENT_FILE`` exists: a dependency that is down, in a mode without servers.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import Any
 from celery import Celery
 
 from phasecat.services.worker import extract
-from phasecat.services.worker.base import PipelineTask
+from phasecat.services.worker.base import PipelineTask, TransientError
 
 
 def poison(self: PipelineTask, payload: dict[str, Any]) -> None:
@@ -30,8 +32,15 @@ def _hold(_req: Any) -> None:
         time.sleep(0.05)
 
 
+def _transient(_req: Any) -> None:
+    marker = os.environ.get("PHASECAT_TEST_TRANSIENT_FILE")
+    if marker and os.path.exists(marker):
+        raise TransientError(f"a dependency is down ({os.path.basename(marker)} exists)")
+
+
 def register(app: Celery) -> None:
     """Add the poison task and the hold hook (called by the app factory: PHASECAT_EXTRA_TASK_MODULES)."""
     app.task(bind=True, base=PipelineTask, name="phasecat.test.poison", queue="extract")(poison)
-    if _hold not in extract.extraction_started_hooks:
-        extract.extraction_started_hooks.append(_hold)
+    for hook in (_hold, _transient):
+        if hook not in extract.extraction_started_hooks:
+            extract.extraction_started_hooks.append(hook)

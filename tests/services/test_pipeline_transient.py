@@ -127,6 +127,35 @@ def test_past_the_horizon_a_set_parks_as_transient_and_requeue_publishes_it(
         w.stop()
 
 
+@pytest.mark.integration
+def test_embedded_mode_parks_and_requeue_wait_runs_it_with_its_own_worker(
+        tmp_path: Path, embedded_env: dict[str, str], frame_factory: FrameFactory) -> None:
+    """No server: a dependency down (a fault hook raising TransientError) past the horizon parks the set;
+    ``phasecat requeue --transient --wait`` starts an embedded worker and the set is done."""
+    down = tmp_path / "down"
+    down.write_text("the dependency is down while this file exists")
+    env = dict(embedded_env, PHASECAT_TEST_TRANSIENT_FILE=str(down), PHASECAT_TRANSIENT_RETRY_HORIZON_S="2",
+               PHASECAT_RETRY_BACKOFF_MAX_S="0.2")
+    w = servers.worker(env, tmp_path / "worker.log", concurrency=1)
+    jobs = JobStore(servers.settings_for(env).database.url)
+    try:
+        wait_for(lambda: servers.worker_ready(w), timeout=90, what="worker ready")
+        ws = frame_factory.write_set(tmp_path / "in", "emb", seed=64)
+        _upload(tmp_path, env, ws.frames, frame_factory.write_calibration(tmp_path / "rig.json"), "emb")
+        parked = wait_for(lambda: next((x for x in jobs.list_sets(campaign="c1") if x.state == "failed"), None),
+                          timeout=120, what=f"the set to park\n{w.output()[-3000:]}")
+        assert "dependency is down" in (parked.reason or ""), parked.reason
+        assert jobs.failure_kinds() == {parked.frame_set_id: "transient"}
+    finally:
+        w.stop()
+    down.unlink()  # the dependency is back
+    out = _cli(env, "requeue", "--transient", "--wait", "--timeout-s", "120", "--json")
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert json.loads(out.stdout)["states"] == {parked.frame_set_id: "done"}
+    done = jobs.get(parked.frame_set_id)
+    assert done is not None and done.state == "done" and done.attempts >= 2, done
+
+
 def test_requeue_takes_only_what_it_is_asked_for(tmp_path: Path) -> None:
     """Selection and state, without a broker: the sender records what it is given."""
     jobs = JobStore(f"sqlite:///{tmp_path}/jobs.sqlite")
