@@ -5,11 +5,15 @@ the catalogue's (whose Alembic environment ignores them); they are created with
 ``metadata.create_all``. States move forward only::
 
     captured → uploaded → queued → extracting → done
-                                             ↘ failed (with a readable reason)
+                                             ↘ failed (with a readable reason and a kind)
 
 so a late or duplicated message (a re-published set, a ``FrameCaptured``
 arriving after its extraction started) never moves a set backwards; ``done``
-and ``failed`` are final.
+and ``failed`` are final — except through :meth:`JobStore.requeue`, the one way back: a failed set whose
+task payload was kept (``pipeline_failures``: the kind of the failure — ``transient`` for a store, broker
+or database that stayed unreachable past the retry horizon, ``permanent`` for invalid input, or
+``time_limit``, ``redelivery_cap``, ``internal`` — and each failed task's message) returns to ``queued``
+and its tasks are sent again (``phasecat requeue``).
 
 Deliveries are counted per (task id, retry number): the Redis transport sets
 no ``redelivered`` flag, so this table is how a task that kills its worker is
@@ -19,7 +23,8 @@ guarantee").
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -32,6 +37,7 @@ from sqlalchemy import (
     Integer,
     String,
     Text,
+    delete,
     func,
     select,
     update,
@@ -81,15 +87,20 @@ class PipelineBase(DeclarativeBase):
     pass
 
 
-class FrameSetRow(PipelineBase):
-    __tablename__ = "pipeline_frame_sets"
+class SetColumns:
+    """What every row about a frame set carries: its campaign, medium, rig, state and reason."""
 
-    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
     campaign: Mapped[str] = mapped_column(String(200), index=True)
     medium: Mapped[str] = mapped_column(String(64))
     rig_id: Mapped[str | None] = mapped_column(String(100), nullable=True)
     state: Mapped[str] = mapped_column(String(16), index=True)
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+class FrameSetRow(SetColumns, PipelineBase):
+    __tablename__ = "pipeline_frame_sets"
+
+    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
     frames_expected: Mapped[int] = mapped_column(Integer, default=0)
     frames_uploaded: Mapped[int] = mapped_column(Integer, default=0)
     result_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
@@ -126,6 +137,30 @@ class DeliveryRow(PipelineBase):
     deliveries: Mapped[int] = mapped_column(Integer, default=0)
     first_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
     last_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+
+
+class FailureRow(PipelineBase):
+    """The kind of a set's failure and the message of each task that failed it (sent again on requeue)."""
+
+    __tablename__ = "pipeline_failures"
+
+    frame_set_id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    task_name: Mapped[str] = mapped_column(String(200), primary_key=True)
+    kind: Mapped[str] = mapped_column(String(32), index=True)
+    queue: Mapped[str] = mapped_column(String(64))
+    payload: Mapped[str] = mapped_column(Text)  # the task's first argument, JSON
+    failed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=now)
+
+
+@dataclass(frozen=True)
+class ParkedTask:
+    """A failed task that :meth:`JobStore.requeue` can send again."""
+
+    frame_set_id: str
+    task_name: str
+    kind: str
+    queue: str
+    payload: str
 
 
 @dataclass(frozen=True)
@@ -274,10 +309,7 @@ class JobStore:
         for _ in range(3):
             try:
                 with self.session() as s:
-                    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
-                    if row is None:
-                        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
-                        s.add(row)
+                    row = _locked_set(s, frame_set_id, campaign, medium, rig_id, frames_expected)
                     row.frames_expected = max(row.frames_expected or 0, frames_expected)
                     for sha256, object_key, filename, size_bytes in frames:
                         if s.get(FrameRow, (frame_set_id, sha256)) is None:
@@ -301,11 +333,7 @@ class JobStore:
         for _ in range(3):
             try:
                 with self.session() as s:
-                    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
-                    if row is None:
-                        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
-                        s.add(row)
-                        s.flush()
+                    row = _locked_set(s, frame_set_id, campaign, medium, rig_id, frames_expected)
                     before = _status(row)
                     if _advance_row(row, State.EXTRACTING, None, fields):
                         row.attempts = (row.attempts or 0) + 1
@@ -314,15 +342,60 @@ class JobStore:
                 continue
         raise RuntimeError(f"could not record the start of {frame_set_id}")
 
-    def note(self, frame_set_id: str, **fields: Any) -> None:
+    def note(self, frame_set_id: str, /, **fields: Any) -> None:
         """Update informational fields (reason, worker, attempts…) without changing the state."""
         if "reason" in fields and fields["reason"] is not None:
             fields["reason"] = str(fields["reason"])[:MAX_REASON]
         with self.session() as s:
             s.execute(update(FrameSetRow).where(FrameSetRow.frame_set_id == frame_set_id).values(updated_at=now(), **fields))
 
-    def fail(self, frame_set_id: str, reason: str) -> bool:
-        return self.advance(frame_set_id, State.FAILED, reason=reason)
+    def fail(self, frame_set_id: str, reason: str, *, kind: str | None = None,
+             task: tuple[str, str, str] | None = None) -> bool:
+        """End the set ``failed`` with ``reason``; with ``kind`` the failure's kind is kept, and with ``task``
+        (task name, queue, JSON payload) the message that ``requeue`` sends again. True if the set moved."""
+        moved = self.advance(frame_set_id, State.FAILED, reason=reason)
+        if kind is not None:
+            with self.session() as s:
+                name, queue, payload = task or ("", "", "")
+                row = s.get(FailureRow, (frame_set_id, name), with_for_update=True)
+                if row is None:
+                    s.add(FailureRow(frame_set_id=frame_set_id, task_name=name, kind=kind, queue=queue,
+                                     payload=payload, failed_at=now()))
+                else:
+                    row.kind, row.queue, row.payload, row.failed_at = kind, queue, payload, now()
+        return moved
+
+    def failure_kinds(self, frame_set_ids: Sequence[str] | None = None) -> dict[str, str]:
+        """The kind of each failed set that has one (``transient`` wins over others of the same set)."""
+        with self.session() as s:
+            q = select(FailureRow.frame_set_id, FailureRow.kind)
+            if frame_set_ids is not None:
+                q = q.where(FailureRow.frame_set_id.in_(list(frame_set_ids)))
+            out: dict[str, str] = {}
+            for fsid, kind in s.execute(q):
+                if out.get(fsid) != "transient":
+                    out[fsid] = kind
+            return out
+
+    def parked(self, frame_set_id: str) -> list[ParkedTask]:
+        """The failed tasks of a set that can be sent again (those whose message was kept)."""
+        with self.session() as s:
+            rows = s.scalars(select(FailureRow).where(FailureRow.frame_set_id == frame_set_id,
+                                                      FailureRow.task_name != "")
+                             .order_by(FailureRow.failed_at))
+            return [ParkedTask(r.frame_set_id, r.task_name, r.kind, r.queue, r.payload) for r in rows]
+
+    def requeue(self, frame_set_id: str, *, reason: str) -> bool:
+        """The one way out of ``failed``: back to ``queued`` (its failure records removed); True if it moved."""
+        with self.session() as s:
+            row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+            if row is None or row.state != State.FAILED.value:
+                return False
+            t = now()
+            row.state, row.reason, row.updated_at, row.finished_at = State.QUEUED.value, reason[:MAX_REASON], t, None
+            row.queued_at = row.queued_at or t
+            s.execute(delete(FailureRow).where(FailureRow.frame_set_id == frame_set_id))
+            return True
 
     def get(self, frame_set_id: str) -> FrameSetStatus | None:
         with self.session() as s:
@@ -384,6 +457,17 @@ def _new_set(frame_set_id: str, campaign: str, medium: str, rig_id: str | None, 
                        captured_at=t)
 
 
+def _locked_set(s: Session, frame_set_id: str, campaign: str, medium: str, rig_id: str | None,
+                frames_expected: int) -> FrameSetRow:
+    """The set's row, locked for this transaction, created (and flushed) when it does not exist yet."""
+    row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+    if row is None:
+        row = _new_set(frame_set_id, campaign, medium, rig_id, frames_expected)
+        s.add(row)
+        s.flush()
+    return row
+
+
 def _advance_row(row: FrameSetRow, state: State, reason: str | None, fields: dict[str, Any]) -> bool:
     """The forward-only state rule (see the module docstring), applied to one row."""
     current = State(row.state)
@@ -410,6 +494,45 @@ def _status(row: FrameSetRow) -> FrameSetStatus:
     values = {name: getattr(row, name) for name in FrameSetStatus.__dataclass_fields__}
     values["state"] = State(values["state"])
     return FrameSetStatus(**values)
+
+
+def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: bool = False,
+                  check: Callable[[], None] | None = None, desc: str = "extracting",
+                  on_finished: Callable[[FrameSetStatus], None] | None = None) -> dict[str, str]:
+    """Block until every set is done or failed (a tqdm bar with ``progress``); returns id → state.
+
+    ``check()`` runs between polls (it raises when a worker it watches died); ``on_finished(status)`` is
+    called once per set as it finishes.
+    """
+    bar = None
+    if progress and ids:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(ids), desc=desc, unit="set")
+    finished: dict[str, str] = {}
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            for i in ids:
+                if i in finished:
+                    continue
+                st = jobs.get(i)
+                if st is not None and st.state in TERMINAL:
+                    finished[i] = str(st.state)
+                    if on_finished is not None:
+                        on_finished(st)
+                    if bar is not None:
+                        bar.update(1)
+            if len(finished) == len(ids):
+                return finished
+            if check is not None:
+                check()
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{len(ids) - len(finished)} frame set(s) unfinished after {timeout_s:.0f} s")
+            time.sleep(0.2)
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def job_store(settings: PhasecatSettings) -> JobStore:
