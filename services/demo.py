@@ -279,8 +279,9 @@ DEMO_README = """# Phasecat demo output: a three-rig campaign
   juice's blue coefficients corrected, with a note), three rigs (rig-c's calibration file states a depth
   5 % too large), the captures; `campaign/frames/<rig>/<medium>/` the DNG brackets, darks and truth.
 - `campaign-report/index.html` — the campaign report (opens from disk): per medium and channel each rig's
-  curve with its ±2σ band, their inverse-variance combination, each rig against the combination, the
-  inter-rig χ²/dof with the flagged rig and why, the errors against the truth; `report.json` the same data.
+  curve with its ±1σ band, their inverse-variance combination, each rig divided by the combination with
+  its ±2σ band, the inter-rig χ²/dof with the flagged rig and why, the errors against the truth;
+  `report.json` the same data.
 - `preview_<medium>.png` — Mitsuba 3 renders of the combined (catalogued) phase functions in a glass.
 - `lineage/` — each medium's latest published version (the combination, with its per-rig parents) and
   the re-extraction's draft versions (frames, calibration, algorithm, options, the reason "method exact

@@ -27,3 +27,11 @@ def test_apple_juice_correction_is_visible_and_the_printed_values_are_refused() 
     juice["coefficients"]["sigma_t"][2], juice["coefficients"]["sigma_s"][2] = 0.015, 0.041  # as printed
     with pytest.raises(ManifestError, match=r"coefficients: sigma_s\[2\] = 0.041 mm⁻¹ exceeds sigma_t\[2\] = 0.015"):
         CampaignManifest.from_data(data)
+
+
+def test_the_demo_readme_names_the_band_the_curve_plots_draw() -> None:
+    from phasecat.pipelines.plotting import BAND_SIGMA
+    from phasecat.services.demo import DEMO_README
+
+    curves = DEMO_README.split("campaign-report/index.html", 1)[1].split("their inverse-variance", 1)[0]
+    assert f"±{BAND_SIGMA:g}σ band" in curves, curves
