@@ -18,6 +18,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
 from starlette.staticfiles import StaticFiles
 from swagger_ui_bundle import swagger_ui_path
@@ -30,6 +31,7 @@ from ..environment import load_settings
 from ..repository import Catalogue
 from ..settings import CatalogueSettings
 from .etags import BodyCache
+from .fastpath import CachedVersions
 from .middleware import Guard, Metrics
 from .problems import install_handlers
 from .routes import aliases, files, lineage, media, pages, phase_functions, service
@@ -81,11 +83,23 @@ def create_app(
     for module in (service, media, phase_functions, lineage, aliases, files, pages):
         app.include_router(module.router)
     app.mount(service.DOCS_STATIC, StaticFiles(directory=str(swagger_ui_path)), name="docs-static")
+    app.add_middleware(CachedVersions, state=app.state, routes=_fast_routes())
     app.add_middleware(
         Guard, metrics=app.state.metrics, tokens=app.state.tokens, max_body_bytes=max_body_bytes
     )
     _add_problem_schema(app, reads_open=not settings.catalogue_read_requires_token)
     return app
+
+
+def _fast_routes() -> dict[str, Any]:
+    """The GET routes of phase functions by template under their prefix (:class:`.fastpath.CachedVersions`
+    labels its answers with them)."""
+    prefix = phase_functions.router.prefix
+    return {
+        route.path.removeprefix(prefix): route
+        for route in phase_functions.router.routes
+        if isinstance(route, APIRoute) and "GET" in (route.methods or ())
+    }
 
 
 def serve(app: Any, *, host: str, port: int, log_level: str = "info") -> None:

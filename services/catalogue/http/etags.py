@@ -24,7 +24,7 @@ from phasecat.schemas import SCHEMA_VERSION, canonical_sha256
 from ..queries import VersionState
 from ..refs import alias_etag, etag_matches
 
-__all__ = ["BodyCache", "alias_etag", "cached", "etag_matches", "if_none_match", "version_etag"]
+__all__ = ["BodyCache", "alias_etag", "cached", "etag_matches", "if_none_match", "tag_in", "version_etag"]
 
 #: bytes of rendered bodies kept per app (a 2 000-point JSON version is ~100 kB)
 CACHE_BYTES = 64 * 1024 * 1024
@@ -50,7 +50,11 @@ def version_etag(state: VersionState, variant: str) -> str:
 
 def if_none_match(request: Request, etag: str) -> bool:
     """RFC 9110 If-None-Match: weak comparison, ``*`` matches; every header line counts."""
-    values = request.headers.getlist("if-none-match")
+    return tag_in(request.headers.getlist("if-none-match"), etag)
+
+
+def tag_in(values: list[str], etag: str) -> bool:
+    """Whether any If-None-Match header line in ``values`` matches ``etag`` (weakly; ``*`` matches)."""
     if not values:
         return False
     bare = etag.removeprefix("W/")
@@ -88,6 +92,15 @@ class BodyCache:
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
+
+    def get(self, key: tuple[int, str, str]) -> tuple[bytes, str] | None:
+        """The cached body of ``key`` (a hit), or None (not counted: the caller builds it elsewhere)."""
+        with self._lock:
+            found = self._items.get(key)
+            if found is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+            return found
 
     def get_or_build(
         self, key: tuple[int, str, str], build: Callable[[], tuple[bytes, str]]

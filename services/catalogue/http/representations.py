@@ -16,6 +16,9 @@ from phasecat.schemas.catalogue import PhaseFunctionVersionPublic
 from ..repository import Catalogue
 from .etags import BodyCache, cached, if_none_match, version_etag
 
+#: the cache key's representation name of a version's JSON
+JSON_VARIANT = "json"
+
 Build = Callable[[PhaseFunctionVersionPublic], tuple[bytes, str]]
 
 
@@ -43,6 +46,11 @@ def model_response(request: Request, model: BaseModel, *, etag: str | None = Non
     return cached(request, json_bytes(model), "application/json", etag=etag)
 
 
+def version_headers(etag: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The headers of every answer about one representation of a version (200 or 304)."""
+    return {"ETag": etag, "Cache-Control": "no-cache", **(extra or {})}
+
+
 def version_response(
     request: Request,
     catalogue: Catalogue,
@@ -57,8 +65,7 @@ def version_response(
     """One representation of one version: one indexed lookup, then 304, a cached body, or a body built once."""
     state = catalogue.version_state(slug, channel, ref)
     tag = version_etag(state, variant)
-    extra = headers(state.version) if headers else {}
-    base = {"ETag": tag, "Cache-Control": "no-cache", **extra}
+    base = version_headers(tag, headers(state.version) if headers else None)
     if if_none_match(request, tag):
         return Response(status_code=304, headers=base)
     cache: BodyCache = request.app.state.body_cache

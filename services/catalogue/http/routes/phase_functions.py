@@ -36,7 +36,7 @@ from ..deps import (
 from ..links import API
 from ..middleware import Metrics
 from ..problems import READ_ERRORS, WRITE_ERRORS
-from ..representations import json_bytes, model_json_response, model_response, version_response
+from ..representations import JSON_VARIANT, json_bytes, model_json_response, model_response, version_response
 
 router = APIRouter(prefix=f"{API}/media/{{slug}}/phase-functions", tags=["phase functions"])
 RefQuery = Annotated[str, Query(pattern=VERSION_REF_PATTERN, max_length=32)]
@@ -109,7 +109,7 @@ def get_phase_function(
     channel: Channel,
     version: VersionRef = "latest",
 ) -> Response:
-    return version_response(request, catalogue, slug, channel, version, "json", _as_json)
+    return version_response(request, catalogue, slug, channel, version, JSON_VARIANT, _as_json)
 
 
 @router.get(
@@ -143,7 +143,7 @@ def get_version(
     channel: Channel,
     version: VersionNumber,
 ) -> Response:
-    return version_response(request, catalogue, slug, channel, version, "json", _as_json)
+    return version_response(request, catalogue, slug, channel, version, JSON_VARIANT, _as_json)
 
 
 @router.post(
