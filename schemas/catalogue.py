@@ -17,7 +17,7 @@ from pydantic import Field
 from .common import SCHEMA_VERSION, Channel, FiniteFloat, PhasecatModel, Provenance, Sha256, Slug
 from .messages import QualityFlag
 from .phase import PhaseFunctionTable
-from .records import ChannelCoefficients
+from .records import ChannelCoefficients, MeasurementConditions
 
 #: Lower-case tag: letters, digits, '.', '_' and '-' (no spaces, never a path).
 TAG_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,39}$"
@@ -48,6 +48,9 @@ class MediumCreate(PhasecatModel):
     coefficients: dict[Channel, ChannelCoefficients] = Field(
         default_factory=dict, description="σt, σs per channel when known, mm⁻¹"
     )
+    conditions: MeasurementConditions | None = Field(
+        default=None, description="the conditions its samples are measured in (dilution, temperature, …)"
+    )
 
 
 class ChannelSummary(PhasecatModel):
@@ -65,6 +68,7 @@ class MediumPublic(PhasecatModel):
     description: str | None = None
     tags: list[str] = Field(default_factory=list)
     coefficients: dict[Channel, ChannelCoefficients] = Field(default_factory=dict)
+    conditions: MeasurementConditions | None = Field(default=None, description="measurement conditions")
     campaigns: list[str] = Field(default_factory=list, description="campaigns of its measurements")
     rigs: list[str] = Field(default_factory=list, description="rigs of its measurements")
     channels: list[ChannelSummary] = Field(default_factory=list)

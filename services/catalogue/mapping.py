@@ -8,6 +8,7 @@ from typing import Any
 from phasecat.schemas import (
     Channel,
     ChannelCoefficients,
+    MeasurementConditions,
     PhaseFit,
     PhaseFunctionTable,
     PhaseNormalization,
@@ -145,6 +146,7 @@ def medium_public(
         description=row.description,
         tags=[t.tag for t in row.tags],
         coefficients={Channel(k): ChannelCoefficients.model_validate(v) for k, v in row.coefficients.items()},
+        conditions=MeasurementConditions.model_validate(row.conditions) if row.conditions else None,
         campaigns=sorted(campaigns),
         rigs=sorted(rigs),
         channels=[

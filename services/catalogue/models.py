@@ -68,6 +68,8 @@ class MediumRow(Base):
     name: Mapped[str] = mapped_column(String(200))
     description: Mapped[str | None] = mapped_column(Text)
     coefficients: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    #: MeasurementConditions' set fields (dilution, temperature_c, …); None when none are recorded
+    conditions: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 

@@ -142,6 +142,9 @@ class Catalogue:
         check_slug(slug)
         check_text("name", data.name, max_length=200)
         check_text("description", data.description)
+        for field in ("base", "notes", "camera"):
+            check_text(f"conditions.{field}", getattr(data.conditions, field, None))
+        conditions = data.conditions.model_dump(mode="json", exclude_none=True) if data.conditions else None
 
         def op(s: Session) -> tuple[MediumPublic, bool]:
             row = s.scalars(select(MediumRow).where(MediumRow.slug == slug).with_for_update()).first()
@@ -152,6 +155,7 @@ class Catalogue:
             row.name = data.name
             row.description = data.description
             row.coefficients = {k.value: v.model_dump(mode="json") for k, v in data.coefficients.items()}
+            row.conditions = conditions or None
             row.updated_at = utc_now()
             wanted = sorted(set(data.tags))
             row.tags = [t for t in row.tags if t.tag in wanted]

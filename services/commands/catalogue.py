@@ -380,7 +380,8 @@ def _medium_create(m: Any, **update: Any) -> Any:
     """A MediumCreate holding ``m``'s descriptive fields, with ``update`` applied."""
     from phasecat.schemas.catalogue import MediumCreate
 
-    fields = {"name": m.name, "description": m.description, "tags": list(m.tags), "coefficients": dict(m.coefficients)}
+    fields = {"name": m.name, "description": m.description, "tags": list(m.tags), "coefficients": dict(m.coefficients),
+              "conditions": m.conditions}
     fields.update({k: v for k, v in update.items() if v is not None})
     return MediumCreate(**fields)
 
@@ -407,6 +408,43 @@ def _ensure_medium_named(client: Any, slug: str, name: str) -> None:
 
 def _parse_tags(text: str | None) -> list[str] | None:
     return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _parse_conditions(args: argparse.Namespace, current: Any) -> Any:
+    """The medium's conditions after ``--conditions-file`` then ``--conditions KEY=VALUE …`` update the
+    current ones (``KEY=`` removes a field); None when neither option is given."""
+    from phasecat.schemas import MeasurementConditions
+
+    if args.conditions is None and args.conditions_file is None:
+        return None
+    data: dict[str, Any] = current.conditions.model_dump(exclude_none=True) if current and current.conditions else {}
+    if args.conditions_file is not None:
+        try:
+            loaded = json.loads(Path(args.conditions_file).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"--conditions-file {args.conditions_file}: {exc}") from None
+        if not isinstance(loaded, dict):
+            raise ValueError(f"--conditions-file {args.conditions_file}: a JSON object is needed, not {type(loaded).__name__}")
+        data.update(loaded)
+    for item in args.conditions or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--conditions: {item!r} is not KEY=VALUE (e.g. dilution=400 temperature_c=20)")
+        if value.strip():
+            data[key.strip()] = value.strip()
+        else:
+            data.pop(key.strip(), None)
+    try:
+        return MeasurementConditions.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(x) for x in err["loc"]) or "conditions"
+        raise ValueError(f"--conditions: {where}: {err['msg']} (got {err.get('input')!r})") from None
+
+
+def _conditions_text(conditions: Any) -> str:
+    fields = conditions.model_dump(exclude_none=True) if conditions else {}
+    return ",".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in fields.items()) or "-"
 
 
 @_catch
@@ -438,7 +476,7 @@ def _medium_set(args: argparse.Namespace) -> int:
             raise
         current = None
     update = {"name": args.name, "description": args.description, "tags": _parse_tags(args.tags),
-              "coefficients": coefficients}
+              "coefficients": coefficients, "conditions": _parse_conditions(args, current)}
     try:
         if current is None:
             body = MediumCreate(**{k: v for k, v in update.items() if v is not None} | {"name": args.name or args.slug})
@@ -453,7 +491,7 @@ def _medium_set(args: argparse.Namespace) -> int:
     coeff = " ".join(f"{c.value}:σt={v.sigma_t:g},σs={v.sigma_s:g}" for c, v in sorted(
         m.coefficients.items(), key=lambda kv: CHANNELS.index(kv[0].value)))
     print(f"{m.slug}: {'created' if current is None else 'updated'} name={m.name!r} "
-          f"tags={','.join(m.tags) or '-'} coefficients(mm⁻¹)={coeff or '-'}")
+          f"tags={','.join(m.tags) or '-'} coefficients(mm⁻¹)={coeff or '-'} conditions={_conditions_text(m.conditions)}")
     return 0
 
 
@@ -581,7 +619,7 @@ def register(subparsers: Any) -> None:
                    help="publish even when the result carries an error-severity quality flag")
     s.set_defaults(func=_publish, creates_database=True)
 
-    s = sub.add_parser("medium", help="set a medium's descriptive record (name, tags, coefficients)")
+    s = sub.add_parser("medium", help="set a medium's descriptive record (name, tags, coefficients, conditions)")
     msub = s.add_subparsers(dest="medium_command", metavar="ACTION", required=True)
     s = msub.add_parser("set", parents=[common],
                         help="create or update a medium; fields not given keep their value")
@@ -591,6 +629,11 @@ def register(subparsers: Any) -> None:
     s.add_argument("--tags", help="comma list, replacing the current tags, e.g. dairy,diluted")
     s.add_argument("--sigma-t", type=coefficients_type, help="extinction σt, mm⁻¹: one value or R,G,B")
     s.add_argument("--sigma-s", type=coefficients_type, help="scattering σs, mm⁻¹: one value or R,G,B")
+    s.add_argument("--conditions", nargs="+", metavar="KEY=VALUE",
+                   help="measurement conditions, updating the current ones: dilution (factor ≥ 1), temperature_c "
+                        "(°C), base, notes, camera; KEY= removes one, e.g. dilution=400 temperature_c=20")
+    s.add_argument("--conditions-file", metavar="FILE.json",
+                   help="conditions as a JSON object (applied before --conditions)")
     s.set_defaults(func=_medium_set, creates_database=True)
 
     s = sub.add_parser("retract", parents=[common, chan],
