@@ -53,6 +53,24 @@ def measurement_from_request(req: PublishRequest) -> MeasurementInput:
     )
 
 
+def publish_body(
+    catalogue: Catalogue,
+    slug: str,
+    body: ExtractionResult | PublishRequest,
+    *,
+    status: VersionStatus,
+    force: bool = False,
+    medium_name: str | None = None,
+) -> list[PublishedVersion]:
+    """Publish what a client posts, an ``ExtractionResult`` or a ``PublishRequest``, into ``slug``
+    (the HTTP route and the embedded CLI both go through here)."""
+    if isinstance(body, ExtractionResult):
+        return catalogue.publish(slug, body.channels, status=status, measurement=measurement_from_result(body),
+                                 medium_name=medium_name, force=force)
+    return catalogue.publish(slug, body.tables, status=status, measurement=measurement_from_request(body),
+                             parent_versions=body.parent_version, medium_name=medium_name, force=force)
+
+
 def publish_extraction_result(
     result: ExtractionResult,
     *,

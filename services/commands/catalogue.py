@@ -124,27 +124,10 @@ class _Local:
         medium_name: str | None = None,
         force: bool = False,
     ) -> list[Any]:
-        from phasecat.schemas import ExtractionResult
-        from phasecat.services.catalogue.publish import measurement_from_request, measurement_from_result
+        from phasecat.schemas.catalogue import VersionStatus
+        from phasecat.services.catalogue.publish import publish_body
 
-        if isinstance(body, ExtractionResult):
-            return self.cat.publish(
-                slug,
-                body.channels,
-                status=status,
-                measurement=measurement_from_result(body),
-                medium_name=medium_name,
-                force=force,
-            )
-        return self.cat.publish(
-            slug,
-            body.tables,
-            status=status,
-            measurement=measurement_from_request(body),
-            parent_versions=body.parent_version,
-            medium_name=medium_name,
-            force=force,
-        )
+        return publish_body(self.cat, slug, body, status=VersionStatus(status), force=force, medium_name=medium_name)
 
     def get_medium(self, slug: str) -> Any:
         return self.cat.get_medium(slug)
@@ -164,6 +147,15 @@ class _Local:
 
     def close(self) -> None:
         pass
+
+
+def _answer(args: argparse.Namespace, obj: Any, text: Any) -> int:
+    """Print ``obj`` as JSON with ``--json``, otherwise the line ``text()`` builds; exit status 0."""
+    if args.json:
+        _print(obj, True)
+    else:
+        print(text())
+    return 0
 
 
 def _print(obj: Any, as_json: bool) -> None:
@@ -485,14 +477,15 @@ def _medium_set(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         raise ValueError(f"{exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}") from None
     m = b.put_medium(args.slug, body)
-    if args.json:
-        _print(m, True)
-        return 0
-    coeff = " ".join(f"{c.value}:σt={v.sigma_t:g},σs={v.sigma_s:g}" for c, v in sorted(
-        m.coefficients.items(), key=lambda kv: CHANNELS.index(kv[0].value)))
-    print(f"{m.slug}: {'created' if current is None else 'updated'} name={m.name!r} "
-          f"tags={','.join(m.tags) or '-'} coefficients(mm⁻¹)={coeff or '-'} conditions={_conditions_text(m.conditions)}")
-    return 0
+
+    def line() -> str:
+        coeff = " ".join(f"{c.value}:σt={v.sigma_t:g},σs={v.sigma_s:g}" for c, v in sorted(
+            m.coefficients.items(), key=lambda kv: CHANNELS.index(kv[0].value)))
+        return (f"{m.slug}: {'created' if current is None else 'updated'} name={m.name!r} "
+                f"tags={','.join(m.tags) or '-'} coefficients(mm⁻¹)={coeff or '-'} "
+                f"conditions={_conditions_text(m.conditions)}")
+
+    return _answer(args, m, line)
 
 
 @_catch
@@ -500,21 +493,14 @@ def _retract(args: argparse.Namespace) -> int:
     from phasecat.services.catalogue.client import summary_line
 
     v = _backend(args).retract(args.slug, _channel(args), args.version, args.reason)
-    if args.json:
-        _print(v, True)
-        return 0
-    print(f"{args.slug} {v.channel.value}: {summary_line(v)}")
-    return 0
+    return _answer(args, v, lambda: f"{args.slug} {v.channel.value}: {summary_line(v)}")
 
 
 @_catch
 def _alias(args: argparse.Namespace) -> int:
     a = _backend(args).move_alias(args.slug, _channel(args), args.name, args.version)
-    if args.json:
-        _print(a, True)
-        return 0
-    print(f"{args.slug} {_channel(args)}: alias {a.name} → v{a.version} (revision {a.revision})")
-    return 0
+    return _answer(args, a, lambda: f"{args.slug} {_channel(args)}: alias {a.name} → v{a.version} "
+                                    f"(revision {a.revision})")
 
 
 @_catch

@@ -5,11 +5,13 @@ validated path and query parameters.  (The body cache is read from ``app.state``
 from __future__ import annotations
 
 import hmac
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import Depends, Path, Query, Request
 from fastapi.security import HTTPBearer
 
+from phasecat.schemas import Channel
 from phasecat.schemas.catalogue import ALIAS_PATTERN
 from phasecat.schemas.common import SLUG_PATTERN
 from phasecat.services.storage import ObjectStore
@@ -39,6 +41,23 @@ Cursor = Annotated[
     str | None,
     Query(max_length=512, pattern=r"^[A-Za-z0-9_-]*$", description="next_cursor of the previous page"),
 ]
+
+
+@dataclass(frozen=True)
+class ChannelVersion:
+    """A version of one medium's channel as a read names it: a number or an alias (``latest`` by default)."""
+
+    slug: str
+    channel: Channel
+    version: str
+
+
+async def channel_version(slug: SlugPath, channel: Channel, version: VersionRef = "latest") -> ChannelVersion:
+    return ChannelVersion(slug, channel, version)
+
+
+#: the ``{slug}``, ``{channel}`` and ``?version=`` of a read of one channel
+ChannelVersionDep = Annotated[ChannelVersion, Depends(channel_version)]
 
 
 def search_text(max_length: int, description: str | None = None) -> Any:

@@ -105,12 +105,10 @@ class BodyCache:
     def get_or_build(
         self, key: tuple[int, str, str], build: Callable[[], tuple[bytes, str]]
     ) -> tuple[bytes, str]:
+        found = self.get(key)
+        if found is not None:
+            return found
         with self._lock:
-            found = self._items.get(key)
-            if found is not None:
-                self._items.move_to_end(key)
-                self.hits += 1
-                return found
             self.misses += 1
         value = build()  # outside the lock: two builders of one key both produce the same bytes
         if len(value[0]) > self.max_bytes // 4:

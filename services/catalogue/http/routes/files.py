@@ -17,7 +17,16 @@ from phasecat.services.storage import NotFound as StoreNotFound
 
 from ... import exports, plots
 from ...errors import NotFound
-from ..deps import CatalogueDep, Read, SettingsDep, SlugPath, StoreDep, VersionNumber, VersionRef
+from ..deps import (
+    CatalogueDep,
+    ChannelVersionDep,
+    Read,
+    SettingsDep,
+    SlugPath,
+    StoreDep,
+    VersionNumber,
+    VersionRef,
+)
 from ..etags import cached, if_none_match
 from ..links import API
 from ..problems import READ_ERRORS, StoreUnavailableError, problem_responses
@@ -67,21 +76,19 @@ def preview_sha256(key: str) -> str | None:
 def export(
     request: Request,
     catalogue: CatalogueDep,
-    slug: SlugPath,
-    channel: Channel,
+    at: ChannelVersionDep,
     format: Annotated[str, Query(pattern="^(json|csv|npz|mitsuba|mcx)$")] = "json",
-    version: VersionRef = "latest",
     n: Annotated[int | None, Query(ge=2, le=exports.MAX_N, description="grid size (mitsuba, mcx)")] = None,
 ) -> Response:
     def build(v: PhaseFunctionVersionPublic) -> tuple[bytes, str]:
         return exports.render(v, format, n=n), exports.FORMATS[format][0]
 
     def disposition(number: int) -> dict[str, str]:
-        name = f"{slug}_{channel.value}_v{number}.{exports.FORMATS[format][1]}"
+        name = f"{at.slug}_{at.channel.value}_v{number}.{exports.FORMATS[format][1]}"
         return {"Content-Disposition": f'attachment; filename="{name}"'}
 
     return version_response(
-        request, catalogue, slug, channel, version, f"{format}-{n}", build, headers=disposition
+        request, catalogue, at.slug, at.channel, at.version, f"{format}-{n}", build, headers=disposition
     )
 
 
@@ -92,18 +99,12 @@ def export(
     responses=_PNG,
     dependencies=[Read],
 )
-def plot_channel(
-    request: Request,
-    catalogue: CatalogueDep,
-    slug: SlugPath,
-    channel: Channel,
-    version: VersionRef = "latest",
-) -> Response:
+def plot_channel(request: Request, catalogue: CatalogueDep, at: ChannelVersionDep) -> Response:
     def build(v: PhaseFunctionVersionPublic) -> tuple[bytes, str]:
-        title = f"{slug} · {channel.value} · v{v.version} ({v.status.value})"
+        title = f"{at.slug} · {at.channel.value} · v{v.version} ({v.status.value})"
         return plots.plot_png([v], title=title), "image/png"
 
-    return version_response(request, catalogue, slug, channel, version, "png", build)
+    return version_response(request, catalogue, at.slug, at.channel, at.version, "png", build)
 
 
 @router.get("/plot.png", tags=["plots"], response_class=Response, responses=_PNG, dependencies=[Read])

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Body, Query, Request
 from starlette.responses import Response
@@ -21,10 +22,11 @@ from phasecat.schemas.catalogue import (
 )
 
 from ...errors import CatalogueError
-from ...publish import measurement_from_request, measurement_from_result
+from ...publish import publish_body
 from ..deps import (
     VERSION_REF_PATTERN,
     CatalogueDep,
+    ChannelVersionDep,
     Cursor,
     Limit,
     Read,
@@ -39,6 +41,7 @@ from ..problems import READ_ERRORS, WRITE_ERRORS
 from ..representations import JSON_VARIANT, json_bytes, model_json_response, model_response, version_response
 
 router = APIRouter(prefix=f"{API}/media/{{slug}}/phase-functions", tags=["phase functions"])
+Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
 RefQuery = Annotated[str, Query(pattern=VERSION_REF_PATTERN, max_length=32)]
 
 
@@ -77,21 +80,9 @@ def publish(
     draft (visible, not ``latest``) unless ``force=true``."""
     if status == VersionStatus.RETRACTED:
         raise CatalogueError("status must be 'draft' or 'published'")
-    if isinstance(body, ExtractionResult):
-        if body.medium is not None and body.medium != slug:
-            raise CatalogueError(f"result is for medium {body.medium!r}, posted to {slug!r}")
-        items = catalogue.publish(
-            slug, body.channels, status=status, measurement=measurement_from_result(body), force=force
-        )
-    else:
-        items = catalogue.publish(
-            slug,
-            body.tables,
-            status=status,
-            measurement=measurement_from_request(body),
-            parent_versions=body.parent_version,
-            force=force,
-        )
+    if isinstance(body, ExtractionResult) and body.medium is not None and body.medium != slug:
+        raise CatalogueError(f"result is for medium {body.medium!r}, posted to {slug!r}")
+    items = publish_body(catalogue, slug, body, status=status, force=force)
     created = sum(v.created for v in items)
     metrics: Metrics = request.app.state.metrics
     metrics.published.labels("created").inc(created)
@@ -102,14 +93,8 @@ def publish(
 @router.get(
     "/{channel}", response_model=PhaseFunctionVersionPublic, responses=READ_ERRORS, dependencies=[Read]
 )
-def get_phase_function(
-    request: Request,
-    catalogue: CatalogueDep,
-    slug: SlugPath,
-    channel: Channel,
-    version: VersionRef = "latest",
-) -> Response:
-    return version_response(request, catalogue, slug, channel, version, JSON_VARIANT, _as_json)
+def get_phase_function(request: Request, catalogue: CatalogueDep, at: ChannelVersionDep) -> Response:
+    return version_response(request, catalogue, at.slug, at.channel, at.version, JSON_VARIANT, _as_json)
 
 
 @router.get(
@@ -146,25 +131,26 @@ def get_version(
     return version_response(request, catalogue, slug, channel, version, JSON_VARIANT, _as_json)
 
 
-@router.post(
-    "/{channel}/versions/{version}/publish",
-    response_model=PhaseFunctionVersionSummary,
-    responses=WRITE_ERRORS,
-    dependencies=[Write],
-    description="Publish a draft (409 for any other status).",
-)
+def _status_change(action: str, description: str) -> Callable[[Endpoint], Endpoint]:
+    """``POST …/{channel}/versions/{version}/{action}``: a write that moves a version's status."""
+    return router.post(
+        f"/{{channel}}/versions/{{version}}/{action}",
+        response_model=PhaseFunctionVersionSummary,
+        responses=WRITE_ERRORS,
+        dependencies=[Write],
+        description=description,
+    )
+
+
+@_status_change("publish", "Publish a draft (409 for any other status).")
 def publish_draft(
     catalogue: CatalogueDep, slug: SlugPath, channel: Channel, version: VersionNumber
 ) -> Response:
     return model_json_response(catalogue.publish_draft(slug, channel, version))
 
 
-@router.post(
-    "/{channel}/versions/{version}/retract",
-    response_model=PhaseFunctionVersionSummary,
-    responses=WRITE_ERRORS,
-    dependencies=[Write],
-    description="Retract a version with a reason; its content stays readable. 409 if already retracted.",
+@_status_change(
+    "retract", "Retract a version with a reason; its content stays readable. 409 if already retracted."
 )
 def retract(
     catalogue: CatalogueDep, slug: SlugPath, channel: Channel, version: VersionNumber, body: RetractRequest
