@@ -80,23 +80,25 @@ def table(row: PhaseVersionRow) -> PhaseFunctionTable:
     )
 
 
+#: the fields a measurement row copies from a MeasurementInput and shows in a MeasurementPublic as they are
+MEASUREMENT_FIELDS = (
+    "campaign", "rig_id", "frame_set_id", "calibration", "calibration_sha256", "algorithm_version", "method",
+    "parameters", "diagnostics", "result_key",
+)
+
+
+def measurement_fields(m: Any) -> dict[str, Any]:
+    """:data:`MEASUREMENT_FIELDS` of a measurement row or input, with its frame hashes."""
+    return {**{f: getattr(m, f) for f in MEASUREMENT_FIELDS}, "frame_sha256": list(m.frame_sha256)}
+
+
 def measurement(m: MeasurementRow | None) -> MeasurementPublic | None:
     if m is None:
         return None
     return MeasurementPublic(
         id=m.id,
-        campaign=m.campaign,
-        rig_id=m.rig_id,
-        frame_set_id=m.frame_set_id,
-        frame_sha256=m.frame_sha256,
-        calibration=m.calibration,
-        calibration_sha256=m.calibration_sha256,
-        algorithm_version=m.algorithm_version,
-        method=m.method,
-        parameters=m.parameters,
+        **measurement_fields(m),
         quality_flags=[QualityFlag.model_validate(q) for q in m.quality_flags],
-        diagnostics=m.diagnostics,
-        result_key=m.result_key,
         created_at=m.created_at,
     )
 

@@ -171,20 +171,7 @@ def store_measurement(s: Session, medium_id: int, m: MeasurementInput) -> Measur
         if found is not None:
             return found
     row = MeasurementRow(
-        medium_id=medium_id,
-        campaign=m.campaign,
-        rig_id=m.rig_id,
-        frame_set_id=m.frame_set_id,
-        frame_sha256=list(m.frame_sha256),
-        calibration=m.calibration,
-        calibration_sha256=m.calibration_sha256,
-        algorithm_version=m.algorithm_version,
-        method=m.method,
-        parameters=m.parameters,
-        quality_flags=m.quality_flags,
-        diagnostics=m.diagnostics,
-        result_key=m.result_key,
-        created_at=utc_now(),
+        medium_id=medium_id, **mapping.measurement_fields(m), quality_flags=m.quality_flags, created_at=utc_now()
     )
     s.add(row)
     s.flush()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Any
 
 from sqlalchemy import Connection, Executable, bindparam, func, select
 from sqlalchemy.orm import Session, aliased
@@ -74,19 +75,24 @@ def _missing(s: Session | Connection, slug: str, channel: Channel, ref: int | st
     return NotFound(f"{slug}/{channel.value} has no version {ref}")
 
 
+def _points_at(alias: Any) -> Any:
+    """The join condition of an (aliased) alias row and the version row it points at."""
+    v = PhaseVersionRow
+    return (alias.medium_id == v.medium_id) & (alias.channel == v.channel) & (alias.version == v.version)
+
+
+def _through_alias(stmt: Any, name: Any) -> Any:
+    """``stmt`` over versions joined to the alias ``name`` (a value or a bind parameter) pointing at them."""
+    target = aliased(AliasRow)
+    return stmt.join(target, _points_at(target) & (target.name == name))
+
+
 def _by_ref(stmt, channel: Channel, ref: int | str):  # type: ignore[no-untyped-def]
     """Restrict a statement over versions ⋈ media to one channel and a number or alias."""
     stmt = stmt.where(PhaseVersionRow.channel == channel.value)
     if isinstance(ref, int):
         return stmt.where(PhaseVersionRow.version == ref)
-    target = aliased(AliasRow)
-    return stmt.join(
-        target,
-        (target.medium_id == PhaseVersionRow.medium_id)
-        & (target.channel == PhaseVersionRow.channel)
-        & (target.version == PhaseVersionRow.version)
-        & (target.name == ref),
-    )
+    return _through_alias(stmt, ref)
 
 
 def locate(s: Session, slug: str, channel: Channel, ref: int | str) -> PhaseVersionRow:
@@ -120,24 +126,13 @@ def _state_statement(by_alias: bool) -> Executable:
             pointing.name,
         )
         .join(MediumRow, MediumRow.id == v.medium_id)
-        .outerjoin(
-            pointing,
-            (pointing.medium_id == v.medium_id)
-            & (pointing.channel == v.channel)
-            & (pointing.version == v.version),
-        )
+        .outerjoin(pointing, _points_at(pointing))
         .where(MediumRow.slug == bindparam("slug"), v.channel == bindparam("channel"))
     )
     if not by_alias:
         return stmt.where(v.version == bindparam("ref"))
-    target = aliased(AliasRow)
-    return stmt.join(
-        target,
-        (target.medium_id == v.medium_id)
-        & (target.channel == v.channel)
-        & (target.version == v.version)
-        & (target.name == bindparam("ref")),
-    )
+    joined: Executable = _through_alias(stmt, bindparam("ref"))
+    return joined
 
 
 # Built at import: constructing the statement costs more than running it (SQLAlchemy then reuses

@@ -21,7 +21,8 @@ import logging
 import random
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import TypeVar
 
 from sqlalchemy import Engine, func, or_, select
@@ -258,9 +259,7 @@ class Catalogue:
     # ------------------------------------------------------------ status changes
 
     def publish_draft(self, slug: str, channel: Channel, version: int) -> PhaseFunctionVersionSummary:
-        with write_transaction(self.sessions) as s:
-            medium = medium_or_404(s, slug, lock=True)
-            row = version_row(s, medium, channel, version)
+        with self._locked_version(slug, channel, version) as (s, medium, row):
             if row.status != VersionStatus.DRAFT:
                 raise Conflict(
                     f"version {version} of {slug}/{channel.value} is {row.status}; only a draft can be published"
@@ -272,9 +271,7 @@ class Catalogue:
 
     def retract(self, slug: str, channel: Channel, version: int, reason: str) -> PhaseFunctionVersionSummary:
         check_text("reason", reason, max_length=2000)
-        with write_transaction(self.sessions) as s:
-            medium = medium_or_404(s, slug, lock=True)
-            row = version_row(s, medium, channel, version)
+        with self._locked_version(slug, channel, version) as (s, medium, row):
             if row.status == VersionStatus.RETRACTED:
                 raise Conflict(f"version {version} of {slug}/{channel.value} is already retracted")
             row.status = VersionStatus.RETRACTED.value
@@ -365,9 +362,7 @@ class Catalogue:
         An existing alias moves only when ``if_match`` (a list of revision tokens, ``*`` for any)
         names its current revision token (:func:`.refs.alias_etag`).
         """
-        with write_transaction(self.sessions) as s:
-            medium = medium_or_404(s, slug, lock=True)
-            target = version_row(s, medium, channel, version)
+        with self._locked_version(slug, channel, version) as (s, medium, target):
             if target.status != VersionStatus.PUBLISHED:
                 raise Conflict(
                     f"an alias can only point at a published version; {version} is {target.status}"
@@ -484,6 +479,15 @@ class Catalogue:
             }
 
     # ------------------------------------------------------------ internals
+
+    @contextmanager
+    def _locked_version(
+        self, slug: str, channel: Channel, version: int
+    ) -> Iterator[tuple[Session, MediumRow, PhaseVersionRow]]:
+        """A write transaction holding the medium's row lock, with the version's row (404 if missing)."""
+        with write_transaction(self.sessions) as s:
+            medium = medium_or_404(s, slug, lock=True)
+            yield s, medium, version_row(s, medium, channel, version)
 
     @staticmethod
     def _alias_target(s: Session, medium_id: int, channel: Channel, name: str) -> int | None:
