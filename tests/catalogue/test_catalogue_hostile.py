@@ -184,6 +184,21 @@ def test_writes_are_refused_on_their_headers_before_any_body_is_read(sqlite_url:
             assert http.get("/healthz").status_code == 200
 
 
+def test_a_body_exactly_at_the_cap_is_accepted_and_one_byte_more_is_not(sqlite_url: str) -> None:
+    body = json.dumps(_body(hg_table(0.8, n=181))).encode()
+    cap = len(body) + 1000
+    at_cap = body + b" " * (cap - len(body))  # JSON whitespace: the same request, exactly the cap long
+    app = create_app(CatalogueSettings(database_url=sqlite_url, api_tokens=TOKENS), max_body_bytes=cap)
+    with LiveServer(app) as srv, httpx.Client(base_url=srv.url, headers={**WRITE, "Content-Type": "application/json"}) as http:
+        _is_problem(http.post(PF, content=at_cap + b" "), 413)
+        _is_problem(http.post(PF, content=iter([at_cap[: cap // 2], at_cap[cap // 2 :] + b" "])), 413)
+        assert http.get(f"{PF}/R").status_code == 404, "nothing of a refused body is stored"
+        r = http.post(PF, content=at_cap)
+        assert r.status_code == 201 and r.json()["items"][0]["version"] == 1
+        r = http.post(PF, content=iter([at_cap[: cap // 2], at_cap[cap // 2 :]]))  # chunked, at the cap
+        assert r.status_code == 200 and r.json()["items"][0]["created"] is False
+
+
 def test_table_length_is_capped_and_derived_views_of_the_largest_table_answer(client: TestClient) -> None:
     n = MAX_TABLE_POINTS + 1
     theta = np.linspace(0.0, 1.0, n)
