@@ -160,6 +160,16 @@ def bench_backend(name: str, url: str, *, repeats: int) -> list[Row]:
     return rows
 
 
+NOTE = (
+    "Reading the table: RSS after a row rarely falls back, because CPython keeps freed memory for reuse "
+    "and the body cache keeps rendered views (at most 64 MiB, a body above a quarter of that is not kept); "
+    "the peak is what a request costs. A table over the length limit is refused after the body is parsed "
+    "and validated (the JSON is read whole first), so it costs about what an accepted POST of the same "
+    "size does; a body over the cap is refused before it is read (announced) or as soon as it passes the cap "
+    "(chunked)."
+)
+
+
 def report(rows: list[Row], *, command: str, pg_version: str, repeats: int) -> str:
     lines = [
         "## Catalogue at its limits: time and server memory",
@@ -189,6 +199,7 @@ def report(rows: list[Row], *, command: str, pg_version: str, repeats: int) -> s
         lines += ["", f"{backend}: the highest peak, {top.rss_peak / MIB:.0f} MiB ({(top.rss_peak - start_rss) / MIB:+.0f} "
                   f"MiB over the server's {start_rss / MIB:.0f} MiB at the start), during “{top.request}”; "
                   f"after every row the server holds {mine[-1].rss_after / MIB:.0f} MiB."]
+    lines += ["", NOTE]
     return "\n".join(lines) + "\n"
 
 
