@@ -149,6 +149,17 @@ def overlay_curve(v: PhaseFunctionVersionPublic) -> dict[str, Any]:
     }
 
 
+def conditions_text(medium: MediumPublic) -> list[str]:
+    """A medium's measurement conditions as short phrases with their units (empty when none are known)."""
+    c = medium.conditions
+    if c is None:
+        return []
+    parts = [f"dilution 1 : {c.dilution:g}" if c.dilution is not None else None,
+             f"{c.temperature_c:g} °C" if c.temperature_c is not None else None,
+             c.base, c.camera, c.notes]
+    return [p for p in parts if p]
+
+
 def render_medium(
     medium: MediumPublic,
     histories: dict[Channel, list[PhaseFunctionVersionSummary]],
@@ -170,6 +181,7 @@ def render_medium(
         has_latest=has_latest,
         featured=featured_preview(histories),
         coefficients=coeffs,
+        conditions=conditions_text(medium),
         formats=list(FORMATS),
         links=links,
         curves={ch.value: {str(n): c for n, c in (curves or {}).get(ch, {}).items()} for ch in Channel},

@@ -61,6 +61,8 @@ def test_the_api_serves_and_checks_a_mediums_conditions(db_url: str) -> None:
         got = client.get("/api/v1/media/wine").json()["conditions"]
         assert {k: v for k, v in got.items() if v is not None} == {
             "dilution": 50.0, "temperature_c": 18.0, "notes": "decanted"}
+        page = client.get("/media/wine").text
+        assert 'id="conditions"' in page and "dilution 1 : 50 · 18 °C · decanted" in page
         listed = client.get("/api/v1/media", params={"q": "wine"}).json()["items"][0]
         assert listed["conditions"]["dilution"] == 50.0
         nul = {"name": "Red wine", "conditions": {"notes": "bad\u0000byte"}}
