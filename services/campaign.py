@@ -52,7 +52,8 @@ def conditions_text(manifest: CampaignManifest, slug: str) -> str:
 
 
 def register_media(manifest: CampaignManifest, database_url: str) -> None:
-    """Create or update each medium in the catalogue: name, description with its conditions, tags, σt/σs."""
+    """Create or update each medium in the catalogue: name, description with its conditions, tags, σt/σs,
+    and its measurement conditions as the medium's own field."""
     from phasecat.schemas.catalogue import MediumCreate
 
     from .catalogue.repository import Catalogue
@@ -63,7 +64,7 @@ def register_media(manifest: CampaignManifest, database_url: str) -> None:
         description = "\n\n".join(x for x in (m.description, f"Measurement conditions: {cond}." if cond else "") if x)
         catalogue.upsert_medium(m.slug, MediumCreate(
             name=m.name, description=description or None, tags=sorted({*m.tags, manifest.campaign})[:50],
-            coefficients=manifest.coefficients(m.slug) or {},
+            coefficients=manifest.coefficients(m.slug) or {}, conditions=m.conditions,
         ))
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import yaml
 
@@ -35,3 +37,17 @@ def test_the_demo_readme_names_the_band_the_curve_plots_draw() -> None:
 
     curves = DEMO_README.split("campaign-report/index.html", 1)[1].split("their inverse-variance", 1)[0]
     assert f"±{BAND_SIGMA:g}σ band" in curves, curves
+
+
+def test_registered_media_carry_the_manifests_conditions(tmp_path: Path) -> None:
+    from phasecat.services.campaign import register_media
+    from phasecat.services.catalogue.repository import Catalogue
+
+    manifest = CampaignManifest.from_data(yaml.safe_load(manifest_yaml()))
+    url = f"sqlite:///{tmp_path / 'catalogue.sqlite'}"
+    register_media(manifest, url)
+    for medium in manifest.media:
+        stored = Catalogue.from_url(url).get_medium(medium.slug).conditions
+        wanted = medium.conditions.model_dump(exclude_none=True)
+        assert (stored.model_dump(exclude_none=True) if stored else {}) == wanted, medium.slug
+    assert any(m.conditions.dilution for m in manifest.media), "the demo states dilutions"
