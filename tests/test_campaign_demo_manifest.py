@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import yaml
 
@@ -27,3 +29,25 @@ def test_apple_juice_correction_is_visible_and_the_printed_values_are_refused() 
     juice["coefficients"]["sigma_t"][2], juice["coefficients"]["sigma_s"][2] = 0.015, 0.041  # as printed
     with pytest.raises(ManifestError, match=r"coefficients: sigma_s\[2\] = 0.041 mm⁻¹ exceeds sigma_t\[2\] = 0.015"):
         CampaignManifest.from_data(data)
+
+
+def test_the_demo_readme_names_the_band_the_curve_plots_draw() -> None:
+    from phasecat.pipelines.plotting import BAND_SIGMA
+    from phasecat.services.demo import DEMO_README
+
+    curves = DEMO_README.split("campaign-report/index.html", 1)[1].split("their inverse-variance", 1)[0]
+    assert f"±{BAND_SIGMA:g}σ band" in curves, curves
+
+
+def test_registered_media_carry_the_manifests_conditions(tmp_path: Path) -> None:
+    from phasecat.services.campaign import register_media
+    from phasecat.services.catalogue.repository import Catalogue
+
+    manifest = CampaignManifest.from_data(yaml.safe_load(manifest_yaml()))
+    url = f"sqlite:///{tmp_path / 'catalogue.sqlite'}"
+    register_media(manifest, url)
+    for medium in manifest.media:
+        stored = Catalogue.from_url(url).get_medium(medium.slug).conditions
+        wanted = medium.conditions.model_dump(exclude_none=True)
+        assert (stored.model_dump(exclude_none=True) if stored else {}) == wanted, medium.slug
+    assert any(m.conditions.dilution for m in manifest.media), "the demo states dilutions"
