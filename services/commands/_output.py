@@ -6,7 +6,9 @@ from __future__ import annotations
 import os
 import stat
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 def check_output_path(path: str | os.PathLike[str] | None, *, option: str = "--out", directory: bool = False) -> None:
@@ -90,3 +92,34 @@ def write_output(path: str | os.PathLike[str], data: bytes | str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_with_plot(write: Callable[[], Any], plot: str | None, draw: Callable[[str], Any]) -> None:
+    """Run ``write()`` (which writes the command's result) and, when ``plot`` is given, draw its plot.
+
+    The plot is drawn first, by ``draw(path)`` into a temporary file next to ``plot``, and renamed
+    into place only once the result is written: a failure in either leaves neither behind.
+    """
+    tmp_plot = _drawn(plot, draw) if plot else None
+    try:
+        write()
+    except BaseException:
+        if tmp_plot:
+            Path(tmp_plot).unlink(missing_ok=True)
+        raise
+    if tmp_plot and plot:
+        replace_output(tmp_plot, plot)
+
+
+def _drawn(path: str, draw: Callable[[str], Any]) -> str:
+    """``draw(tmp)`` into a temporary file next to ``path``; returns ``tmp`` (removed again on failure)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix or ".png", dir=target.parent)
+    os.close(fd)
+    try:
+        draw(tmp)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return tmp

@@ -1,9 +1,10 @@
-"""``phasecat calibrate``: a rig's camera-to-screen geometry (chessboard) and screen response (reference).
+"""Calibrate a rig: camera-to-screen geometry (chessboard) and screen response (reference).
 
-``geometry`` fits the image → screen mapping from a photograph of a chessboard lying on the screen;
-``screen`` measures the diffuser's angular response T(θ) from frames of a reference suspension of
-known phase function; ``show`` prints a calibration file.  Both writers refuse bad input with a
-message that names the cause and write nothing; the output is replaced atomically.
+'geometry' fits the image → screen mapping (lens distortion, tilt, pitch) from one photograph of a
+chessboard lying on the screen; 'screen' measures the diffuser's angular response T(θ) from frames of
+a reference suspension whose phase function is known; 'show' prints a calibration file. Both write a
+RigCalibration (YAML or JSON by the suffix of --out); they refuse bad input with a message that names
+the cause and write nothing, and replace the output atomically.
 """
 
 from __future__ import annotations
@@ -11,24 +12,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from ._argtypes import channels, coefficients
-from ._output import replace_output
+from ._output import write_output, write_with_plot
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "calibrate",
-        help="calibrate a rig: camera-to-screen geometry (chessboard) and screen response (reference)",
-        description="Calibrate a rig: 'geometry' fits the image → screen mapping (lens distortion, tilt, pitch) "
-        "from one photograph of a chessboard lying on the screen; 'screen' measures the diffuser's angular "
-        "response T(θ) from frames of a reference suspension whose phase function is known; 'show' prints a "
-        "calibration file. Both write a RigCalibration (YAML or JSON by the suffix of --out).")
+    p = subparsers.add_parser("calibrate", description=__doc__, help="calibrate a rig: camera-to-screen "
+                              "geometry (chessboard) and screen response (reference)")
     sub = p.add_subparsers(dest="calibrate_command", metavar="STEP", required=True)
 
     g = sub.add_parser("geometry", help="image → screen mapping from a chessboard photograph")
@@ -112,22 +106,14 @@ def _validated(data: dict[str, Any], what: str) -> Any:
 
 
 def _write(path: str, data: dict[str, Any]) -> None:
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    if target.suffix.lower() in (".yaml", ".yml"):
-        import yaml
+    """The calibration as YAML (``.yaml``/``.yml``) or JSON, written atomically."""
+    if Path(path).suffix.lower() in (".yaml", ".yml"):
+        import yaml  # lazy: PyYAML costs ~50 ms of start-up and only YAML outputs need it
 
         text = yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
     else:
         text = json.dumps(data, indent=1, ensure_ascii=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix or ".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        replace_output(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_output(path, text)
 
 
 def _check_out(path: str) -> None:
@@ -135,18 +121,20 @@ def _check_out(path: str) -> None:
         raise ValueError(f"--out {path!r}: use a .yaml, .yml or .json file name")
 
 
-def _plot_atomic(path: str, draw: Any) -> str:
-    """Draw into a temporary file next to ``path``; returns it (renamed by the caller on success)."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix or ".png", dir=target.parent)
-    os.close(fd)
-    try:
-        draw(tmp)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return tmp
+def _set_depth(base: dict[str, Any], depth_mm: float | None) -> None:
+    """Put ``--depth-mm`` (mm) into the calibration dict when given; refuse a non-positive or non-finite one."""
+    if depth_mm is None:
+        return
+    if not (math.isfinite(depth_mm) and depth_mm > 0):
+        raise ValueError(f"--depth-mm must be a positive number of millimetres, got {depth_mm!r}")
+    base["depth_mm"] = depth_mm
+
+
+def _print_summary(summary: dict[str, Any]) -> int:
+    """The command's summary as indented JSON on stdout; the exit status 0."""
+    json.dump(summary, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
 
 
 def run_geometry(args: argparse.Namespace) -> int:
@@ -159,25 +147,14 @@ def run_geometry(args: argparse.Namespace) -> int:
             raise ValueError(f"--calibration {args.calibration!r} is for rig {base['rig_id']!r}, not {args.rig_id!r}")
         base["rig_id"] = args.rig_id
     base.setdefault("rig_id", "rig")
-    if args.depth_mm is not None:
-        if not (math.isfinite(args.depth_mm) and args.depth_mm > 0):
-            raise ValueError(f"--depth-mm must be a positive number of millimetres, got {args.depth_mm!r}")
-        base["depth_mm"] = args.depth_mm
+    _set_depth(base, args.depth_mm)
     cal = calibrate_geometry(args.image, pattern=args.pattern, square_mm=args.square_mm,
                              radial_terms=args.radial_terms)
     m = cal.mapping
     base["mapping"] = m.model_dump(mode="json")
     base["pixel_pitch_mm"] = m.pitch_center_mm
     data = _validated(base, "--out")
-    tmp_plot = _plot_atomic(args.plot, lambda p: plot_geometry(cal, p)) if args.plot else None
-    try:
-        _write(args.out, data)
-    except BaseException:
-        if tmp_plot:
-            Path(tmp_plot).unlink(missing_ok=True)
-        raise
-    if tmp_plot:
-        replace_output(tmp_plot, args.plot)
+    write_with_plot(lambda: _write(args.out, data), args.plot, lambda p: plot_geometry(cal, p))
     summary = {
         "out": args.out, "rig_id": data["rig_id"], "corners": m.n_points,
         "residual_rms_mm": m.residual_rms_mm, "residual_max_mm": m.residual_max_mm,
@@ -185,9 +162,7 @@ def run_geometry(args: argparse.Namespace) -> int:
         "pitch_corners_mm": m.pitch_corners_mm, "radial": m.radial, "tangential": list(m.tangential),
         "timings_s": cal.timings_s,
     }
-    json.dump(summary, sys.stdout, indent=1)
-    sys.stdout.write("\n")
-    return 0
+    return _print_summary(summary)
 
 
 def run_screen(args: argparse.Namespace) -> int:
@@ -196,10 +171,7 @@ def run_screen(args: argparse.Namespace) -> int:
 
     _check_out(args.out)
     base = load_calibration_dict(args.calibration)
-    if args.depth_mm is not None:
-        if not (math.isfinite(args.depth_mm) and args.depth_mm > 0):
-            raise ValueError(f"--depth-mm must be a positive number of millimetres, got {args.depth_mm!r}")
-        base["depth_mm"] = args.depth_mm
+    _set_depth(base, args.depth_mm)
     if "depth_mm" not in base:
         raise ValueError("--depth-mm is required (the calibration file does not give the depth)")
     for f in args.frames:
@@ -212,24 +184,15 @@ def run_screen(args: argparse.Namespace) -> int:
         max_degree=args.max_degree)
     base["screen_response"] = sc.response.model_dump(mode="json")
     data = _validated(base, "--out")
-    tmp_plot = _plot_atomic(args.plot, lambda p: plot_screen_response(sc.response, p)) if args.plot else None
-    try:
-        _write(args.out, data)
-    except BaseException:
-        if tmp_plot:
-            Path(tmp_plot).unlink(missing_ok=True)
-        raise
-    if tmp_plot:
-        replace_output(tmp_plot, args.plot)
+    write_with_plot(lambda: _write(args.out, data), args.plot,
+                    lambda p: plot_screen_response(sc.response, p))
     r = sc.response
     summary = {
         "out": args.out, "theta_range_deg": [math.degrees(r.theta_min), math.degrees(r.theta_max)],
         "T_at_max": r.values[-1], "sigma_at_max": r.sigma[-1], "model": r.model, "chi2_reduced": r.chi2_reduced,
         "ms_correction": bool(r.reference and r.reference.ms_correction), "timings_s": sc.timings_s,
     }
-    json.dump(summary, sys.stdout, indent=1)
-    sys.stdout.write("\n")
-    return 0
+    return _print_summary(summary)
 
 
 def describe(data: dict[str, Any]) -> str:

@@ -16,34 +16,38 @@ import json
 import sys
 from typing import Any
 
+from ._embedded import embedded_worker
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("campaign", help="multi-rig campaigns from a YAML manifest",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="campaign_command", metavar="ACTION", required=True)
-    v = sub.add_parser("validate", help="check a manifest (fields, rigs, calibrations, frame globs)")
-    v.add_argument("manifest", help="the campaign manifest (YAML)")
-    v.add_argument("--json", action="store_true", help="print the validated manifest as JSON")
-    v.set_defaults(func=run_validate)
-    r = sub.add_parser("run", help="ingest the captures through the capture-agent path")
-    r.add_argument("manifest", help="the campaign manifest (YAML)")
+    _action(sub, "validate", run_validate, help="check a manifest (fields, rigs, calibrations, frame globs)",
+            json_help="print the validated manifest as JSON")
+    r = _action(sub, "run", run_run, help="ingest the captures through the capture-agent path",
+                json_help="print the run's outcome as JSON")
     r.add_argument("--wait", action="store_true", help="return when every frame set is done or failed")
     r.add_argument("--timeout-s", type=float, default=3600.0, help="give up waiting after this many seconds")
     r.add_argument("--no-worker", action="store_true",
                    help="embedded mode: do not start a worker for the run (one is already running)")
     r.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
-    r.add_argument("--json", action="store_true", help="print the run's outcome as JSON")
-    r.set_defaults(func=run_run)
-    s = sub.add_parser("status", help="progress by state per (medium, rig)")
-    s.add_argument("manifest", help="the campaign manifest (YAML)")
-    s.add_argument("--json", action="store_true", help="print the progress as JSON (for scripts)")
-    s.set_defaults(func=run_status)
-    o = sub.add_parser("report", help="combine the rigs, check their consistency, write DIR/index.html + report.json")
-    o.add_argument("manifest", help="the campaign manifest (YAML)")
+    _action(sub, "status", run_status, help="progress by state per (medium, rig)",
+            json_help="print the progress as JSON (for scripts)")
+    o = _action(sub, "report", run_report,
+                help="combine the rigs, check their consistency, write DIR/index.html + report.json",
+                json_help="print report.json on stdout too")
     o.add_argument("--out", required=True, help="output folder")
     o.add_argument("--no-publish", action="store_true", help="do not publish the combinations to the catalogue")
-    o.add_argument("--json", action="store_true", help="print report.json on stdout too")
-    o.set_defaults(func=run_report)
+
+
+def _action(sub: Any, name: str, func: Any, *, help: str, json_help: str) -> argparse.ArgumentParser:
+    """One ``campaign ACTION MANIFEST [--json]`` sub-command; the caller adds its own options."""
+    a: argparse.ArgumentParser = sub.add_parser(name, help=help)
+    a.add_argument("manifest", help="the campaign manifest (YAML)")
+    a.add_argument("--json", action="store_true", help=json_help)
+    a.set_defaults(func=func)
+    return a
 
 
 def _manifest(path: str) -> Any:
@@ -72,19 +76,10 @@ def run_run(args: argparse.Namespace) -> int:
 
     m = _manifest(args.manifest)
     settings = get_settings()
-    worker = None
-    if args.wait and settings.embedded and not args.no_worker:
-        from ..embedded import start_worker
-
-        worker = start_worker(settings, queues="extract,photon,render" if settings.render.previews else
-                              "extract,photon", concurrency=args.concurrency)
-    try:
+    with embedded_worker(settings, wanted=args.wait and not args.no_worker, concurrency=args.concurrency) as worker:
         result = run_campaign(m, settings, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
                               timeout_s=args.timeout_s, check=worker.check if worker else None,
                               log_line=(lambda s: None) if args.json else print)
-    finally:
-        if worker is not None:
-            worker.stop()
     if args.json:
         print(json.dumps(result.as_dict(), indent=1))
     else:

@@ -1,6 +1,9 @@
-"""``phasecat extract``: RAW frames (a bracket, or archives of them) → per-channel phase functions (JSON).
+"""Measure p(θ) per colour channel from camera frames of the diffusing screen.
 
-The result is written atomically (temporary file + rename): a failure leaves no partial output.
+Frames are RAW files (DNG, NEF, CR2, ARW… through LibRaw, on the CFA mosaic), linear TIFF/EXR/PNG, or
+.zip/.tar archives of them; several frames form one exposure bracket. Writes an ExtractionResult JSON
+(p in sr⁻¹ with ∫p dω = 1, θ in radians) atomically (temporary file + rename: a failure leaves no
+partial output), and optionally a plot.
 """
 
 from __future__ import annotations
@@ -8,31 +11,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import tarfile
 import tempfile
 import zipfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from ._argtypes import center, channels, coefficients, numbers
-from ._output import check_output_path, replace_output
+from ._output import check_output_path, write_output, write_with_plot
 
 ARCHIVE_SUFFIXES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz")
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "extract",
-        help="extract per-channel non-parametric phase functions from RAW frames",
-        description="Measure p(θ) per colour channel from camera frames of the diffusing screen: RAW files "
-        "(DNG, NEF, CR2, ARW… through LibRaw, on the CFA mosaic), linear TIFF/EXR/PNG, or .zip/.tar archives "
-        "of them. Several frames form one exposure bracket. Writes an ExtractionResult JSON (p in sr⁻¹ with "
-        "∫p dω = 1, θ in radians) atomically, and optionally a plot.",
-    )
+    p = subparsers.add_parser("extract", description=__doc__,
+                              help="extract per-channel non-parametric phase functions from RAW frames")
     p.add_argument("frames", nargs="+", metavar="FRAME", help="frames of one capture (an exposure bracket), or archives")
     p.add_argument("--depth-mm", type=float, default=None, help="liquid depth L, mm (or from --calibration)")
     p.add_argument("--pixel-pitch-mm", type=float, default=None, help="pixel size on the screen, mm (or from --calibration)")
@@ -194,20 +188,6 @@ def _renamed(fr: Any, name: str) -> Any:
     return dataclasses.replace(fr, source=name)
 
 
-@contextmanager
-def _atomic(path: str) -> Iterator[str]:
-    """A temporary path next to ``path``; renamed over it only when the block succeeds."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix or ".tmp", dir=target.parent)
-    os.close(fd)
-    try:
-        yield tmp
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
     from phasecat.pipelines.phase import TabulatedPhase
 
@@ -215,6 +195,17 @@ def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
     for ch, table in (sidecar.get("phase") or {}).items():
         out[ch] = TabulatedPhase(table["theta"], table["values"])
     return out
+
+
+def _read_json(path: str, option: str) -> Any:
+    """The JSON document in ``path``; a missing file raises ``FileNotFoundError``, an unreadable or
+    malformed one ``ValueError`` naming ``option``."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{option} {path!r} is not readable JSON: {exc}") from exc
 
 
 def _calibration(args: argparse.Namespace) -> Any:
@@ -227,12 +218,7 @@ def _calibration(args: argparse.Namespace) -> Any:
 
             base = load_calibration_dict(args.calibration)
         else:
-            try:
-                base = json.loads(Path(args.calibration).read_text(encoding="utf-8"))
-            except FileNotFoundError:
-                raise
-            except (OSError, json.JSONDecodeError) as exc:
-                raise ValueError(f"--calibration {args.calibration!r} is not readable JSON: {exc}") from exc
+            base = _read_json(args.calibration, "--calibration")
             base = dict(base.get("calibration", base)) if isinstance(base, dict) else {}
     # a calibrated mapping places every sample: a nominal pitch given as well is not used
     pitch_arg = None if base.get("mapping") else args.pixel_pitch_mm
@@ -279,14 +265,7 @@ def run(args: argparse.Namespace) -> int:
             Channel(c): ChannelCoefficients(sigma_t=st, sigma_s=ss)
             for c, st, ss in zip("RGB", args.sigma_t, args.sigma_s, strict=True)
         }
-    sidecar = None
-    if args.truth:
-        try:
-            sidecar = json.loads(Path(args.truth).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"--truth {args.truth!r} is not readable JSON: {exc}") from exc
+    sidecar = _read_json(args.truth, "--truth") if args.truth else None
     frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)
     options = ExtractionOptions(
         method=args.method, channels=args.channels, ms_correction=args.ms_correction, n_theta=args.n_theta
@@ -329,21 +308,8 @@ def run(args: argparse.Namespace) -> int:
             tv = truth[t.channel.value].pdf(th)
             entry["rms_rel_error_measured"] = float(np.sqrt(np.mean((t.values_array()[m] / tv[m] - 1) ** 2)))
         summary["channels"][t.channel.value] = entry
-    plot_tmp = None
-    if args.plot:
-        with _atomic(args.plot) as tmp:
-            plot_extraction(result, tmp, truth=truth)
-            plot_tmp = tmp
-    try:
-        with _atomic(args.out) as tmp:
-            Path(tmp).write_text(result.model_dump_json(indent=1) + "\n", encoding="utf-8")
-            replace_output(tmp, args.out)
-    except BaseException:
-        if plot_tmp:
-            Path(plot_tmp).unlink(missing_ok=True)
-        raise
-    if plot_tmp:
-        replace_output(plot_tmp, args.plot)
+    write_with_plot(lambda: write_output(args.out, result.model_dump_json(indent=1) + "\n"), args.plot,
+                    lambda p: plot_extraction(result, p, truth=truth))
     print(summary_text(result), file=sys.stderr)
     if args.json:
         json.dump(summary, sys.stdout, indent=1)

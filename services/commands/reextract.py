@@ -14,6 +14,8 @@ import sys
 from datetime import UTC, datetime
 from typing import Any
 
+from ._embedded import embedded_worker
+
 
 def _date(text: str) -> datetime:
     try:
@@ -56,13 +58,8 @@ def run(args: argparse.Namespace) -> int:
         from .. import metrics
 
         metrics.serve(args.metrics_port, collectors=[items_collector(settings.database.url)])
-    worker = None
-    if args.wait and not args.dry_run and settings.embedded and not args.no_worker:
-        from ..embedded import start_worker
-
-        worker = start_worker(settings, queues="extract,photon,render" if settings.render.previews else
-                              "extract,photon", concurrency=args.concurrency)
-    try:
+    wanted = args.wait and not args.dry_run and not args.no_worker
+    with embedded_worker(settings, wanted=wanted, concurrency=args.concurrency) as worker:
         report = reextract(
             settings, campaign=None if args.all else args.campaign, since=args.since,
             method=EstimatorMethod(args.method) if args.method else None,
@@ -70,9 +67,6 @@ def run(args: argparse.Namespace) -> int:
             dry_run=args.dry_run, publish_status=args.publish, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
             timeout_s=args.timeout_s, check=worker.check if worker else None,
         )
-    finally:
-        if worker is not None:
-            worker.stop()
     if args.json:
         print(json.dumps(report.as_dict(), indent=1))
     else:

@@ -1,7 +1,9 @@
-"""``phasecat simulate``: Monte Carlo (or analytic) light transport in the measurement tank.
+"""Trace photons through the liquid layer of the measurement tank.
 
-Writes a ``schemas.SimulationResult`` JSON (tallies with standard errors, radial screen irradiance
-by scattering order, photons, wall time, photons per second, device, seed).
+MCML-style Monte Carlo on OpenCL, or the exact single-scattering model. Writes a SimulationResult JSON
+(tallies with standard errors, radial screen irradiance by scattering order, photons, wall time,
+photons per second, device, seed). Channels with identical coefficients and phase function are
+simulated once. Units: mm and mm⁻¹.
 """
 
 from __future__ import annotations
@@ -36,13 +38,8 @@ def _photons(text: str) -> int:
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "simulate",
-        help="photon transport in the tank: reflectance, transmittance, screen profile by scattering order",
-        description="Trace photons through the liquid layer (MCML-style Monte Carlo on OpenCL, or the exact "
-        "single-scattering model) and write a SimulationResult JSON. Channels with identical coefficients "
-        "and phase function are simulated once. Units: mm and mm⁻¹.",
-    )
+    p = subparsers.add_parser("simulate", description=__doc__, help="photon transport in the tank: "
+                              "reflectance, transmittance, screen profile by scattering order")
     p.add_argument("--depth-mm", type=float, required=True, help="liquid depth L, mm")
     p.add_argument("--sigma-t", type=coefficients, required=True, help="extinction σt, mm⁻¹: one value or R,G,B")
     p.add_argument("--sigma-s", type=coefficients, required=True, help="scattering σs, mm⁻¹: one value or R,G,B")

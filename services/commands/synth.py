@@ -1,4 +1,9 @@
-"""``phasecat synth-frame``: synthetic camera frames (DNG) of a known medium, with a truth sidecar."""
+"""Simulate what the rig camera records for a medium with known phase function and coefficients.
+
+The single-scattering halo plus the unscattered spot on the screen, sampled on a Bayer sensor with
+shot and read noise, black level and 14-bit clipping. Writes one DNG per exposure (NAME.dng, or
+NAME_e0.dng, NAME_e1.dng… for a bracket) and NAME.json with the truth.
+"""
 
 from __future__ import annotations
 
@@ -23,14 +28,8 @@ _size = size_type(minimum=22, maximum=100_000, example="1200x800", why=" (LibRaw
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "synth-frame",
-        help="simulate camera frames (DNG) of a medium with a known phase function",
-        description="Simulate what the rig camera records for a medium with known phase function and "
-        "coefficients: the single-scattering halo plus the unscattered spot on the screen, sampled on a "
-        "Bayer sensor with shot and read noise, black level and 14-bit clipping. Writes one DNG per "
-        "exposure (NAME.dng, or NAME_e0.dng, NAME_e1.dng… for a bracket) and NAME.json with the truth.",
-    )
+    p = subparsers.add_parser("synth-frame", description=__doc__,
+                              help="simulate camera frames (DNG) of a medium with a known phase function")
     p.add_argument("--phase", default=None,
                    help="phase function: hg:G | 2hg:W,G1,G2 | mie:… (per channel at 600/540/460 nm) | table:FILE")
     p.add_argument("--depth-mm", type=float, default=None, help="liquid depth L, mm")
