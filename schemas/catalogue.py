@@ -92,14 +92,19 @@ class MeasurementPublic(PhasecatModel):
     created_at: datetime
 
 
-class PhaseFunctionVersionSummary(PhasecatModel):
-    """One version of one channel's phase function, without its table."""
+class ChannelVersion(PhasecatModel):
+    """Which version of which medium's channel, and its life-cycle status (base of the version views)."""
 
     schema_version: str = SCHEMA_VERSION
     medium: Slug
     channel: Channel
     version: int = Field(ge=1)
     status: VersionStatus
+
+
+class PhaseFunctionVersionSummary(ChannelVersion):
+    """One version of one channel's phase function, without its table."""
+
     retracted_reason: str | None = None
     content_sha256: Sha256 = Field(description="hash of the table content (θ, p, σ, mask, fits, g)")
     g: FiniteFloat
@@ -151,14 +156,9 @@ class PublishRequest(PhasecatModel):
     )
 
 
-class PublishedVersion(PhasecatModel):
+class PublishedVersion(ChannelVersion):
     """What a publish did for one channel."""
 
-    schema_version: str = SCHEMA_VERSION
-    medium: Slug
-    channel: Channel
-    version: int = Field(ge=1)
-    status: VersionStatus
     content_sha256: Sha256
     created: bool = Field(description="False when identical content already existed (nothing new written)")
 
@@ -246,6 +246,7 @@ __all__ = [
     "AliasName",
     "AliasPublic",
     "ChannelSummary",
+    "ChannelVersion",
     "MeasurementPublic",
     "MediumCreate",
     "MediumPhaseFunctions",
