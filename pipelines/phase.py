@@ -32,6 +32,8 @@ import numpy as np
 from numpy.polynomial import legendre as _leg
 from numpy.typing import ArrayLike, NDArray
 
+from ._validation import finite_number
+
 if TYPE_CHECKING:  # pragma: no cover
     from phasecat.schemas.phase import PhaseFit as PhaseFitRecord
 
@@ -102,18 +104,8 @@ class PhaseModel(Protocol):
     def spec(self) -> str: ...
 
 
-def _finite_float(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {value!r} must be finite")
-    return v
-
-
 def _check_g(name: str, value: Any) -> float:
-    g = _finite_float(name, value)
+    g = finite_number(name, value)
     if not abs(g) < 1.0:
         raise ValueError(f"{name} = {value!r}: an HG asymmetry must satisfy |g| < 1")
     return g
@@ -275,7 +267,7 @@ class TwoLobeHG(_ModelMethods):
     name: str = field(default="2hg", init=False)
 
     def __post_init__(self) -> None:
-        w = _finite_float("weight", self.weight)
+        w = finite_number("weight", self.weight)
         if not 0.0 <= w <= 1.0:
             raise ValueError(f"weight = {self.weight!r} must lie in [0, 1]")
         object.__setattr__(self, "weight", w)
@@ -573,19 +565,19 @@ class MiePhase(_ModelMethods, _Frozen):
         x_step: float = _MIE_X_STEP,
     ) -> None:
         self.m_rel = _parse_m(m_rel)
-        self.wavelength_nm = _finite_float("wavelength_nm", wavelength_nm)
-        self.diameter_um = _finite_float("diameter_um", diameter_um)
-        self.n_medium = _finite_float("n_medium", n_medium)
+        self.wavelength_nm = finite_number("wavelength_nm", wavelength_nm)
+        self.diameter_um = finite_number("diameter_um", diameter_um)
+        self.n_medium = finite_number("n_medium", n_medium)
         for nm, val in (("wavelength_nm", self.wavelength_nm), ("diameter_um", self.diameter_um),
                         ("n_medium", self.n_medium)):
             if val <= 0:
                 raise ValueError(f"{nm} = {val!r} must be > 0")
-        sig = None if sigma_ln is None else _finite_float("sigma_ln", sigma_ln)
+        sig = None if sigma_ln is None else finite_number("sigma_ln", sigma_ln)
         if sig is not None and sig < 0:
             raise ValueError(f"sigma_ln = {sigma_ln!r} must be ≥ 0")
         self.sigma_ln = sig if sig else None
         self.n_sizes = _check_n(n_sizes, "n_sizes", 1)
-        self.x_step = _finite_float("x_step", x_step)
+        self.x_step = finite_number("x_step", x_step)
         if not 0 < self.x_step <= 1.0:
             raise ValueError(f"x_step = {x_step!r} must lie in (0, 1] (size-parameter step of the size average)")
         self._coef, self._g, self.size_parameter = self._expand()
@@ -771,13 +763,13 @@ def phase_grid(
     if lobe_weights is None:
         lw = [1.0] * len(gs)
     else:
-        lw = [_finite_float("lobe_weights", w) for w in lobe_weights]
+        lw = [finite_number("lobe_weights", w) for w in lobe_weights]
         if len(lw) != len(gs) or any(w < 0 for w in lw) or sum(lw) <= 0:
             raise ValueError(f"lobe_weights = {lobe_weights!r} must be {len(gs)} values ≥ 0, not all zero")
     shares = [w ** (1.0 / 3.0) * (math.log1p(2.0 / _peak_width_c(gv)) if abs(gv) >= 1e-3 else 1.0)
               for w, gv in zip(lw, gs, strict=True)]
     shares = [s_ / sum(shares) for s_ in shares]
-    fu = _finite_float("uniform_fraction", uniform_fraction)
+    fu = finite_number("uniform_fraction", uniform_fraction)
     if not 0.0 <= fu <= 1.0:
         raise ValueError(f"uniform_fraction = {uniform_fraction!r} must lie in [0, 1]")
 
@@ -847,7 +839,7 @@ def _with_unit(key: str, text: str, units: Mapping[str, float], default: str) ->
     unit = m.group(2) or default
     if unit not in units:
         raise ValueError(f"mie spec: {key}={text!r} has unit {unit!r}; use one of {sorted(units)}")
-    return _finite_float(f"mie spec {key}", m.group(1)) * units[unit]
+    return finite_number(f"mie spec {key}", m.group(1)) * units[unit]
 
 
 def _parse_floats(kind: str, body: str, count: int, names: Sequence[str]) -> list[float]:
@@ -984,13 +976,13 @@ def parse_phase_spec(spec: str, *, channel: str | None = None, base_dir: str | P
             wl = CHANNEL_WAVELENGTHS_NM[channel]
         else:
             raise ValueError("mie spec: missing wl= (or pass channel='R'|'G'|'B')")
-        nmed = _finite_float("mie spec nmed", opts.get("nmed", "1.33"))
-        sigma = _finite_float("mie spec sigma", opts["sigma"]) if "sigma" in opts else None
+        nmed = finite_number("mie spec nmed", opts.get("nmed", "1.33"))
+        sigma = finite_number("mie spec sigma", opts["sigma"]) if "sigma" in opts else None
         try:
             nsizes = int(opts.get("nsizes", "32"))
         except ValueError:
             raise ValueError(f"mie spec: nsizes={opts['nsizes']!r} is not an integer") from None
-        xstep = _finite_float("mie spec xstep", opts.get("xstep", repr(_MIE_X_STEP)))
+        xstep = finite_number("mie spec xstep", opts.get("xstep", repr(_MIE_X_STEP)))
         return MiePhase(m_rel, wl, d_um, n_medium=nmed, sigma_ln=sigma, n_sizes=nsizes, x_step=xstep)
     if kind == "table":
         if not body.strip():

@@ -32,7 +32,6 @@ bracket leaves the earlier frames unchanged.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -43,6 +42,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ._hashing import file_sha256
 from .rawio import (
     CHANNELS,
     WHITE_LEVEL_14BIT,
@@ -957,13 +957,6 @@ class WrittenFrameSet:
     sidecar: Path
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
 
 def write_frame_set(out: str | os.PathLike[str], frame_set: SynthFrameSet) -> WrittenFrameSet:
     """Write the frames as DNG plus a JSON sidecar with the truth.
@@ -995,11 +988,11 @@ def write_frame_set(out: str | os.PathLike[str], frame_set: SynthFrameSet) -> Wr
                                                                    frame_set.exposure_times_s, strict=False))]
     truth = dict(frame_set.truth)
     truth["frames"] = [
-        {"file": p.name, "exposure_time_s": t, "role": "signal", "sha256": _sha256(p)}
+        {"file": p.name, "exposure_time_s": t, "role": "signal", "sha256": file_sha256(p)}
         for p, t in zip(frames, frame_set.exposure_times_s, strict=True)
     ]
     truth["darks"] = [
-        {"file": p.name, "exposure_time_s": t, "role": "dark", "sha256": _sha256(p)}
+        {"file": p.name, "exposure_time_s": t, "role": "dark", "sha256": file_sha256(p)}
         for p, t in zip(darks, frame_set.exposure_times_s, strict=False)
     ]
     sidecar = directory / f"{stem}.json"

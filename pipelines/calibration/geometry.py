@@ -17,7 +17,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import time
@@ -30,6 +29,7 @@ import numpy as np
 
 from phasecat.schemas import ScreenMapping
 
+from .._hashing import file_sha256_or_none
 from .lens import distort, local_pitch_mm, pixels_to_screen
 
 __all__ = [
@@ -290,16 +290,6 @@ def fit_screen_mapping(
     return mapping, choice
 
 
-def _sha256_file(path: str | os.PathLike[str]) -> str | None:
-    try:
-        h = hashlib.sha256()
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-        return h.hexdigest()
-    except OSError:
-        return None
-
 
 def calibrate_geometry(
     image: Any,
@@ -348,7 +338,7 @@ def calibrate_geometry(
             f"({mapping.residual_rms_mm:.3g} mm), worst corner {float(err_px.max()):.3g} px; a flat, sharp board "
             f"gives under {max_rms_px:g} px rms — is the board bent, blurred or not lying on the screen?"
         )
-    sha = _sha256_file(image) if isinstance(image, (str, os.PathLike)) else None
+    sha = file_sha256_or_none(image) if isinstance(image, (str, os.PathLike)) else None
     mapping = mapping.model_copy(update={"pattern": pat, "square_mm": float(square_mm), "image_sha256": sha})
     return GeometryCalibration(
         mapping=mapping, corners_px=corners, board_mm=board, residual_mm=resid, model_choice=choice,

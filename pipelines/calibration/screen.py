@@ -16,7 +16,6 @@ T that needs many terms gets them, and one that needs few is not made noisy by t
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import time
@@ -34,6 +33,8 @@ from phasecat.schemas import (
     ScreenResponse,
     ScreenResponseReference,
 )
+
+from .._hashing import file_sha256_or_none
 
 __all__ = ["MIN_RANGE_DEG", "ScreenCalibration", "calibrate_screen_response", "plot_screen_response"]
 
@@ -99,16 +100,6 @@ def _phase_model(phase: Any, channel: str) -> tuple[Any, str]:
         raise ValueError(f"--phase {text!r} is not a valid phase function: ∫p dω = {norm:.4g}, not 1")
     return model, text
 
-
-def _sha256(path: str | os.PathLike[str]) -> str | None:
-    try:
-        h = hashlib.sha256()
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-        return h.hexdigest()
-    except (OSError, TypeError):
-        return None
 
 
 def _profiles(
@@ -401,7 +392,7 @@ def calibrate_screen_response(
     chosen = fits[int(np.argmax(weights))]
     degrees = [{"degree": f.degree, "chi2_reduced": f.chi2 / f.dof, "bic": f.bic, "weight": float(wt)}
                for f, wt in zip(fits, weights, strict=True)]
-    frame_sha = [s for s in (_sha256(f) for f in frames if isinstance(f, (str, os.PathLike))) if s]
+    frame_sha = [s for s in (file_sha256_or_none(f) for f in frames if isinstance(f, (str, os.PathLike))) if s]
     spec = models[chans[0]][1]
     response = ScreenResponse(
         theta=theta_out.tolist(), values=np.clip(values, 0.0, None).tolist(), sigma=sigma.tolist(),

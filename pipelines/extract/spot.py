@@ -121,18 +121,30 @@ def _halo_power_law(prof: RadialProfile, r_w: float) -> Callable[[np.ndarray], n
     return lambda x: a * np.power(x, s)
 
 
-def _second_moment_radius(
-    mosaic: Mosaic, profiles: dict[int, RadialProfile], center_xy: tuple[float, float], pitch: float, r_w: float
-) -> tuple[float, int] | None:
-    """√(2⟨r²⟩) of the spot power inside r_w (halo removed, pixel size corrected) and the samples."""
-    rp = r_w / pitch + 2
+def _disc_box(
+    mosaic: Mosaic, center_xy: tuple[float, float], pitch: float, radius_mm: float
+) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+    """The mosaic rows ``ya:yb`` and columns ``xa:xb`` that hold a disc of ``radius_mm`` about
+    ``center_xy`` (pixels, full-frame), with two pixels of margin, and each sample's distance from
+    the centre in mm; None when the box misses the mosaic."""
+    rp = radius_mm / pitch + 2
     cx0, cy0 = center_xy[0] - mosaic.x0, center_xy[1] - mosaic.y0
     ya, yb = max(0, int(cy0 - rp)), min(mosaic.shape[0], int(cy0 + rp) + 1)
     xa, xb = max(0, int(cx0 - rp)), min(mosaic.shape[1], int(cx0 + rp) + 1)
     if ya >= yb or xa >= xb:
         return None
     yy, xx = np.mgrid[ya:yb, xa:xb]
-    r = np.hypot(xx - cx0, yy - cy0) * pitch
+    return (ya, yb, xa, xb), np.hypot(xx - cx0, yy - cy0) * pitch
+
+
+def _second_moment_radius(
+    mosaic: Mosaic, profiles: dict[int, RadialProfile], center_xy: tuple[float, float], pitch: float, r_w: float
+) -> tuple[float, int] | None:
+    """√(2⟨r²⟩) of the spot power inside r_w (halo removed, pixel size corrected) and the samples."""
+    box = _disc_box(mosaic, center_xy, pitch, r_w)
+    if box is None:
+        return None
+    (ya, yb, xa, xb), r = box
     win = r <= r_w
     num = den = 0.0
     n_tot = 0
@@ -173,14 +185,11 @@ def channel_levels(
     out: dict[int, tuple[float, float, int]] = {}
     if r_in <= 0:
         return out
-    rp = r_in / pitch + 2
-    cx0, cy0 = center_xy[0] - mosaic.x0, center_xy[1] - mosaic.y0
-    ya, yb = max(0, int(cy0 - rp)), min(mosaic.shape[0], int(cy0 + rp) + 1)
-    xa, xb = max(0, int(cx0 - rp)), min(mosaic.shape[1], int(cx0 + rp) + 1)
-    if ya >= yb or xa >= xb:
+    box = _disc_box(mosaic, center_xy, pitch, r_in)
+    if box is None:
         return out
-    yy, xx = np.mgrid[ya:yb, xa:xb]
-    win = np.hypot(xx - cx0, yy - cy0) * pitch <= r_in
+    (ya, yb, xa, xb), r = box
+    win = r <= r_in
     for c in channels:
         vals, sat, use = _window_samples(mosaic, c, win, ya, yb, xa, xb)
         n = int(use.sum())
