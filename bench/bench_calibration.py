@@ -29,24 +29,20 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from phasecat.pipelines.calibration import PinholeCamera  # noqa: E402
-from phasecat.pipelines.calibration.geometry import calibrate_geometry, plot_geometry  # noqa: E402
+from phasecat.pipelines.calibration.geometry import plot_geometry  # noqa: E402
 from phasecat.pipelines.calibration.response import parse_screen_response  # noqa: E402
-from phasecat.pipelines.calibration.screen import calibrate_screen_response, plot_screen_response  # noqa: E402
+from phasecat.pipelines.calibration.screen import plot_screen_response  # noqa: E402
 from phasecat.pipelines.extract import extract_frame_set  # noqa: E402
 from phasecat.pipelines.phase import parse_phase_spec  # noqa: E402
 from phasecat.pipelines.synth import (  # noqa: E402
     synthesize_campaign_frame,
-    synthesize_chessboard_frame,
-    synthesize_flat_frame,
-    write_dng,
     write_frame_set,
 )
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, RigCalibration  # noqa: E402
+from tests.calibration_helpers import BEAM, DEPTH, calibrate_synthetic_rig, shape_error  # noqa: E402
 
 OUT_MD = ROOT / "docs" / "benchmarks" / "calibration.md"
 PLOTS = ROOT / "docs" / "calibration"
-DEPTH, BEAM = 10.0, 0.5
-BLACK = {"R": 512.0, "G": 512.0, "B": 512.0}
 SAMPLES = ["2hg:0.8,0.85,-0.3", "hg:0.8"]
 
 RIGS: dict[str, tuple[PinholeCamera, str]] = {
@@ -58,20 +54,11 @@ RIGS: dict[str, tuple[PinholeCamera, str]] = {
 }
 
 
-def shape_error(theta: np.ndarray, values: np.ndarray, measured: np.ndarray, truth: Any) -> tuple[np.ndarray, np.ndarray]:
-    m = measured & (theta >= math.radians(5)) & (theta <= math.radians(55))
-    q = values[m] / truth.pdf(theta[m])
-    return theta[m], np.abs(q * math.exp(-float(np.mean(np.log(q)))) - 1.0)
-
-
 def run_rig(name: str, cam: PinholeCamera, response: str, tmp: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"name": name, "response": response}
-    board = synthesize_chessboard_frame(cam, pattern=(11, 8), square_mm=3.8, seed=11)
-    write_dng(tmp / "board.dng", board.frames[0], cfa_pattern="RGGB", black_level=BLACK, white_level=16383,
-              exposure_time_s=0.04)
-    t0 = time.perf_counter()
-    geo = calibrate_geometry(tmp / "board.dng", pattern="11x8", square_mm=3.8)
-    out["t_geometry"] = time.perf_counter() - t0
+    rig = calibrate_synthetic_rig(tmp, cam, response, rig_id=name, seed=11)
+    geo, sc, cal = rig.geometry, rig.screen, rig.calibration
+    out["t_geometry"] = rig.t_geometry
     out["geometry"] = geo
     # mapping against the camera's truth over the whole frame (up to the board's rigid placement)
     u, v = np.meshgrid(np.linspace(0, cam.width - 1, 41), np.linspace(0, cam.height - 1, 27))
@@ -82,18 +69,7 @@ def run_rig(name: str, cam: PinholeCamera, response: str, tmp: Path) -> dict[str
     ca, cb = A.mean(0), B.mean(0)
     U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
     out["map_err_max"] = float(np.hypot(*((A - ca) @ (U @ Vt) + cb - B).T).max())
-    write_dng(tmp / "flat.dng", synthesize_flat_frame(cam, frames=8, seed=12), cfa_pattern="RGGB", black_level=BLACK,
-              white_level=16383, exposure_time_s=0.04)
-    ref = synthesize_campaign_frame(phase="hg:0.5", depth_mm=DEPTH, sigma_t=0.03, sigma_s=0.03, camera=cam,
-                                    screen_response=response, exposures_s=[1 / 400, 1 / 25, 1 / 5], orders="single",
-                                    beam_radius_mm=BEAM, seed=13)
-    refw = write_frame_set(tmp / "ref.dng", ref)
-    cal = RigCalibration(rig_id=name, depth_mm=DEPTH, pixel_pitch_mm=geo.mapping.pitch_center_mm,
-                         beam_radius_mm=BEAM, mapping=geo.mapping)
-    t0 = time.perf_counter()
-    sc = calibrate_screen_response([str(p) for p in refw.frames], calibration=cal, phase="hg:0.5", sigma_t=0.03,
-                                   sigma_s=0.03, flat=tmp / "flat.dng", ms_correction="off")
-    out["t_screen"] = time.perf_counter() - t0
+    out["t_screen"] = rig.t_screen
     out["screen"] = sc
     truth_t, _ = parse_screen_response(response)
     r = sc.response

@@ -21,6 +21,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench._plots import figure, save  # noqa: E402
 from phasecat.pipelines.extract import ALGORITHM_VERSION, extract_frame_set  # noqa: E402
 from phasecat.pipelines.rawio import read_raw  # noqa: E402
 from phasecat.schemas import ExtractionOptions  # noqa: E402
@@ -89,12 +90,7 @@ def estimator_table(tmp: Path, quick: bool) -> tuple[list[str], dict[str, list[t
 
 
 def pareto_plot(points: dict[str, list[tuple[float, float, float]]]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.2, 4.8))
+    fig, ax = figure((7.2, 4.8))
     for i, (label, pts) in enumerate(points.items()):
         if not pts:
             continue
@@ -104,15 +100,9 @@ def pareto_plot(points: dict[str, list[tuple[float, float, float]]]) -> None:
         ax.scatter([t], [err], color=f"C{i}", s=70, edgecolor="k", label=f"{label} (median)")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("extraction time per frame, 3 channels, 800×600 DNG (s)")
-    ax.set_ylabel("rms relative error over the measured range")
-    ax.set_title("extraction: run time vs error (each point one synthetic capture)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    OUT_PNG.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(OUT_PNG, dpi=110)
-    plt.close(fig)
+    save(fig, ax, OUT_PNG, xlabel="extraction time per frame, 3 channels, 800×600 DNG (s)",
+         ylabel="rms relative error over the measured range",
+         title="extraction: run time vs error (each point one synthetic capture)")
 
 
 def timing_24mp(tmp: Path, quick: bool) -> list[str]:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench._plots import figure, save
 from phasecat.pipelines.photon import Medium, SlabScene
 from phasecat.pipelines.photon.opencl import get_runtime, run_opencl
 from phasecat.pipelines.photon.reference import run_reference
@@ -144,12 +145,7 @@ def main() -> int:
 
 
 def _plot(rows: list[tuple[str, int, float, float, float, float]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    fig, ax = figure((6.4, 4.2))
     for eng, marker in (("OpenCL", "o"), ("NumPy", "s")):
         r = [x for x in rows if x[0] == eng]
         t = np.array([x[2] for x in r])
@@ -157,14 +153,8 @@ def _plot(rows: list[tuple[str, int, float, float, float, float]], path: Path) -
         err = np.array([x[3] for x in r])
         ax.loglog(t, se, marker + "-", label=f"{eng}: Rd standard error")
         ax.loglog(t, np.maximum(err, 1e-7), marker, mfc="none", label=f"{eng}: |Rd − reference|")
-    ax.set_xlabel("run time, s")
-    ax.set_ylabel("error of diffuse reflectance Rd")
-    ax.set_title("MCML case: error against run time")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, ax, path, xlabel="run time, s", ylabel="error of diffuse reflectance Rd",
+         title="MCML case: error against run time", legend_size=8)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from bench._plots import figure, save
+
 ROOT = Path(__file__).resolve().parent.parent
 OUT_DIR = ROOT / "docs" / "benchmarks"
 
@@ -312,12 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     fixed = measure(juice, size=bs, spp=adaptive_out.samples)
 
     # ---- plot: noise against render time, per variant and size
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = figure((6.4, 4.4))
     for (variant, size), rows in study.items():
         t = np.array([r["wall"] for r in rows])
         colour = "C0" if variant.startswith("scalar") else "C3"
@@ -327,14 +324,8 @@ def main(argv: list[str] | None = None) -> int:
                   color=colour, mfc="none", label=f"{variant} {size}², denoised")
     for tgt in targets:
         ax.axhline(tgt, color="grey", lw=0.7, ls=":")
-    ax.set_xlabel("wall time of one render, s")
-    ax.set_ylabel("pixel noise / image mean (two seeds)")
-    ax.set_title("Fig. 8 milk in the glass: noise against time")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(args.out_dir / "render_noise.png", dpi=110)
-    plt.close(fig)
+    save(fig, ax, args.out_dir / "render_noise.png", xlabel="wall time of one render, s",
+         ylabel="pixel noise / image mean (two seeds)", title="Fig. 8 milk in the glass: noise against time")
 
     # ---- report
     lines = [

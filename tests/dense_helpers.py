@@ -10,11 +10,33 @@ from typing import Any
 import numpy as np
 
 from phasecat.pipelines import synth
+from phasecat.pipelines.photon import SlabScene, simulate
+from phasecat.pipelines.photon.paths import PathSample, trace_paths
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionResult, RigCalibration
 from tests.test_extract_helpers import Capture
 
 #: Angles over which the shape error is judged (degrees).
 SHAPE_RANGE_DEG = (5.0, 60.0)
+
+
+def assert_within_mc_noise(z: np.ndarray, what: Any = None) -> None:
+    """Pulls z = (a − b) / combined standard error of two independent Monte Carlo tallies: finite,
+    every one within 4.5, and χ²/bin = mean z² below 1.6."""
+    assert np.all(np.isfinite(z)), what
+    assert np.max(np.abs(z)) < 4.5, (what, np.round(z, 2))
+    assert np.mean(z**2) < 1.6, (what, np.round(z, 2))
+
+
+def paths_against_kernel(sc: SlabScene) -> tuple[PathSample, np.ndarray, Any]:
+    """Recorded paths of ``sc`` (float64 reference tracer, 300 000 photons, seed 3) checked against
+    the OpenCL kernel's order-≥2 annulus tally (float32, 3 000 000 independent photons, seed 11)
+    with :func:`assert_within_mc_noise`; returns the paths, their E_ms per annulus and the kernel's
+    channel result."""
+    ps = trace_paths(sc, sc.media[0], photons=300_000, seed=3)
+    e, se = ps.irradiance()
+    ref = simulate(sc, photons=3_000_000, seed=11, engine="mc").channels[0]
+    assert_within_mc_noise((e - ref.radial[2]) / np.hypot(se, ref.radial_stderr[2]))
+    return ps, e, ref
 
 
 def dense_capture(

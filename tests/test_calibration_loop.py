@@ -18,24 +18,18 @@ import numpy as np
 import pytest
 
 from phasecat.pipelines.calibration import PinholeCamera
-from phasecat.pipelines.calibration.geometry import calibrate_geometry
 from phasecat.pipelines.calibration.response import parse_screen_response
 from phasecat.pipelines.calibration.screen import calibrate_screen_response
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.phase import parse_phase_spec
 from phasecat.pipelines.synth import (
     synthesize_campaign_frame,
-    synthesize_chessboard_frame,
-    synthesize_flat_frame,
-    write_dng,
     write_frame_set,
 )
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, RigCalibration
+from tests.calibration_helpers import BEAM, DEPTH, calibrate_synthetic_rig, shape_error
 
 RESPONSE = "1-0.3sin2"
-DEPTH = 10.0
-BEAM = 0.5
-BLACK = {"R": 512.0, "G": 512.0, "B": 512.0}
 
 
 def _camera() -> PinholeCamera:
@@ -43,32 +37,13 @@ def _camera() -> PinholeCamera:
                          distortion_corner=-0.03, vignetting="cos4", screen_center_mm=(0.4, -0.3))
 
 
-def shape_error(theta: np.ndarray, values: np.ndarray, measured: np.ndarray, truth: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(θ, |p/p_true·c − 1|) over the measured 5°–55°, c the geometric-mean scale."""
-    m = measured & (theta >= math.radians(5)) & (theta <= math.radians(55))
-    q = values[m] / truth.pdf(theta[m])
-    return theta[m], np.abs(q * math.exp(-float(np.mean(np.log(q)))) - 1.0)
-
-
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp("rig")
     cam = _camera()
-    board = synthesize_chessboard_frame(cam, pattern=(11, 8), square_mm=3.8, seed=1)
-    write_dng(tmp / "board.dng", board.frames[0], cfa_pattern="RGGB", black_level=BLACK, white_level=16383,
-              exposure_time_s=0.04)
-    geo = calibrate_geometry(tmp / "board.dng", pattern="11x8", square_mm=3.8)
-    write_dng(tmp / "flat.dng", synthesize_flat_frame(cam, frames=8, seed=2), cfa_pattern="RGGB", black_level=BLACK,
-              white_level=16383, exposure_time_s=0.04)
-    ref = synthesize_campaign_frame(phase="hg:0.5", depth_mm=DEPTH, sigma_t=0.03, sigma_s=0.03, camera=cam,
-                                    screen_response=RESPONSE, exposures_s=[1 / 400, 1 / 25, 1 / 5], orders="single",
-                                    beam_radius_mm=BEAM, seed=3)
-    refw = write_frame_set(tmp / "ref.dng", ref)
-    cal = RigCalibration(rig_id="sim", depth_mm=DEPTH, pixel_pitch_mm=geo.mapping.pitch_center_mm,
-                         beam_radius_mm=BEAM, mapping=geo.mapping)
-    sc = calibrate_screen_response([str(p) for p in refw.frames], calibration=cal, phase="hg:0.5", sigma_t=0.03,
-                                   sigma_s=0.03, flat=tmp / "flat.dng", ms_correction="off")
-    return {"tmp": tmp, "camera": cam, "geometry": geo, "screen": sc, "ref_frames": refw.frames,
+    r = calibrate_synthetic_rig(tmp, cam, RESPONSE, rig_id="sim", seed=1)
+    geo, sc, cal = r.geometry, r.screen, r.calibration
+    return {"tmp": tmp, "camera": cam, "geometry": geo, "screen": sc, "ref_frames": r.ref_frames,
             "calibration": cal.model_copy(update={"screen_response": sc.response})}
 
 

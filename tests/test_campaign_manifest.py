@@ -77,46 +77,36 @@ def test_valid_manifest_resolves_calibrations_frames_and_conditions(folder: Path
     assert m.extraction_options().channels == m.channels
 
 
-def test_sigma_s_above_sigma_t_is_refused_naming_field_and_value(folder: Path) -> None:
+#: One invalid edit (or two) of the manifest → what the refusal must name: the field and the value.
+REFUSALS: dict[str, tuple[list[tuple[tuple[str | int, ...], Any]], list[str]]] = {
+    "sigma_s_above_sigma_t": (
+        [(("media", 0, "coefficients"), {"sigma_t": [0.011, 0.014, 0.015], "sigma_s": [0.009, 0.011, 0.041]})],
+        ["media[0].coefficients", "sigma_s[2] = 0.041", "sigma_t[2] = 0.015"]),
+    "unknown_rig": ([(("captures", 0, "rig"), "rig-z")], ["captures[0].rig = 'rig-z'", "rig-a, rig-b"]),
+    "unknown_medium": ([(("captures", 2, "medium"), "beer")], ["captures[2].medium = 'beer'"]),
+    "capture_with_no_frames": ([(("captures", 1, "frames"), "frames/rig-b/milk/*.nef")],
+                               ["captures[1].frames = 'frames/rig-b/milk/*.nef' matches no file"]),
+    "duplicated_slug": ([(("media", 1, "slug"), "milk-diluted")],
+                        ["media[1].slug = 'milk-diluted' duplicates media[0].slug"]),
+    "duplicated_rig_and_pair": ([(("rigs", 1, "id"), "rig-a"), (("captures", 1, "rig"), "rig-a")],
+                                ["rigs[1].id = 'rig-a' duplicates rigs[0].id",
+                                 "captures[1] repeats (medium 'milk-diluted', rig 'rig-a')"]),
+}
+
+
+@pytest.mark.parametrize("edits,needles", list(REFUSALS.values()), ids=list(REFUSALS))
+def test_invalid_manifest_is_refused_naming_field_and_value(
+    folder: Path, edits: list[tuple[tuple[str | int, ...], Any]], needles: list[str]
+) -> None:
     data = copy.deepcopy(MANIFEST)
-    data["media"][0]["coefficients"] = {"sigma_t": [0.011, 0.014, 0.015], "sigma_s": [0.009, 0.011, 0.041]}
+    for (*path, key), value in edits:
+        target: Any = data
+        for step in path:
+            target = target[step]
+        target[key] = value
     text = refusal(folder, data)
-    assert "media[0].coefficients" in text and "sigma_s[2] = 0.041" in text and "sigma_t[2] = 0.015" in text, text
-
-
-def test_unknown_rig_is_refused(folder: Path) -> None:
-    data = copy.deepcopy(MANIFEST)
-    data["captures"][0]["rig"] = "rig-z"
-    text = refusal(folder, data)
-    assert "captures[0].rig = 'rig-z'" in text and "rig-a, rig-b" in text, text
-
-
-def test_unknown_medium_is_refused(folder: Path) -> None:
-    data = copy.deepcopy(MANIFEST)
-    data["captures"][2]["medium"] = "beer"
-    assert "captures[2].medium = 'beer'" in refusal(folder, data)
-
-
-def test_capture_with_no_frames_is_refused(folder: Path) -> None:
-    data = copy.deepcopy(MANIFEST)
-    data["captures"][1]["frames"] = "frames/rig-b/milk/*.nef"
-    text = refusal(folder, data)
-    assert "captures[1].frames = 'frames/rig-b/milk/*.nef' matches no file" in text, text
-
-
-def test_duplicated_slug_is_refused(folder: Path) -> None:
-    data = copy.deepcopy(MANIFEST)
-    data["media"][1]["slug"] = "milk-diluted"
-    assert "media[1].slug = 'milk-diluted' duplicates media[0].slug" in refusal(folder, data)
-
-
-def test_duplicated_rig_and_pair_are_refused(folder: Path) -> None:
-    data = copy.deepcopy(MANIFEST)
-    data["rigs"][1]["id"] = "rig-a"
-    data["captures"][1]["rig"] = "rig-a"
-    text = refusal(folder, data)
-    assert "rigs[1].id = 'rig-a' duplicates rigs[0].id" in text
-    assert "captures[1] repeats (medium 'milk-diluted', rig 'rig-a')" in text
+    for needle in needles:
+        assert needle in text, (needle, text)
 
 
 def test_field_level_refusals(folder: Path) -> None:

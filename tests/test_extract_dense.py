@@ -18,7 +18,7 @@ from phasecat.pipelines.phase import HenyeyGreenstein, TwoLobeHG
 from phasecat.pipelines.photon import Beam, Medium, SlabScene, simulate
 from phasecat.pipelines.photon.paths import trace_paths
 from phasecat.schemas import ExtractionOptions
-from tests.dense_helpers import dense_capture, shape_errors
+from tests.dense_helpers import dense_capture, paths_against_kernel, shape_errors
 
 #: Targets on the measured angles from 5° to 60°: shape error median and 90th percentile, 3σ coverage.
 SHAPE_MEDIAN_MAX = 0.03
@@ -40,13 +40,7 @@ def test_paths_match_the_opencl_tally(n_medium: float, tau: float) -> None:
     standard errors, and χ²/bin near 1."""
     sc = _scene(HenyeyGreenstein(0.9), n_medium=n_medium, tau=tau, albedo=1.0 if tau > 2 else 0.95,
                 r_max_mm=50.0 * math.tan(math.radians(70.0)))
-    ps = trace_paths(sc, sc.media[0], photons=300_000, seed=3)
-    e, se = ps.irradiance()
-    ref = simulate(sc, photons=3_000_000, seed=11, engine="mc").channels[0]
-    z = (e - ref.radial[2]) / np.hypot(se, ref.radial_stderr[2])
-    assert np.all(np.isfinite(z))
-    assert np.max(np.abs(z)) < 4.5, np.round(z, 2)
-    assert np.mean(z**2) < 1.6, np.round(z, 2)
+    ps, _, _ = paths_against_kernel(sc)
     assert np.all(ps.path_order >= 2)
 
 

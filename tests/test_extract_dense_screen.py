@@ -20,11 +20,11 @@ from phasecat.pipelines import synth
 from phasecat.pipelines.calibration.response import parse_screen_response, screen_weight_table
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.phase import HenyeyGreenstein
-from phasecat.pipelines.photon import Beam, Medium, SlabScene, simulate
+from phasecat.pipelines.photon import Beam, Medium, SlabScene
 from phasecat.pipelines.photon.paths import trace_paths
 from phasecat.pipelines.photon.reference import run_reference
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, RigCalibration
-from tests.dense_helpers import shape_errors
+from tests.dense_helpers import assert_within_mc_noise, paths_against_kernel, shape_errors
 from tests.test_extract_helpers import Capture
 
 RESPONSE = "1-0.3sin2"
@@ -47,22 +47,15 @@ def test_reference_tally_weights_like_the_opencl_kernel() -> None:
     the float32 kernel, independent photons): within 4.5 combined standard errors, χ²/bin near 1; and
     the weighting is visible (the T-weighted paths fall below the unweighted ones at large r)."""
     sc = _scene(_weights(), r_max_mm=L * math.tan(math.radians(70.0)))
-    ps = trace_paths(sc, sc.media[0], photons=300_000, seed=3)
-    e, se = ps.irradiance()
-    ref = simulate(sc, photons=3_000_000, seed=11, engine="mc").channels[0]
-    z = (e - ref.radial[2]) / np.hypot(se, ref.radial_stderr[2])
-    assert np.all(np.isfinite(z))
-    assert np.max(np.abs(z)) < 4.5, np.round(z, 2)
-    assert np.mean(z**2) < 1.6, np.round(z, 2)
+    _, e, ref = paths_against_kernel(sc)
     # the same tally without the recorder, order 1 included (its incidence is its scattering angle)
     tal = run_reference(sc, sc.media[0], photons=300_000, seed=3)
     e_ref, se_ref = tal.radial_irradiance(sc.r_edges_mm)
     for order in (1, 2):
         use = ref.radial[order] > 0
         zz = (e_ref[order] - ref.radial[order]) / np.hypot(se_ref[order], ref.radial_stderr[order])
-        assert use.sum() >= 30 and np.all(np.isfinite(zz[use]))
-        assert np.max(np.abs(zz[use])) < 4.5, (order, np.round(zz, 2))
-        assert np.mean(zz[use] ** 2) < 1.6, (order, np.round(zz, 2))
+        assert use.sum() >= 30
+        assert_within_mc_noise(zz[use], order)
     # unweighted paths of the same photons: T < 1 off the normal, so the weighted sum is smaller, and
     # by about T at the single-scattering angle far out
     ps1 = trace_paths(_scene(None, r_max_mm=sc.r_max_mm), sc.media[0], photons=300_000, seed=3)

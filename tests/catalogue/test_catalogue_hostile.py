@@ -218,21 +218,16 @@ def test_a_malformed_token_setting_names_the_field_never_the_token(monkeypatch: 
     assert secret not in str(info.value) and secret not in repr(info.value.__cause__)
 
 
+def _serve_command(port: int, tmp_path: Path) -> list[str]:
+    """``phasecat catalogue serve`` on ``port`` over a fresh SQLite database in ``tmp_path``."""
+    return [sys.executable, "-m", "phasecat.services.cli", "catalogue", "serve", "--port", str(port),
+            "--database-url", f"sqlite:///{tmp_path / 'c.sqlite'}"]
+
+
 def test_the_serve_command_reports_a_bad_token_setting_in_one_line_without_it(tmp_path: Path) -> None:
     secret = "Zq8-another-secret"
     env = {**os.environ, "PHASECAT_API_TOKENS": f"{secret}:admin"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "phasecat.services.cli",
-        "catalogue",
-        "serve",
-        "--port",
-        str(free_port()),
-        "--database-url",
-        f"sqlite:///{tmp_path / 'c.sqlite'}",
-    ]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(_serve_command(free_port(), tmp_path), env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode != 0
     assert "PHASECAT_API_TOKENS" in done.stderr and secret not in done.stderr + done.stdout
     assert "Traceback" not in done.stderr
@@ -246,18 +241,7 @@ def served(tmp_path: Path) -> Iterator[str]:
     """``phasecat catalogue serve`` as users run it (a subprocess), on a fresh SQLite database."""
     port = free_port()
     env = {**os.environ, "PHASECAT_API_TOKENS": TOKENS}
-    cmd = [
-        sys.executable,
-        "-m",
-        "phasecat.services.cli",
-        "catalogue",
-        "serve",
-        "--port",
-        str(port),
-        "--database-url",
-        f"sqlite:///{tmp_path / 'c.sqlite'}",
-    ]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(_serve_command(port, tmp_path), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 60
