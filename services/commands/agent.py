@@ -70,11 +70,13 @@ def register(subparsers: Any) -> None:
 
 
 def load_calibration(args: argparse.Namespace) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import RigCalibration
 
     if args.calibration is not None:
         text = args.calibration.read_text(encoding="utf-8")
         if args.calibration.suffix.lower() in {".yaml", ".yml"}:
+            # lazy: PyYAML, only for YAML files
             import yaml
 
             data = yaml.safe_load(text)
@@ -95,6 +97,7 @@ def load_calibration(args: argparse.Namespace) -> Any:
 
 
 def load_coefficients(args: argparse.Namespace) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import Channel, ChannelCoefficients
 
     if args.sigma_t is None and args.sigma_s is None:
@@ -106,6 +109,7 @@ def load_coefficients(args: argparse.Namespace) -> Any:
 
 
 def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:
+    # lazy: the agent's stack (Celery, SQLAlchemy, object store: optional extras), the schemas, the settings
     from phasecat.schemas import ExtractionOptions, is_slug
 
     from ..agent import AgentConfig, CaptureAgent, Outbox
@@ -136,6 +140,7 @@ def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:
     agent = CaptureAgent(cfg, outbox=outbox, store=open_store(settings), celery_app=client_app(settings),
                          jobs=jobs)
     if args.metrics_port:
+        # lazy: prometheus_client, the capture-agent (optional extras, not in the core install)
         from .. import metrics
         from ..agent import outbox_collector
         from ..health import dependency_collector
@@ -157,6 +162,7 @@ def _install_stop() -> list[bool]:
 
 
 def _run(agent: Any, args: argparse.Namespace) -> int:
+    # lazy: the capture-agent (optional extras, not in the core install)
     from ..agent import AgentFatal
 
     stopping = _install_stop()
@@ -177,6 +183,7 @@ def run_watch(args: argparse.Namespace) -> int:
 
 
 def run_upload(args: argparse.Namespace) -> int:
+    # lazy: the capture-agent (optional extras, not in the core install)
     from ..agent import AgentFatal
 
     agent = build_agent(args, watch_dir=None)

@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from ._argtypes import channels, coefficients
 from ._output import write_output, write_with_plot
 
@@ -73,6 +75,7 @@ def load_calibration_dict(path: str) -> dict[str, Any]:
     text = p.read_text(encoding="utf-8")
     try:
         if p.suffix.lower() in (".yaml", ".yml"):
+            # lazy: PyYAML, only for YAML files
             import yaml
 
             data = yaml.safe_load(text)
@@ -89,8 +92,8 @@ def load_calibration_dict(path: str) -> dict[str, Any]:
 
 def _validated(data: dict[str, Any], what: str) -> Any:
     """Validate a (possibly depth-less) calibration dict; returns the dict back (JSON-ready)."""
-    from pydantic import ValidationError
 
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import RigCalibration
 
     probe = dict(data)
@@ -108,7 +111,7 @@ def _validated(data: dict[str, Any], what: str) -> Any:
 def _write(path: str, data: dict[str, Any]) -> None:
     """The calibration as YAML (``.yaml``/``.yml``) or JSON, written atomically."""
     if Path(path).suffix.lower() in (".yaml", ".yml"):
-        import yaml  # lazy: PyYAML costs ~50 ms of start-up and only YAML outputs need it
+        import yaml  # lazy: PyYAML, only for YAML files
 
         text = yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
     else:
@@ -138,6 +141,7 @@ def _print_summary(summary: dict[str, Any]) -> int:
 
 
 def run_geometry(args: argparse.Namespace) -> int:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.calibration.geometry import calibrate_geometry, plot_geometry
 
     _check_out(args.out)
@@ -166,6 +170,7 @@ def run_geometry(args: argparse.Namespace) -> int:
 
 
 def run_screen(args: argparse.Namespace) -> int:
+    # lazy: the science modules and the schemas: slow imports, not needed for --help
     from phasecat.pipelines.calibration.screen import calibrate_screen_response, plot_screen_response
     from phasecat.schemas import RigCalibration
 
@@ -223,6 +228,7 @@ def describe(data: dict[str, Any]) -> str:
         lines.append("  mapping           none: one nominal pitch")
     sr = data.get("screen_response")
     if sr:
+        # lazy: NumPy: slow to import, not needed for --help
         import numpy as np
 
         th = np.asarray(sr["theta"])

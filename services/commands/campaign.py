@@ -51,6 +51,7 @@ def _action(sub: Any, name: str, func: Any, *, help: str, json_help: str) -> arg
 
 
 def _manifest(path: str) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas.campaign import CampaignManifest
 
     return CampaignManifest.from_file(path)
@@ -71,6 +72,7 @@ def run_validate(args: argparse.Namespace) -> int:
 
 
 def run_run(args: argparse.Namespace) -> int:
+    # lazy: the pipeline (SQLAlchemy, Celery: optional extras) and the settings
     from ..campaign import run_campaign
     from ..config import get_settings
 
@@ -93,6 +95,7 @@ def run_run(args: argparse.Namespace) -> int:
 
 
 def run_status(args: argparse.Namespace) -> int:
+    # lazy: the pipeline (SQLAlchemy, Celery: optional extras) and the settings
     from ..campaign import campaign_status
     from ..config import get_settings
 
@@ -111,6 +114,7 @@ def run_status(args: argparse.Namespace) -> int:
 
 
 def run_report(args: argparse.Namespace) -> int:
+    # lazy: the pipeline (SQLAlchemy, Celery: optional extras) and the settings
     from ..campaign import campaign_report
     from ..config import get_settings
 

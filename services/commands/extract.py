@@ -9,6 +9,7 @@ partial output), and optionally a plot.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -18,8 +19,11 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from pydantic import TypeAdapter, ValidationError
+
 from ._argtypes import center, channels, coefficients, numbers
 from ._output import check_output_path, write_output, write_with_plot
+from .calibrate import load_calibration_dict
 
 ARCHIVE_SUFFIXES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz")
 
@@ -146,6 +150,7 @@ def _archive_members(path: str, progress: bool) -> list[tuple[str, bytes]]:
 def _bar(items: Any, desc: str, enabled: bool) -> Any:
     if not enabled:
         return items
+    # lazy: tqdm, only with a progress bar
     from tqdm import tqdm
 
     return tqdm(items, desc=desc, unit="file", file=sys.stderr)
@@ -153,6 +158,7 @@ def _bar(items: Any, desc: str, enabled: bool) -> Any:
 
 def _load_inputs(paths: list[str], progress: bool, exposures: list[float] | None, sidecar: dict[str, Any] | None) -> list[Any]:
     """Frames as paths or decoded frames (archive members are decoded from memory)."""
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.rawio import load_frame, read_raw
 
     frames: list[Any] = []
@@ -183,12 +189,11 @@ def _load_inputs(paths: list[str], progress: bool, exposures: list[float] | None
 
 
 def _renamed(fr: Any, name: str) -> Any:
-    import dataclasses
-
     return dataclasses.replace(fr, source=name)
 
 
 def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.phase import TabulatedPhase
 
     out: dict[str, Any] = {}
@@ -209,13 +214,12 @@ def _read_json(path: str, option: str) -> Any:
 
 
 def _calibration(args: argparse.Namespace) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import RigCalibration
 
     base: dict[str, Any] = {"rig_id": "cli"}
     if args.calibration:
         if Path(args.calibration).suffix.lower() in (".yaml", ".yml"):
-            from .calibrate import load_calibration_dict
-
             base = load_calibration_dict(args.calibration)
         else:
             base = _read_json(args.calibration, "--calibration")
@@ -239,6 +243,7 @@ def _calibration(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the science modules and the schemas: slow imports, not needed for --help
     import numpy as np
 
     from phasecat.pipelines.extract import extract_frame_set, plot_extraction
@@ -247,8 +252,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_path(args.out, option="--out")
     check_output_path(args.plot, option="--plot")
     if args.medium is not None:
-        from pydantic import TypeAdapter, ValidationError
-
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas.common import Slug
 
         try:
@@ -285,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
         "conditions": dict(args.conditions or {}),
     })
     if args.pixel_pitch_mm is not None and calibration.mapping is not None:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import QualityFlag
 
         result.quality_flags.append(QualityFlag(

@@ -19,6 +19,7 @@ def register(subparsers: Any) -> None:
 
 
 def lineage(database_url: str, slug: str, channel: str, version: str) -> dict[str, Any]:
+    # lazy: the catalogue (SQLAlchemy: optional extra) and the schemas
     from phasecat.schemas import Channel
 
     from ..catalogue.errors import CatalogueError
@@ -34,6 +35,7 @@ def lineage(database_url: str, slug: str, channel: str, version: str) -> dict[st
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the settings: slow to import, not needed for --help
     from ..config import get_settings
 
     data = lineage(get_settings().database.url, args.slug, args.channel, args.version)

@@ -48,6 +48,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the pipeline (SQLAlchemy, Celery: optional extras), the schemas, the settings
     from phasecat.schemas import EstimatorMethod, MsCorrection
 
     from ..config import get_settings
@@ -55,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     if args.metrics_port:
+        # lazy: prometheus_client (optional extras, not in the core install)
         from .. import metrics
 
         metrics.serve(args.metrics_port, collectors=[items_collector(settings.database.url)])

@@ -28,6 +28,7 @@ from typing import Any
 
 from ._argtypes import coefficients, size_type
 from ._output import check_output_path
+from .catalogue import require_existing_sqlite
 
 CHANNELS = ("R", "G", "B")
 
@@ -93,6 +94,7 @@ def _coefficients(args: argparse.Namespace, fallback: dict[str, tuple[float, flo
 
 
 def _media_from_extraction(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import ExtractionResult
 
     path: Path = args.extraction
@@ -116,6 +118,7 @@ def _media_from_extraction(args: argparse.Namespace) -> tuple[dict[str, Any], li
         # the measurement conditions travel with the result when the extraction was given them
         conditions = result.conditions or (result.provenance.conditions if result.provenance is not None else None)
         if conditions is not None:
+            # lazy: the renderer: slow to import, not needed for --help
             from phasecat.pipelines.render import concentration_from_conditions
 
             args.concentration = concentration_from_conditions(conditions)
@@ -149,6 +152,7 @@ def _render_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _request(args: argparse.Namespace) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import ChannelCoefficients, RenderRequest
 
     versions = None if args.version is None else {c: int(args.version) for c in CHANNELS}
@@ -166,12 +170,11 @@ def _request(args: argparse.Namespace) -> Any:
 
 
 def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], list[str], dict[str, int]]:
+    # lazy: the catalogue and Celery (optional extras), the settings
     from phasecat.services.catalogue.repository import Catalogue
     from phasecat.services.config import get_settings
     from phasecat.services.worker.base import PermanentError
     from phasecat.services.worker.render import load_render_inputs
-
-    from .catalogue import require_existing_sqlite
 
     req = _request(args)
     require_existing_sqlite(get_settings().database.url)  # reading a catalogue never creates one
@@ -188,6 +191,7 @@ def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], lis
 
 
 def _submit(args: argparse.Namespace) -> int:
+    # lazy: Celery (optional extras); the settings: slow to import, not needed for --help
     from phasecat.services.config import get_settings
     from phasecat.services.worker.app import RENDER, Queue, client_app
 
@@ -219,6 +223,7 @@ class _Progress:
     def __call__(self, stage: str, done: int, total: int) -> None:
         if not self.enabled:
             return
+        # lazy: tqdm, only with a progress bar
         from tqdm import tqdm
 
         if stage == "render":
@@ -237,6 +242,7 @@ class _Progress:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the renderer: slow to import, not needed for --help
     from phasecat.pipelines.render import render_preview
 
     if args.submit:
@@ -269,6 +275,7 @@ def run(args: argparse.Namespace) -> int:
         noisy_out.parent.mkdir(parents=True, exist_ok=True)
         noisy_out.write_bytes(out.png_noisy)
     if args.linear is not None:
+        # lazy: NumPy: slow to import, not needed for --help
         import numpy as np
 
         np.save(args.linear, out.image)

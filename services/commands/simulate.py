@@ -86,6 +86,7 @@ def _per_channel(values: list[float], channels: list[str], name: str) -> dict[st
 
 
 def build_request(args: argparse.Namespace) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import SimulationRequest
     from phasecat.schemas.messages import ChannelScene, TankGeometry
 
@@ -120,6 +121,7 @@ def build_request(args: argparse.Namespace) -> Any:
 
 def _check_run_time(request: Any, args: argparse.Namespace) -> None:
     """Estimate a large run's time from a pilot run; refuse one above CONFIRM_ABOVE_S without --yes."""
+    # lazy: the photon engines (NumPy, PyOpenCL): slow to import, not needed for --help
     from phasecat.pipelines.photon import SlabScene, choose_engine, simulate_request
 
     planned = max(int(request.photons), int(request.max_photons or 0) if request.target_rel_error else 0)
@@ -145,6 +147,7 @@ def _check_run_time(request: Any, args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the photon engines (NumPy, PyOpenCL): slow to import, not needed for --help
     from phasecat.pipelines.photon import simulate_request
 
     check_output_path(args.out, option="--out")

@@ -7,6 +7,8 @@ import json
 from datetime import UTC, datetime
 from typing import Any
 
+from ..urls import sqlite_path
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("status", help="state of each frame set (captured, uploaded, queued, extracting, "
@@ -29,6 +31,7 @@ def _age(t: datetime | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: SQLAlchemy (optional extras); the settings: slow to import, not needed for --help
     from ..config import get_settings
     from ..jobs import STATES, JobStore
 
@@ -36,7 +39,6 @@ def run(args: argparse.Namespace) -> int:
     for st in args.state or []:
         if st not in STATES:
             raise ValueError(f"--state must be one of {', '.join(STATES)}, got {st!r}")
-    from phasecat.services.urls import sqlite_path
 
     db_file = sqlite_path(settings.database.url)
     if db_file is not None and not db_file.exists() and not args.outbox:
@@ -58,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     counts = jobs.counts(campaign=args.campaign)
     outbox = None
     if args.outbox:
+        # lazy: the capture-agent (optional extras, not in the core install)
         from ..agent.outbox import Outbox
 
         box = Outbox(args.outbox)

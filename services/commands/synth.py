@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 from ._argtypes import center, coefficients, numbers, size_type
@@ -82,8 +83,6 @@ def register(subparsers: Any) -> None:
 
 
 def _flat_path(out: str) -> Any:
-    from pathlib import Path
-
     target = Path(out)
     if target.suffix.lower() == ".dng":
         return target.with_name(f"{target.stem}_flat.dng")
@@ -91,6 +90,7 @@ def _flat_path(out: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.synth import synthesize_campaign_frame, write_frame_set
 
     # NAME.dng, or a directory that receives frame*.dng
@@ -98,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pixel_pitch_mm is None:
         args.pixel_pitch_mm = 0.1
         if args.chessboard is not None:
+            # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
             from phasecat.pipelines.calibration.geometry import parse_pattern
 
             cols, rows = parse_pattern(args.chessboard)
@@ -108,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--pixel-pitch-mm must be positive, got {args.pixel_pitch_mm!r}")
     camera = None
     if args.camera is not None or args.chessboard is not None:
+        # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
         from phasecat.pipelines.calibration import PinholeCamera, parse_camera
 
         camera = (parse_camera(args.camera, width=args.size[0], height=args.size[1], pitch_mm=args.pixel_pitch_mm)
@@ -166,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_flat(args: argparse.Namespace, camera: Any, sensor: Any) -> Any:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.calibration import PinholeCamera
     from phasecat.pipelines.synth import synthesize_flat_frame, write_dng
 
@@ -182,6 +185,7 @@ def _write_flat(args: argparse.Namespace, camera: Any, sensor: Any) -> Any:
 
 
 def _run_chessboard(args: argparse.Namespace, camera: Any) -> int:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.calibration.geometry import parse_pattern
     from phasecat.pipelines.synth import synthesize_chessboard_frame, write_frame_set
 

@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import shutil
 import signal
 import socket
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -43,6 +45,7 @@ def register(subparsers: Any) -> None:
 
 
 def parse_queues(text: str) -> list[str]:
+    # lazy: the settings: slow to import, not needed for --help
     from ..config import QUEUES
 
     queues = [q.strip() for q in text.split(",") if q.strip()]
@@ -53,6 +56,7 @@ def parse_queues(text: str) -> list[str]:
 
 
 def _drain_monitor(app: Any, queues: list[str], idle_s: float) -> None:
+    # lazy: Celery (optional extras, not in the core install)
     from celery.worker import state
 
     from ..worker.app import queue_lengths
@@ -77,8 +81,6 @@ def _drain_monitor(app: Any, queues: list[str], idle_s: float) -> None:
 
 def _multiprocess_metrics(base: Path | None) -> None:
     """A fresh PROMETHEUS_MULTIPROC_DIR, before any metric exists: every pool process writes its own files."""
-    import shutil
-    import tempfile
 
     if "phasecat.services.metrics" in sys.modules:
         log.warning("phasecat.services.metrics was imported before the worker set up multiprocess mode")
@@ -93,6 +95,7 @@ def _multiprocess_metrics(base: Path | None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the settings: slow to import, not needed for --help
     from ..config import get_settings
 
     queues = parse_queues(args.queues)
@@ -101,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         _multiprocess_metrics(settings.paths.metrics_dir)
 
     # after the multiprocess set-up: importing the tasks creates the metrics
+    # lazy: Celery, prometheus_client (optional extras, not in the core install)
     from celery import signals
 
     from .. import metrics
