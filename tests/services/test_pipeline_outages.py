@@ -7,6 +7,8 @@ verified, and every frame set must be extracted exactly once.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -76,46 +78,49 @@ def _wait_done(env: dict[str, str], n: int, *procs: Process) -> None:
     wait_for(lambda: jobs.counts(campaign="c1").get("done", 0) == n, timeout=90, what=f"{n} sets done\n{logs}")
 
 
-def test_s3_down_while_frames_arrive(tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW,
-                                     frame_factory: FrameFactory) -> None:
-    incoming, cal, w = _setup(tmp_path, distributed_env, frame_factory)
-    agent = _agent(tmp_path, distributed_env, incoming, cal)
+@contextmanager
+def _frames_arrive_while_down(server: VersityGW | RedisServer, tmp_path: Path, env: dict[str, str],
+                              frame_factory: FrameFactory, *, prefix: str, seed: int) -> Iterator[tuple[Process, Outbox]]:
+    """The agent and a ready worker; ``server`` stopped and three frame sets written into the agent's folder.
+
+    The block checks the agent's outbox during the outage; after it the server comes back, and every
+    set must then be extracted with each frame stored exactly once.
+    """
+    incoming, cal, w = _setup(tmp_path, env, frame_factory)
+    agent = _agent(tmp_path, env, incoming, cal)
     try:
         wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
-        s3_server.stop()
-        written = [frame_factory.write_set(incoming, f"s{i}", seed=40 + i) for i in range(3)]
-        box = _outbox(distributed_env)
-        wait_for(lambda: len(box.all_frames()) == 6 and any(f.attempts > 0 for f in box.all_frames()), timeout=30,
-                 what=f"uploads to fail while the store is down\n{agent.output()[-2000:]}")
-        assert all(f.state == "pending" for f in box.all_frames())
+        server.stop()
+        written = [frame_factory.write_set(incoming, f"{prefix}{i}", seed=seed + i) for i in range(3)]
+        box = _outbox(env)
+        yield agent, box
         box.close()
-        s3_server.start()
-        _wait_done(distributed_env, 3, agent, w)
-        _check_exactly_once(distributed_env, written)
+        server.start()
+        _wait_done(env, 3, agent, w)
+        _check_exactly_once(env, written)
     finally:
         agent.stop()
         w.stop()
 
 
+def test_s3_down_while_frames_arrive(tmp_path: Path, distributed_env: dict[str, str], s3_server: VersityGW,
+                                     frame_factory: FrameFactory) -> None:
+    with _frames_arrive_while_down(s3_server, tmp_path, distributed_env, frame_factory, prefix="s", seed=40) as (
+        agent, box
+    ):
+        wait_for(lambda: len(box.all_frames()) == 6 and any(f.attempts > 0 for f in box.all_frames()), timeout=30,
+                 what=f"uploads to fail while the store is down\n{agent.output()[-2000:]}")
+        assert all(f.state == "pending" for f in box.all_frames())
+
+
 def test_broker_down_while_frames_arrive(tmp_path: Path, distributed_env: dict[str, str], redis_server: RedisServer,
                                          frame_factory: FrameFactory) -> None:
-    incoming, cal, w = _setup(tmp_path, distributed_env, frame_factory)
-    agent = _agent(tmp_path, distributed_env, incoming, cal)
-    try:
-        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
-        redis_server.stop()
-        written = [frame_factory.write_set(incoming, f"b{i}", seed=50 + i) for i in range(3)]
-        box = _outbox(distributed_env)
+    with _frames_arrive_while_down(redis_server, tmp_path, distributed_env, frame_factory, prefix="b", seed=50) as (
+        agent, box
+    ):
         wait_for(lambda: any(s.attempts > 0 for s in box.all_sets()), timeout=30,
                  what=f"publishing to fail while the broker is down\n{agent.output()[-2000:]}")
         # the store is up: every frame is uploaded meanwhile (the agent may be between a scan and its upload)
         wait_for(lambda: len(box.all_frames()) == 6 and all(f.state == "stored" for f in box.all_frames()),
                  timeout=30, what=f"frames to be stored while the broker is down\n{agent.output()[-2000:]}")
         assert not any(s.state == "published" for s in box.all_sets())
-        box.close()
-        redis_server.start()
-        _wait_done(distributed_env, 3, agent, w)
-        _check_exactly_once(distributed_env, written)
-    finally:
-        agent.stop()
-        w.stop()
