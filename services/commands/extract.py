@@ -1,38 +1,36 @@
-"""``phasecat extract``: RAW frames (a bracket, or archives of them) → per-channel phase functions (JSON).
+"""Measure p(θ) per colour channel from camera frames of the diffusing screen.
 
-The result is written atomically (temporary file + rename): a failure leaves no partial output.
+Frames are RAW files (DNG, NEF, CR2, ARW… through LibRaw, on the CFA mosaic), linear TIFF/EXR/PNG, or
+.zip/.tar archives of them; several frames form one exposure bracket. Writes an ExtractionResult JSON
+(p in sr⁻¹ with ∫p dω = 1, θ in radians) atomically (temporary file + rename: a failure leaves no
+partial output), and optionally a plot.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
-import os
 import sys
 import tarfile
 import tempfile
 import zipfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from pydantic import TypeAdapter, ValidationError
+
 from ._argtypes import center, channels, coefficients, numbers
-from ._output import check_output_path, replace_output
+from ._output import check_output_path, write_output, write_with_plot
+from .calibrate import load_calibration_dict
 
 ARCHIVE_SUFFIXES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz")
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "extract",
-        help="extract per-channel non-parametric phase functions from RAW frames",
-        description="Measure p(θ) per colour channel from camera frames of the diffusing screen: RAW files "
-        "(DNG, NEF, CR2, ARW… through LibRaw, on the CFA mosaic), linear TIFF/EXR/PNG, or .zip/.tar archives "
-        "of them. Several frames form one exposure bracket. Writes an ExtractionResult JSON (p in sr⁻¹ with "
-        "∫p dω = 1, θ in radians) atomically, and optionally a plot.",
-    )
+    p = subparsers.add_parser("extract", description=__doc__,
+                              help="extract per-channel non-parametric phase functions from RAW frames")
     p.add_argument("frames", nargs="+", metavar="FRAME", help="frames of one capture (an exposure bracket), or archives")
     p.add_argument("--depth-mm", type=float, default=None, help="liquid depth L, mm (or from --calibration)")
     p.add_argument("--pixel-pitch-mm", type=float, default=None, help="pixel size on the screen, mm (or from --calibration)")
@@ -152,6 +150,7 @@ def _archive_members(path: str, progress: bool) -> list[tuple[str, bytes]]:
 def _bar(items: Any, desc: str, enabled: bool) -> Any:
     if not enabled:
         return items
+    # lazy: tqdm, only with a progress bar
     from tqdm import tqdm
 
     return tqdm(items, desc=desc, unit="file", file=sys.stderr)
@@ -159,6 +158,7 @@ def _bar(items: Any, desc: str, enabled: bool) -> Any:
 
 def _load_inputs(paths: list[str], progress: bool, exposures: list[float] | None, sidecar: dict[str, Any] | None) -> list[Any]:
     """Frames as paths or decoded frames (archive members are decoded from memory)."""
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.rawio import load_frame, read_raw
 
     frames: list[Any] = []
@@ -189,26 +189,11 @@ def _load_inputs(paths: list[str], progress: bool, exposures: list[float] | None
 
 
 def _renamed(fr: Any, name: str) -> Any:
-    import dataclasses
-
     return dataclasses.replace(fr, source=name)
 
 
-@contextmanager
-def _atomic(path: str) -> Iterator[str]:
-    """A temporary path next to ``path``; renamed over it only when the block succeeds."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix or ".tmp", dir=target.parent)
-    os.close(fd)
-    try:
-        yield tmp
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.phase import TabulatedPhase
 
     out: dict[str, Any] = {}
@@ -217,22 +202,27 @@ def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _read_json(path: str, option: str) -> Any:
+    """The JSON document in ``path``; a missing file raises ``FileNotFoundError``, an unreadable or
+    malformed one ``ValueError`` naming ``option``."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{option} {path!r} is not readable JSON: {exc}") from exc
+
+
 def _calibration(args: argparse.Namespace) -> Any:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import RigCalibration
 
     base: dict[str, Any] = {"rig_id": "cli"}
     if args.calibration:
         if Path(args.calibration).suffix.lower() in (".yaml", ".yml"):
-            from .calibrate import load_calibration_dict
-
             base = load_calibration_dict(args.calibration)
         else:
-            try:
-                base = json.loads(Path(args.calibration).read_text(encoding="utf-8"))
-            except FileNotFoundError:
-                raise
-            except (OSError, json.JSONDecodeError) as exc:
-                raise ValueError(f"--calibration {args.calibration!r} is not readable JSON: {exc}") from exc
+            base = _read_json(args.calibration, "--calibration")
             base = dict(base.get("calibration", base)) if isinstance(base, dict) else {}
     # a calibrated mapping places every sample: a nominal pitch given as well is not used
     pitch_arg = None if base.get("mapping") else args.pixel_pitch_mm
@@ -253,6 +243,7 @@ def _calibration(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the science modules and the schemas: slow imports, not needed for --help
     import numpy as np
 
     from phasecat.pipelines.extract import extract_frame_set, plot_extraction
@@ -261,8 +252,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_path(args.out, option="--out")
     check_output_path(args.plot, option="--plot")
     if args.medium is not None:
-        from pydantic import TypeAdapter, ValidationError
-
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas.common import Slug
 
         try:
@@ -279,14 +269,7 @@ def run(args: argparse.Namespace) -> int:
             Channel(c): ChannelCoefficients(sigma_t=st, sigma_s=ss)
             for c, st, ss in zip("RGB", args.sigma_t, args.sigma_s, strict=True)
         }
-    sidecar = None
-    if args.truth:
-        try:
-            sidecar = json.loads(Path(args.truth).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"--truth {args.truth!r} is not readable JSON: {exc}") from exc
+    sidecar = _read_json(args.truth, "--truth") if args.truth else None
     frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)
     options = ExtractionOptions(
         method=args.method, channels=args.channels, ms_correction=args.ms_correction, n_theta=args.n_theta
@@ -306,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
         "conditions": dict(args.conditions or {}),
     })
     if args.pixel_pitch_mm is not None and calibration.mapping is not None:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import QualityFlag
 
         result.quality_flags.append(QualityFlag(
@@ -329,21 +313,8 @@ def run(args: argparse.Namespace) -> int:
             tv = truth[t.channel.value].pdf(th)
             entry["rms_rel_error_measured"] = float(np.sqrt(np.mean((t.values_array()[m] / tv[m] - 1) ** 2)))
         summary["channels"][t.channel.value] = entry
-    plot_tmp = None
-    if args.plot:
-        with _atomic(args.plot) as tmp:
-            plot_extraction(result, tmp, truth=truth)
-            plot_tmp = tmp
-    try:
-        with _atomic(args.out) as tmp:
-            Path(tmp).write_text(result.model_dump_json(indent=1) + "\n", encoding="utf-8")
-            replace_output(tmp, args.out)
-    except BaseException:
-        if plot_tmp:
-            Path(plot_tmp).unlink(missing_ok=True)
-        raise
-    if plot_tmp:
-        replace_output(plot_tmp, args.plot)
+    write_with_plot(lambda: write_output(args.out, result.model_dump_json(indent=1) + "\n"), args.plot,
+                    lambda p: plot_extraction(result, p, truth=truth))
     print(summary_text(result), file=sys.stderr)
     if args.json:
         json.dump(summary, sys.stdout, indent=1)

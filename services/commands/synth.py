@@ -1,10 +1,16 @@
-"""``phasecat synth-frame``: synthetic camera frames (DNG) of a known medium, with a truth sidecar."""
+"""Simulate what the rig camera records for a medium with known phase function and coefficients.
+
+The single-scattering halo plus the unscattered spot on the screen, sampled on a Bayer sensor with
+shot and read noise, black level and 14-bit clipping. Writes one DNG per exposure (NAME.dng, or
+NAME_e0.dng, NAME_e1.dng… for a bracket) and NAME.json with the truth.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 from ._argtypes import center, coefficients, numbers, size_type
@@ -23,14 +29,8 @@ _size = size_type(minimum=22, maximum=100_000, example="1200x800", why=" (LibRaw
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "synth-frame",
-        help="simulate camera frames (DNG) of a medium with a known phase function",
-        description="Simulate what the rig camera records for a medium with known phase function and "
-        "coefficients: the single-scattering halo plus the unscattered spot on the screen, sampled on a "
-        "Bayer sensor with shot and read noise, black level and 14-bit clipping. Writes one DNG per "
-        "exposure (NAME.dng, or NAME_e0.dng, NAME_e1.dng… for a bracket) and NAME.json with the truth.",
-    )
+    p = subparsers.add_parser("synth-frame", description=__doc__,
+                              help="simulate camera frames (DNG) of a medium with a known phase function")
     p.add_argument("--phase", default=None,
                    help="phase function: hg:G | 2hg:W,G1,G2 | mie:… (per channel at 600/540/460 nm) | table:FILE")
     p.add_argument("--depth-mm", type=float, default=None, help="liquid depth L, mm")
@@ -83,8 +83,6 @@ def register(subparsers: Any) -> None:
 
 
 def _flat_path(out: str) -> Any:
-    from pathlib import Path
-
     target = Path(out)
     if target.suffix.lower() == ".dng":
         return target.with_name(f"{target.stem}_flat.dng")
@@ -92,6 +90,7 @@ def _flat_path(out: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.synth import synthesize_campaign_frame, write_frame_set
 
     # NAME.dng, or a directory that receives frame*.dng
@@ -99,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pixel_pitch_mm is None:
         args.pixel_pitch_mm = 0.1
         if args.chessboard is not None:
+            # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
             from phasecat.pipelines.calibration.geometry import parse_pattern
 
             cols, rows = parse_pattern(args.chessboard)
@@ -109,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--pixel-pitch-mm must be positive, got {args.pixel_pitch_mm!r}")
     camera = None
     if args.camera is not None or args.chessboard is not None:
+        # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
         from phasecat.pipelines.calibration import PinholeCamera, parse_camera
 
         camera = (parse_camera(args.camera, width=args.size[0], height=args.size[1], pitch_mm=args.pixel_pitch_mm)
@@ -167,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_flat(args: argparse.Namespace, camera: Any, sensor: Any) -> Any:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.calibration import PinholeCamera
     from phasecat.pipelines.synth import synthesize_flat_frame, write_dng
 
@@ -183,6 +185,7 @@ def _write_flat(args: argparse.Namespace, camera: Any, sensor: Any) -> Any:
 
 
 def _run_chessboard(args: argparse.Namespace, camera: Any) -> int:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.calibration.geometry import parse_pattern
     from phasecat.pipelines.synth import synthesize_chessboard_frame, write_frame_set
 
