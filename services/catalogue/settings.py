@@ -15,7 +15,7 @@ same embedded defaults under ``PHASECAT_DATA_DIR``) and its own ``catalogue`` se
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 from pydantic import SecretStr
 
@@ -23,7 +23,20 @@ from phasecat.services.config import PhasecatSettings
 from phasecat.services.tokens import SCOPES, TokenEntry, parse_tokens, token_digest
 from phasecat.services.urls import redact_url
 
+T = TypeVar("T")
+
 __all__ = ["SCOPES", "CatalogueSettings", "TokenEntry", "parse_tokens", "token_digest"]
+
+
+class _Setting(Generic[T]):
+    """A read-only attribute of a :class:`CatalogueSettings`: its ``settings.<section>.<field>``."""
+
+    def __init__(self, section: str, field: str) -> None:
+        self.section, self.field = section, field
+
+    def __get__(self, owner: CatalogueSettings, owner_type: type | None = None) -> T:
+        value: T = getattr(getattr(owner.settings, self.section), self.field)
+        return value
 
 
 class CatalogueSettings:
@@ -36,29 +49,13 @@ class CatalogueSettings:
     def __init__(self, settings: PhasecatSettings | None = None, **overrides: Any) -> None:
         self.settings = settings if settings is not None and not overrides else PhasecatSettings(**overrides)
 
-    @property
-    def database_url(self) -> str:
-        return self.settings.database.url
-
-    @property
-    def store_url(self) -> str:
-        return self.settings.store.url
-
-    @property
-    def api_tokens(self) -> SecretStr:
-        return self.settings.catalogue.api_tokens
-
-    @property
-    def catalogue_read_requires_token(self) -> bool:
-        return self.settings.catalogue.read_requires_token
-
-    @property
-    def catalogue_auto_migrate(self) -> bool:
-        return self.settings.catalogue.auto_migrate
-
-    @property
-    def catalogue_public_url(self) -> str | None:
-        return self.settings.catalogue.public_url
+    # Read-only views onto the one settings object, by section and field.
+    database_url = _Setting[str]("database", "url")
+    store_url = _Setting[str]("store", "url")
+    api_tokens = _Setting[SecretStr]("catalogue", "api_tokens")
+    catalogue_read_requires_token = _Setting[bool]("catalogue", "read_requires_token")
+    catalogue_auto_migrate = _Setting[bool]("catalogue", "auto_migrate")
+    catalogue_public_url = _Setting[str | None]("catalogue", "public_url")
 
     def tokens(self) -> tuple[TokenEntry, ...]:
         return parse_tokens(self.api_tokens.get_secret_value())
