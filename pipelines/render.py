@@ -68,6 +68,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from phasecat.pipelines._validation import finite_number
 from phasecat.pipelines.phase import TabulatedPhase, parse_phase_spec
 
 __all__ = [
@@ -393,11 +394,8 @@ class PhaseGroup:
 
 
 def _finite_nonneg(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number") from None
-    if not math.isfinite(v) or v < 0:
+    v = finite_number(name, value, "mm⁻¹")
+    if v < 0:
         raise ValueError(f"{name} = {value!r} must be a finite number ≥ 0 (mm⁻¹)")
     return v
 
@@ -779,10 +777,7 @@ def parse_dilution(value: Any, *, name: str = "dilution") -> float:
         except (ValueError, ZeroDivisionError):
             raise ValueError(f"{name} = {value!r} is neither a number nor a ratio such as '1:400'") from None
     else:
-        try:
-            d = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} = {value!r} is not a number") from None
+        d = finite_number(name, value, "dilution factor")
     if not math.isfinite(d) or d < 1.0:
         raise ValueError(f"{name} = {value!r} must be a dilution factor ≥ 1 (1: undiluted, 400: one part in 400)")
     return d

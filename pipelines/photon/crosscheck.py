@@ -49,6 +49,7 @@ __all__ = [
     "CrossCase",
     "CrossComparison",
     "ScreenEstimate",
+    "analytic_single",
     "compare_screens",
     "mitsuba_screen",
     "tracer_screen",
@@ -155,6 +156,19 @@ def tracer_screen(case: CrossCase, *, photons: int, seed: int = 1, order: str = 
                           f"photon tracer ({get_runtime().description})")
 
 
+def analytic_single(case: CrossCase) -> ScreenEstimate:
+    """The exact unscattered plus singly scattered light per annulus (pipelines/forward.py), no noise."""
+    from . import analytic
+
+    scene = case.scene()
+    med = scene.media[0]
+    t0 = math.exp(-med.sigma_t * scene.depth_mm)
+    e = analytic.order0_profile(scene, t0) + analytic.order1_profile(scene, med)
+    area = math.pi * np.diff(scene.r_edges_mm**2)
+    return ScreenEstimate(scene.r_edges_mm, e, np.zeros_like(e), float(np.sum(e * area)), 0.0, 0,
+                          "exact single scattering (pipelines.forward)")
+
+
 # --------------------------------------------------------------------------------------------
 # Mitsuba 3
 # --------------------------------------------------------------------------------------------
@@ -218,7 +232,7 @@ def mitsuba_screen(
     W = case.wall_radius_mm
     edges = case.r_edges_mm
     med = case.medium
-    medium = {"type": "homogeneous", "sigma_t": float(med.sigma_t), "albedo": float(med.albedo),
+    medium: dict[str, Any] = {"type": "homogeneous", "sigma_t": float(med.sigma_t), "albedo": float(med.albedo),
               "phase": _phase_dict(med.phase, phase_mode)}
     on_screen = T.translate([0.0, 0.0, L]) @ T.rotate([1.0, 0.0, 0.0], 90.0)
     ox, oy = SENSOR_OFFSET_MM

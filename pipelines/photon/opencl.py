@@ -51,8 +51,9 @@ FIX_SCALE = float(1 << 21)
 _NF, _NI = 8, 6
 
 
-def list_devices() -> list[tuple[int, int, str]]:
-    """(platform index, device index, description) of every OpenCL device."""
+def _all_devices() -> list[tuple[int, int, Any, Any]]:
+    """(platform index, device index, platform, device) of every OpenCL device; a platform whose
+    devices cannot be listed is left out."""
     import pyopencl as cl
 
     out = []
@@ -61,9 +62,13 @@ def list_devices() -> list[tuple[int, int, str]]:
             devs = p.get_devices()
         except cl.Error:
             continue
-        for j, d in enumerate(devs):
-            out.append((i, j, _describe(p, d)))
+        out += [(i, j, p, d) for j, d in enumerate(devs)]
     return out
+
+
+def list_devices() -> list[tuple[int, int, str]]:
+    """(platform index, device index, description) of every OpenCL device."""
+    return [(i, j, _describe(p, d)) for i, j, p, d in _all_devices()]
 
 
 def _describe(platform: Any, device: Any) -> str:
@@ -74,14 +79,7 @@ def _describe(platform: Any, device: Any) -> str:
 def _choose_device() -> Any:
     import pyopencl as cl
 
-    candidates = []
-    for i, p in enumerate(cl.get_platforms()):
-        try:
-            devs = p.get_devices()
-        except cl.Error:
-            continue
-        for j, d in enumerate(devs):
-            candidates.append((i, j, p, d))
+    candidates = _all_devices()
     if not candidates:
         raise RuntimeError("no OpenCL device found: install pocl-opencl-icd (Debian) or pocl-binary-distribution")
     want = os.environ.get(DEVICE_ENV, "").strip()
@@ -178,9 +176,8 @@ def run_opencl(
     seed: int,
     first_index: int = 0,
     progress: Callable[[int], None] | None = None,
-    work_group_size: int | None = None,
-    lanes: int | None = None,
-    work_items: int | None = None,
+    # launch-geometry overrides: results never depend on them
+    work_group_size: int | None = None, lanes: int | None = None, work_items: int | None = None,
     lockstep_barrier: bool = False,
     table_n: int | None = None,
     max_events: int = DEFAULT_MAX_EVENTS,
