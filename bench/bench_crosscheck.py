@@ -1,8 +1,8 @@
 """The photon tracer against an independent forward model built from Mitsuba 3, at dense settings.
 
-The all-orders screen irradiance per annulus out to θ = 70° from a pencil beam, HG 0.9, index-matched
-surfaces, at σt·L = 1 (L = 50 mm, albedo 0.95) and at the paper's σt·L = 3.8 (L = 200 mm, σt = σs =
-0.019 mm⁻¹), from the OpenCL tracer and from Mitsuba's ``volpath`` by reciprocity
+The all-orders screen irradiance per annulus out to θ = 70° from a pencil beam, index-matched
+surfaces, HG 0.9 at σt·L = 1 (L = 50 mm, albedo 0.95) and at the paper's σt·L = 3.8 (L = 200 mm,
+σt = σs = 0.019 mm⁻¹), and a Mie table (1 µm, m = 1.2, 600 nm) at σt·L = 1, from the OpenCL tracer and from Mitsuba's ``volpath`` by reciprocity
 (``phasecat.pipelines.photon.crosscheck``; docs/physics.md §5).  Writes
 ``docs/benchmarks/crosscheck.md`` and ``docs/benchmarks/crosscheck.png``.
 
@@ -24,9 +24,12 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "benchmarks" / "crosscheck.md"
 OUT_PNG = ROOT / "docs" / "benchmarks" / "crosscheck.png"
 
+#: title → (L mm, σt mm⁻¹, albedo, phase); the Mie table goes through the tracer's inverse-CDF table and
+#: Mitsuba's ``tabphase``
 CASES = {
-    "σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95),
-    "σt·L = 3.8, the paper's (L = 200 mm, σt = σs = 0.019 mm⁻¹)": (200.0, 0.019, 1.0),
+    "HG 0.9, σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95, "hg:0.9"),
+    "HG 0.9, σt·L = 3.8, the paper's (L = 200 mm, σt = σs = 0.019 mm⁻¹)": (200.0, 0.019, 1.0, "hg:0.9"),
+    "Mie 1 µm, σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95, "mie:d=1um,m=1.2,wl=600nm"),
 }
 
 
@@ -38,8 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     annuli, photons, spp, batches = (12, 4_000_000, 6000, 32) if args.quick else (24, 20_000_000, 25_000, 32)
     sections: list[str] = []
     results = []
-    for title, (L, st, alb) in CASES.items():
-        case = CrossCase(depth_mm=L, sigma_t=st, albedo=alb, annuli=annuli)
+    for title, (L, st, alb, phase) in CASES.items():
+        case = CrossCase(depth_mm=L, sigma_t=st, albedo=alb, phase=phase, annuli=annuli)
         t0 = time.perf_counter()
         a = tracer_screen(case, photons=photons, seed=7)
         single = tracer_screen(case, photons=photons, seed=7, order="single")
@@ -74,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         "## Photon tracer against Mitsuba 3 at dense settings (`bench/bench_crosscheck.py`)",
         "",
         "All-orders screen irradiance Ē per unit beam power on equal-width annuli out to θ = atan(r/L) = 70°:",
-        "pencil beam, HG 0.9, index-matched surfaces, absorbing walls at 3·r_max.  Tracer: the OpenCL kernel",
+        "pencil beam, index-matched surfaces, absorbing walls at 3·r_max.  Tracer: the OpenCL kernel",
         "(batch-means errors over 64 photon batches).  Mitsuba: `volpath` with annulus emitters and a",
         "`radiancemeter` at the beam entry (reciprocity; errors from independent seeds).  Test: |a − b| ≤",
         "3·√(σa² + σb²) per annulus, at most one annulus in 20 (and at least one) outside; ± values are",
@@ -95,7 +98,7 @@ def _plot(results: list) -> None:  # type: ignore[type-arg]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(results), figsize=(5.2 * len(results), 6.4), sharex="col",
+    fig, axes = plt.subplots(2, len(results), figsize=(4.6 * len(results), 6.4), sharex="col",
                              gridspec_kw={"height_ratios": [2.2, 1]})
     for j, (title, case, c) in enumerate(results):
         th = np.degrees(np.arctan(c.a.r_mid_mm / case.depth_mm))
@@ -104,7 +107,7 @@ def _plot(results: list) -> None:  # type: ignore[type-arg]
         top.errorbar(th, c.b.irradiance, yerr=3 * c.b.stderr, fmt="x", ms=4, label="Mitsuba 3 volpath (±3σ)")
         top.set_yscale("log")
         top.set_ylabel("Ē per unit power (mm⁻²)")
-        top.set_title(title.split(" (")[0] + f", L = {case.depth_mm:g} mm", fontsize=10)
+        top.set_title(title.split(" (")[0].replace(", the paper's", "") + f", L = {case.depth_mm:g} mm", fontsize=10)
         top.legend(fontsize=8)
         bot.axhspan(-3, 3, color="0.9")
         bot.plot(th, c.pulls, "o", ms=3)
