@@ -23,7 +23,7 @@ black ring out to twice the wall) so that nothing crosses it, which is the trace
 reaches z = L leaves.  The emitters sit inside the medium, at exactly z = L: an emitter outside the
 liquid would need a gap larger than Mitsuba's ray offset (~1e-2 mm at these coordinates).  Light
 beyond the walls is lost on both sides (Mitsuba's box corners hold medium the tracer's cylinder lacks;
-what wanders there and comes back inside r_max is far below the noise).  The sensor sits 0.3 µm off
+what wanders there and comes back inside r_max is far below the noise).  The sensor sits 0.4 µm off
 the axis so that its ray does not hit the centre vertex of the triangulated disk exactly.
 
 Mitsuba is the optional extra ``phasecat[render]``: it is imported on first use, with a clear error
@@ -147,10 +147,9 @@ def tracer_screen(case: CrossCase, *, photons: int, seed: int = 1, order: str = 
     rows = [0, 1, 2] if order == "all" else [0, 1]
     m, s = batch_mean_stderr(bt.radial[:, rows, :].sum(axis=1), bt.photons)
     area = math.pi * np.diff(scene.r_edges_mm**2)
-    # the whole screen inside the walls: the unscattered and diffuse transmittance rows
-    tr = bt.scalars[:, 1] + (bt.scalars[:, 2] if order == "all" else 0.0)
-    if order == "single":  # the scalar rows do not split orders ≥ 1: the screen annuli only
-        tr = bt.radial[:, rows, :].sum(axis=(1, 2))
+    # all orders: the whole screen inside the walls (unscattered + diffuse transmittance rows); the
+    # scalar rows do not split orders ≥ 1, so orders 0 and 1 count the annuli only
+    tr = bt.scalars[:, 1] + bt.scalars[:, 2] if order == "all" else bt.radial[:, rows, :].sum(axis=(1, 2))
     t, ts = batch_mean_stderr(tr, bt.photons)
     return ScreenEstimate(scene.r_edges_mm, m / area, s / area, float(t), float(ts), bt.total_photons,
                           f"photon tracer ({get_runtime().description})")
@@ -178,12 +177,12 @@ def _mitsuba() -> Any:
     try:
         from ..render import _mi
     except ImportError as exc:  # pragma: no cover - the render module itself imports no Mitsuba
-        raise RuntimeError(f"the Mitsuba cross-check needs phasecat.pipelines.render: {exc}") from exc
+        raise ImportError(f"the Mitsuba cross-check needs phasecat.pipelines.render: {exc}") from exc
     try:
         return _mi()
     except ImportError as exc:
-        raise RuntimeError("the Mitsuba cross-check needs Mitsuba 3: install the optional extra "
-                           "'phasecat[render]' (pip install 'phasecat[render]')") from exc
+        raise ImportError("the Mitsuba cross-check needs Mitsuba 3: install the optional extra "
+                          f"'phasecat[render]' (pip install 'phasecat[render]'); {exc}") from exc
 
 
 def _phase_dict(phase: PhaseModel, mode: str) -> dict[str, Any]:
@@ -213,7 +212,7 @@ def _polygon_area(r0: float, r1: float) -> float:
 
 
 def mitsuba_screen(
-    case: CrossCase, *, spp: int, batches: int = 16, seed: int = 0, max_depth: int = -1,
+    case: CrossCase, *, spp: int, batches: int = 32, seed: int = 0, max_depth: int = -1,
     phase_mode: str = "auto",
 ) -> ScreenEstimate:
     """Mitsuba's screen profile by reciprocity (module docstring): ``batches`` independent renders of
@@ -224,6 +223,8 @@ def mitsuba_screen(
         raise ValueError(f"spp = {spp!r} must be a positive integer")
     if isinstance(batches, bool) or int(batches) != batches or batches < 2:
         raise ValueError(f"batches = {batches!r} must be an integer ≥ 2")
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 4000:
+        raise ValueError(f"seed = {seed!r} must be an integer in [0, 4000) (Mitsuba's seeds are 32-bit)")
     if max_depth != -1 and max_depth < 1:
         raise ValueError(f"max_depth = {max_depth!r} must be −1 (unlimited) or ≥ 1")
     mi = _mitsuba()
