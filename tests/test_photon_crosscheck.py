@@ -3,7 +3,8 @@
 Dense media: σt·L = 1 (L = 50 mm, albedo 0.95) and the paper's σt·L = 3.8 (L = 200 mm, σt = σs =
 0.019 mm⁻¹), HG 0.9, 12 annuli out to θ = 70°.  Each side's per-annulus standard error comes from
 independent batches; agreement is |a − b| ≤ 3·√(σa² + σb²) at all but at most one annulus, and the
-transmitted power within 3σ.  Fixed seeds.  The budgets (one to two minutes in all on this machine) put the
+transmitted power within 3σ.  Fixed seeds (the tracer is bit-reproducible; Mitsuba's numbers can move
+within their noise between runs, see pipelines/photon/crosscheck.py).  The budgets (one to two minutes in all on this machine) put the
 combined relative error of the median annulus near 3 %; the power test shows that this catches a 5 %
 change of the albedo or a change of g from 0.9 to 0.88 by far.
 """

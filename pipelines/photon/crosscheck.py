@@ -14,7 +14,10 @@ annulus of the screen z = L (docs/physics.md §5, "Independent check").
   Ē_A = L_A / |A|.  Mitsuba's ``volpath`` integrator does the transport (its ``homogeneous`` medium,
   its ``hg`` or ``tabphase`` phase sampling, its next-event estimation towards the emitter); three
   annuli go into one render through the R, G and B channels of a grey medium.  Standard errors come
-  from independent renders with different seeds.  With ``max_depth = 2`` the same set-up gives the
+  from independent renders with different seeds.  The same seeds give the same numbers only up to the
+order in which Mitsuba lists the scene's emitters, which can change from one scene load to the next
+(observed: two states, ~1 % apart in an outer annulus): statistically equivalent, not bit-identical.
+With ``max_depth = 2`` the same set-up gives the
   unscattered plus singly scattered light only.
 
 The geometry on the Mitsuba side: the liquid is a box |x|, |y| ≤ ``wall_radius_mm``, 0 ≤ z ≤ L + 1 mm
