@@ -82,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         "`radiancemeter` at the beam entry (reciprocity; errors from independent seeds).  Test: |a − b| ≤",
         "3·√(σa² + σb²) per annulus, at most one annulus in 20 (and at least one) outside; ± values are",
         "relative standard errors.  *orders ≥ 2 share*: the tracer's multiply scattered fraction of Ē.",
-        "Plot: `crosscheck.png`.",
+        "",
+        "![tracer against Mitsuba per annulus](benchmarks/crosscheck.png)",
         "",
     ]
     out = Path(args.out)
