@@ -1,9 +1,10 @@
 """The photon tracer against an independent forward model built from Mitsuba 3, at dense settings.
 
-The all-orders screen irradiance per annulus out to θ = 70° from a pencil beam, index-matched
-surfaces, HG 0.9 at σt·L = 1 (L = 50 mm, albedo 0.95) and at the paper's σt·L = 3.8 (L = 200 mm,
-σt = σs = 0.019 mm⁻¹), and a Mie table (1 µm, m = 1.2, 600 nm) at σt·L = 1, from the OpenCL tracer and from Mitsuba's ``volpath`` by reciprocity
-(``phasecat.pipelines.photon.crosscheck``; docs/physics.md §5).  Writes
+The all-orders screen irradiance per annulus out to θ = 70° from a pencil beam: index-matched HG 0.9
+at σt·L = 1 (L = 50 mm, albedo 0.95) and at the paper's σt·L = 3.8 (L = 200 mm, σt = σs = 0.019
+mm⁻¹), a Mie table (1 µm, m = 1.2, 600 nm) at σt·L = 1, and HG 0.9 at σt·L = 1 in water (n = 1.33)
+under air (Fresnel and total internal reflection at the top); from the OpenCL tracer and from
+Mitsuba's ``volpath`` by reciprocity (``phasecat.pipelines.photon.crosscheck``; docs/physics.md §5).  Writes
 ``docs/benchmarks/crosscheck.md`` and ``docs/benchmarks/crosscheck.png``.
 
     python -m bench.bench_crosscheck [--quick]
@@ -24,12 +25,13 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "benchmarks" / "crosscheck.md"
 OUT_PNG = ROOT / "docs" / "benchmarks" / "crosscheck.png"
 
-#: title → (L mm, σt mm⁻¹, albedo, phase); the Mie table goes through the tracer's inverse-CDF table and
+#: title → (L mm, σt mm⁻¹, albedo, phase, n of the liquid under air); the Mie table goes through the tracer's inverse-CDF table and
 #: Mitsuba's ``tabphase``
 CASES = {
-    "HG 0.9, σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95, "hg:0.9"),
-    "HG 0.9, σt·L = 3.8, the paper's (L = 200 mm, σt = σs = 0.019 mm⁻¹)": (200.0, 0.019, 1.0, "hg:0.9"),
-    "Mie 1 µm, σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95, "mie:d=1um,m=1.2,wl=600nm"),
+    "HG 0.9, σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95, "hg:0.9", 1.0),
+    "HG 0.9, σt·L = 3.8, the paper's (L = 200 mm, σt = σs = 0.019 mm⁻¹)": (200.0, 0.019, 1.0, "hg:0.9", 1.0),
+    "Mie 1 µm, σt·L = 1 (L = 50 mm, albedo 0.95)": (50.0, 0.02, 0.95, "mie:d=1um,m=1.2,wl=600nm", 1.0),
+    "HG 0.9, σt·L = 1, water under air (L = 50 mm, albedo 0.95, n = 1.33)": (50.0, 0.02, 0.95, "hg:0.9", 1.33),
 }
 
 
@@ -41,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     annuli, photons, spp, batches = (12, 4_000_000, 6000, 32) if args.quick else (24, 20_000_000, 25_000, 32)
     sections: list[str] = []
     results = []
-    for title, (L, st, alb, phase) in CASES.items():
-        case = CrossCase(depth_mm=L, sigma_t=st, albedo=alb, phase=phase, annuli=annuli)
+    for title, (L, st, alb, phase, n) in CASES.items():
+        case = CrossCase(depth_mm=L, sigma_t=st, albedo=alb, phase=phase, annuli=annuli, n_medium=n)
         t0 = time.perf_counter()
         a = tracer_screen(case, photons=photons, seed=7)
         single = tracer_screen(case, photons=photons, seed=7, order="single")
@@ -77,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         "## Photon tracer against Mitsuba 3 at dense settings (`bench/bench_crosscheck.py`)",
         "",
         "All-orders screen irradiance Ē per unit beam power on equal-width annuli out to θ = atan(r/L) = 70°:",
-        "pencil beam, index-matched surfaces, absorbing walls at 3·r_max.  Tracer: the OpenCL kernel",
-        "(batch-means errors over 64 photon batches).  Mitsuba: `volpath` with annulus emitters and a",
+        "pencil beam, absorbing walls at 3·r_max, index-matched surfaces unless n is given (then air above,",
+        "the screen side matched).  Tracer: the OpenCL kernel (batch-means errors over 64 photon batches).  Mitsuba: `volpath` with annulus emitters and a",
         "`radiancemeter` at the beam entry (reciprocity; errors from independent seeds).  Test: |a − b| ≤",
         "3·√(σa² + σb²) per annulus, at most one annulus in 20 (and at least one) outside; ± values are",
         "relative standard errors.  *orders ≥ 2 share*: the tracer's multiply scattered fraction of Ē.",
@@ -99,7 +101,7 @@ def _plot(results: list) -> None:  # type: ignore[type-arg]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(results), figsize=(4.6 * len(results), 6.4), sharex="col",
+    fig, axes = plt.subplots(2, len(results), figsize=(4.2 * len(results), 6.4), sharex="col",
                              gridspec_kw={"height_ratios": [2.2, 1]})
     for j, (title, case, c) in enumerate(results):
         th = np.degrees(np.arctan(c.a.r_mid_mm / case.depth_mm))
@@ -108,7 +110,8 @@ def _plot(results: list) -> None:  # type: ignore[type-arg]
         top.errorbar(th, c.b.irradiance, yerr=3 * c.b.stderr, fmt="x", ms=4, label="Mitsuba 3 volpath (±3σ)")
         top.set_yscale("log")
         top.set_ylabel("Ē per unit power (mm⁻²)")
-        top.set_title(title.split(" (")[0].replace(", the paper's", "") + f", L = {case.depth_mm:g} mm", fontsize=10)
+        top.set_title(title.split(" (")[0].replace(", the paper's", "").replace(", water under air", ", n = 1.33")
+                      + f", L = {case.depth_mm:g} mm", fontsize=10)
         top.legend(fontsize=8)
         bot.axhspan(-3, 3, color="0.9")
         bot.plot(th, c.pulls, "o", ms=3)

@@ -1,7 +1,8 @@
 """The photon tracer against an independent forward model built from Mitsuba 3 (pipelines/photon/crosscheck.py).
 
 Dense media: σt·L = 1 (L = 50 mm, albedo 0.95) and the paper's σt·L = 3.8 (L = 200 mm, σt = σs =
-0.019 mm⁻¹), HG 0.9, 12 annuli out to θ = 70°.  Each side's per-annulus standard error comes from
+0.019 mm⁻¹), HG 0.9, 12 annuli out to θ = 70°; index-matched, and σt·L = 1 once more with water
+(n = 1.33) under air.  Each side's per-annulus standard error comes from
 independent batches; agreement is |a − b| ≤ 3·√(σa² + σb²) at all but at most one annulus, and the
 transmitted power within 3σ.  Fixed seeds (the tracer is bit-reproducible; Mitsuba's numbers can move
 within their noise between runs, see pipelines/photon/crosscheck.py).  The budgets (one to two minutes in all on this machine) put the
@@ -30,6 +31,8 @@ from tests.photon_helpers import require_opencl
 CASES = {
     "tau1": CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.95, annuli=12),
     "tau3.8-paper": CrossCase(depth_mm=200.0, sigma_t=0.019, albedo=1.0, annuli=12),
+    # water under air: Fresnel reflection and total internal reflection at the top on both sides
+    "tau1-water": CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.95, annuli=12, n_medium=1.33),
 }
 #: Mitsuba sensor paths per batch and batches (32 batches: the heavy tail of the next-event estimate
 #: to the annulus under the beam makes 16-batch errors unreliable), tracer photons.
@@ -97,6 +100,8 @@ def test_case_and_comparison_refuse_invalid_input() -> None:
         CrossCase(depth_mm=50.0, sigma_t=0.0, albedo=0.9)
     with pytest.raises(ValueError, match="theta_max_deg"):
         CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.9, theta_max_deg=90.0)
+    with pytest.raises(ValueError, match="n_medium"):
+        CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.9, n_medium=0.9)
     with pytest.raises(ValueError, match="annuli"):
         CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.9, annuli=1)
     case = CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.9, annuli=4)

@@ -69,7 +69,9 @@ class CrossCase:
     """A matched slab, a pencil beam and screen annuli out to ``theta_max_deg`` (θ = atan(r/L)).
 
     ``sigma_t`` (mm⁻¹), ``albedo`` in [0, 1], ``phase`` a phase model or spec; ``annuli`` equal-width
-    annuli from r = 0 to L·tan(θ_max); the walls at ``wall_factor``·r_max.
+    annuli from r = 0 to L·tan(θ_max); the walls at ``wall_factor``·r_max.  ``n_medium``: the liquid's
+    refractive index under air (1: index-matched); the screen side is matched to the liquid, as the
+    multiple-scattering fit models a rig (only the top surface refracts and reflects).
     """
 
     depth_mm: float
@@ -79,6 +81,7 @@ class CrossCase:
     annuli: int = 24
     theta_max_deg: float = 70.0
     wall_factor: float = 3.0
+    n_medium: float = 1.0
 
     def __post_init__(self) -> None:
         L = finite_number("depth_mm", self.depth_mm, "mm")
@@ -94,6 +97,9 @@ class CrossCase:
             raise ValueError(f"albedo = {self.albedo!r} must lie in [0, 1]")
         if not 0.0 < th < 89.0:
             raise ValueError(f"theta_max_deg = {self.theta_max_deg!r} must lie in (0, 89)")
+        n = finite_number("n_medium", self.n_medium, "refractive index")
+        if not 1.0 <= n <= 4.0:
+            raise ValueError(f"n_medium = {self.n_medium!r} must lie in [1, 4]")
         if wf < 1.1:
             raise ValueError(f"wall_factor = {self.wall_factor!r} must be ≥ 1.1")
         if isinstance(self.annuli, bool) or not isinstance(self.annuli, int) or not 2 <= self.annuli <= 300:
@@ -116,9 +122,12 @@ class CrossCase:
         return Medium("G", float(self.sigma_t), float(self.albedo) * float(self.sigma_t), self.phase)
 
     def scene(self) -> SlabScene:
-        """The tracer's scene: matched indices, pencil beam, cylindrical tank, the annuli as bins."""
-        return SlabScene(depth_mm=float(self.depth_mm), media=(self.medium,), tank=Tank("cylinder",
-                         radius_mm=self.wall_radius_mm), r_max_mm=self.r_max_mm, bins=self.annuli)
+        """The tracer's scene: pencil beam, cylindrical tank, the annuli as bins; air above the liquid,
+        the screen side matched to it."""
+        n = float(self.n_medium)
+        return SlabScene(depth_mm=float(self.depth_mm), media=(self.medium,), n_above=1.0, n_medium=n, n_below=n,
+                         tank=Tank("cylinder", radius_mm=self.wall_radius_mm), r_max_mm=self.r_max_mm,
+                         bins=self.annuli)
 
 
 @dataclass(frozen=True)
@@ -214,6 +223,28 @@ def _polygon_area(r0: float, r1: float) -> float:
     return 0.5 * SEGMENTS * math.sin(2.0 * math.pi / SEGMENTS) * (r1 * r1 - r0 * r0)
 
 
+def _tank_shapes(mi: Any, medium: dict[str, Any], L: float, W: float, n: float) -> dict[str, Any]:
+    """The liquid 0 ≤ z ≤ L + 1, |x|, |y| ≤ W: a null-walled cube when index-matched, else six rectangles
+    with a dielectric top (air above) and null sides and bottom; normals point out of the liquid."""
+    T = mi.ScalarTransform4f
+    h = 0.5 * (L + 1.0)
+    if n == 1.0:
+        return {"tank": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium,
+                         "to_world": T.translate([0.0, 0.0, h]) @ T.scale([W, W, h])}}
+    null = {"type": "null"}
+    faces = {
+        "top": (T.rotate([1.0, 0.0, 0.0], 180.0) @ T.scale([W, W, 1.0]),
+                {"type": "dielectric", "int_ior": n, "ext_ior": 1.0}),
+        "bottom": (T.translate([0.0, 0.0, L + 1.0]) @ T.scale([W, W, 1.0]), null),
+        "side_px": (T.translate([W, 0.0, h]) @ T.rotate([0.0, 1.0, 0.0], 90.0) @ T.scale([h, W, 1.0]), null),
+        "side_mx": (T.translate([-W, 0.0, h]) @ T.rotate([0.0, 1.0, 0.0], -90.0) @ T.scale([h, W, 1.0]), null),
+        "side_py": (T.translate([0.0, W, h]) @ T.rotate([1.0, 0.0, 0.0], -90.0) @ T.scale([W, h, 1.0]), null),
+        "side_my": (T.translate([0.0, -W, h]) @ T.rotate([1.0, 0.0, 0.0], 90.0) @ T.scale([W, h, 1.0]), null),
+    }
+    return {f"tank_{k}": {"type": "rectangle", "to_world": tw, "bsdf": bsdf, "interior": medium}
+            for k, (tw, bsdf) in faces.items()}
+
+
 def mitsuba_screen(
     case: CrossCase, *, spp: int, batches: int = 32, seed: int = 0, max_depth: int = -1,
     phase_mode: str = "auto",
@@ -262,8 +293,7 @@ def mitsuba_screen(
                            "to_world": T.look_at(origin=[ox, oy, -0.01], target=[ox, oy, 1.0], up=[0.0, 1.0, 0.0]),
                            "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"},
                                     "pixel_format": "rgb"}},
-                "tank": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium,
-                         "to_world": T.translate([0.0, 0.0, 0.5 * (L + 1.0)]) @ T.scale([W, W, 0.5 * (L + 1.0)])},
+                **_tank_shapes(mi, medium, L, W, float(case.n_medium)),
                 "outside": {"type": "obj", "filename": outside, "to_world": on_screen, "bsdf": black},
             }
             # every ring is a black surface of the screen plane; the group's three also emit
@@ -284,6 +314,8 @@ def mitsuba_screen(
                     radiance[b, k] = px[j]
     area = np.array([_polygon_area(r0, r1) for r0, r1 in rings])
     counts = np.ones(batches)  # each render returns the mean over its spp paths
+    # radiance in air is the liquid's over n² (Mitsuba's dielectric): the power fraction is n²·L_A
+    radiance *= float(case.n_medium) ** 2
     m, s = batch_mean_stderr(radiance / area[None, :], counts)
     if max_depth == -1:
         t, ts = batch_mean_stderr(radiance.sum(axis=1), counts)
