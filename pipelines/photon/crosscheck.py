@@ -1,8 +1,9 @@
 """Cross-check of the photon tracer against an independent forward model built from Mitsuba 3.
 
 Both sides compute the same quantity: the all-orders irradiance per unit beam power (mm⁻²) that a
-pencil beam, entering an index-matched liquid layer of depth L at the origin along +z, puts on each
-annulus of the screen z = L (docs/physics.md §5, "Independent check").
+pencil beam, entering a liquid layer of depth L at the origin along +z, puts on each annulus of the
+screen z = L (docs/physics.md §5, "Independent check").  The layer is index-matched, or (``n_medium``
+> 1) has air above it and a screen side matched to the liquid.
 
 * Tracer: :func:`tracer_screen` runs the OpenCL kernel in a cylindrical tank of radius
   ``wall_radius_mm`` (absorbing walls) and sums the radial tallies of orders 0, 1 and ≥ 2.  Its
@@ -21,7 +22,8 @@ With ``max_depth = 2`` the same set-up gives the
   unscattered plus singly scattered light only.
 
 The geometry on the Mitsuba side: the liquid is a box |x|, |y| ≤ ``wall_radius_mm``, 0 ≤ z ≤ L + 1 mm
-with a null (index-matched) boundary; the plane z = L is covered by black surfaces (the annuli, and a
+with a null (index-matched) boundary, or a ``dielectric`` top under air (radiance in air is then the
+liquid's over n², so the power fraction is n²·L_A); the plane z = L is covered by black surfaces (the annuli, and a
 black ring out to twice the wall) so that nothing crosses it, which is the tracer's screen: light that
 reaches z = L leaves.  The emitters sit inside the medium, at exactly z = L: an emitter outside the
 liquid would need a gap larger than Mitsuba's ray offset (~1e-2 mm at these coordinates).  Light
