@@ -58,6 +58,7 @@ multiple of E1).
 from __future__ import annotations
 
 from .core import ALGORITHM_VERSION, extract_frame_set
+from .ms_fit import MsRound
 from .plot import plot_extraction
 
-__all__ = ["ALGORITHM_VERSION", "extract_frame_set", "plot_extraction"]
+__all__ = ["ALGORITHM_VERSION", "MsRound", "extract_frame_set", "plot_extraction"]

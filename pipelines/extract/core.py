@@ -51,6 +51,7 @@ from .estimators import (
 from .frames import FrameInput, Mosaic, check_signal, decode, merge
 from .geometry import ScreenGeometry, screen_geometry
 from .kernel import annulus_kernel
+from .ms_fit import RoundCallback, tqdm_rounds
 from .spot import channel_levels, correct_lattice_sampling, measure_spot
 
 ALGORITHM_VERSION = "extract-1.2.0"
@@ -356,6 +357,7 @@ def extract_frame_set(
     exposure_times_s: Sequence[float] | None = None,
     truth: Mapping[Any, Any] | None = None,
     progress: bool = False,
+    ms_progress: RoundCallback | None = None,
 ) -> ExtractionResult:
     """Extract per-channel phase functions from one frame set (an exposure bracket of one capture).
 
@@ -368,7 +370,11 @@ def extract_frame_set(
         reference: optional clear-water frame of the same rig (same gain): σt and σs from it.
         exposure_times_s: per frame, when the files do not carry them.
         truth: only used by plots/benchmarks (ignored here).
-        progress: tqdm progress bars for brackets.
+        progress: tqdm progress bars (on stderr) for brackets and for the rounds of the
+            multiple-scattering correction.
+        ms_progress: called after every round of the multiple-scattering correction with its
+            :class:`~phasecat.pipelines.extract.ms_fit.MsRound` (channel, round k, relative change,
+            photons); replaces the rounds' tqdm bar.
 
     Raises:
         ValueError: naming the file and problem for bad input (see docs/architecture.md).
@@ -381,6 +387,7 @@ def extract_frame_set(
         return _extract(
             frames, calibration=calibration, options=options, coefficients=coefficients, dark=dark,
             flat=flat, reference=reference, exposure_times_s=exposure_times_s, progress=progress,
+            ms_progress=ms_progress,
         )
 
 
@@ -395,6 +402,7 @@ def _extract(
     reference: FrameInput | None,
     exposure_times_s: Sequence[float] | None,
     progress: bool,
+    ms_progress: RoundCallback | None = None,
 ) -> ExtractionResult:
     opts = options or ExtractionOptions()
     t_start = time.perf_counter()
@@ -573,16 +581,24 @@ def _extract(
 
             t1 = time.perf_counter()
             start_reason = _unusable_start(outcome)
-            outcome, ms_report = correct_multiple_scattering(
-                None if start_reason else outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration,
-                method=opts.method, theta_out=theta_out, rule=rule, channel_fn=channel_fn,
-                seed=int(opts.extra.get("ms_seed", 1)),
-                photons=int(opts.extra.get("ms_photons", 400_000)),
-                max_iterations=int(opts.extra.get("ms_max_iterations", 16)),
-                max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
-                final_photons=int(opts.extra["ms_final_photons"]) if "ms_final_photons" in opts.extra else None,
-                ms_method=str(opts.extra.get("ms_method", "fit")),
-            )
+            max_rounds = int(opts.extra.get("ms_max_iterations", 16))
+            on_round, close_bar = ms_progress, None
+            if on_round is None and progress:
+                on_round, close_bar = tqdm_rounds(ch, max_rounds)
+            try:
+                outcome, ms_report = correct_multiple_scattering(
+                    None if start_reason else outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration,
+                    method=opts.method, theta_out=theta_out, rule=rule, channel_fn=channel_fn,
+                    seed=int(opts.extra.get("ms_seed", 1)),
+                    photons=int(opts.extra.get("ms_photons", 400_000)),
+                    max_iterations=max_rounds,
+                    max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
+                    final_photons=int(opts.extra["ms_final_photons"]) if "ms_final_photons" in opts.extra else None,
+                    ms_method=str(opts.extra.get("ms_method", "fit")), progress=on_round,
+                )
+            finally:
+                if close_bar is not None:
+                    close_bar()
             t_ms += time.perf_counter() - t1
             if start_reason and ms_report is not None:
                 ms_report.reason += f" (the single-scattering estimate was no usable first guess: {start_reason})"

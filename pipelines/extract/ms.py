@@ -23,7 +23,7 @@ import numpy as np
 from phasecat.schemas import ChannelCoefficients, EstimatorMethod, MsCorrectionReport, RigCalibration
 
 from .binning import RadialProfile
-from .ms_fit import single_scattering_kernel
+from .ms_fit import MsRound, RoundCallback, single_scattering_kernel
 
 #: Stop when max |Δp| / σ over the measured range falls below this.
 TOLERANCE_SIGMA = 0.5
@@ -243,8 +243,12 @@ def correct_multiple_scattering(
     max_ratio: float = MAX_MS_RATIO,
     final_photons: int | None = None,
     ms_method: str = "fit",
+    progress: RoundCallback | None = None,
 ) -> tuple[Any, MsCorrectionReport]:
     """Iterate the correction from ``outcome`` (the uncorrected estimate of one channel).
+
+    ``progress``: called after every round (round k, its relative change, the photons spent) with an
+    :class:`~phasecat.pipelines.extract.ms_fit.MsRound`.
 
     ``final_photons`` (default :data:`FINAL_PHOTON_FACTOR` × ``photons``): once converged, E_ms is
     traced once more with that many photons (the first ``photons`` are the iterations' own, the same
@@ -311,7 +315,7 @@ def correct_multiple_scattering(
             outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration, method=method,
             theta_out=theta_out, rule=rule, channel_fn=channel_fn, seed=seed, photons=photons,
             final_photons=n_final, max_iterations=max_iterations, start_note=start_note,
-            start_photons=total_photons,
+            start_photons=total_photons, progress=progress,
         )
     current = outcome
     p_last_change = outcome.table.values_array()
@@ -386,6 +390,9 @@ def correct_multiple_scattering(
         denom = np.maximum(np.maximum(x_new[m], x_old[m]), 1e-12 * float(np.max(x_new[m])) + 1e-300)
         rel = float(np.sqrt(np.mean(((x_new[m] - x_old[m]) / denom) ** 2)))
         history.append(rel)
+        if progress is not None:
+            progress(MsRound(channel=ch, round=len(history), max_rounds=max_iterations, rel_change=rel,
+                             photons=int(photons), photons_total=total_photons))
         fractions.append(float(np.median(ms_y / np.maximum(np.abs(sel.y - ms_y), 1e-300))))
         current = new
         # below the noise, and small in itself (a huge σ must not make any change look small)

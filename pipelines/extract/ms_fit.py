@@ -71,6 +71,41 @@ TARGET_PATHS = 250_000
 MAX_PHOTON_GROWTH = 8
 
 
+@dataclass(frozen=True)
+class MsRound:
+    """One round of the multiple-scattering correction, as reported to a progress callback.
+
+    ``round``: 1-based; ``max_rounds``: the iteration cap; ``rel_change``: rms relative change of the
+    curve over the measured range in this round; ``photons``: photons per trace in this round;
+    ``photons_total``: photons traced for this channel so far (the start included)."""
+
+    channel: str
+    round: int
+    max_rounds: int
+    rel_change: float
+    photons: int
+    photons_total: int
+
+
+#: A progress callback: called once per round of the multiple-scattering correction.
+RoundCallback = Callable[[MsRound], None]
+
+
+def tqdm_rounds(channel: str, total: int) -> Any:
+    """A tqdm bar on stderr for the rounds of one channel; returns (callback, close)."""
+    import sys
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=f"ms correction {channel}", unit="round", file=sys.stderr, leave=False)
+
+    def update(r: MsRound) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"Δ {100 * r.rel_change:.2g} %, {r.photons_total / 1e6:.2f} M photons", refresh=True)
+
+    return update, bar.close
+
+
 @dataclass
 class FitState:
     """What one iteration leaves for the next (for the report and the bench)."""
@@ -281,8 +316,11 @@ def fit_multiple_scattering(
     max_iterations: int,
     start_note: str = "",
     start_photons: int = 0,
+    progress: RoundCallback | None = None,
 ) -> tuple[Any, MsCorrectionReport]:
     """Gauss–Newton fit of Ē = K x + M(x) from the estimate ``outcome`` (see the module docstring).
+
+    ``progress``: called after every round with its :class:`MsRound`.
 
     ``photons``: the photon count of a trace far from convergence is a fraction of ``final_photons``
     (at least ``photons`` / 4); near convergence it grows to ``final_photons``.  Returns the outcome
@@ -363,6 +401,9 @@ def fit_multiple_scattering(
         change_sigma, rel = _change(cand, current)
         state.history.append(rel)
         state.photon_counts.append(n_cur)
+        if progress is not None:
+            progress(MsRound(channel=ch, round=len(state.history), max_rounds=max_iterations, rel_change=rel,
+                             photons=n_cur, photons_total=state.photons))
         if need_trace and state.traces > 1:
             # a step right after a retrace moves the curve by the Monte Carlo noise of E_ms (two path
             # sets of N/2 and N photons): kept as that noise's size in the final σ
