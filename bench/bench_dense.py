@@ -9,9 +9,11 @@ Run: ``python -m bench.bench_dense`` (``--quick``: σt·L 0.5 and 2 only, no cla
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
             r = _one(cap, method=method, range_deg=(5.0, 50.0))
             print("paper", method, _cell(r), flush=True)
             lines.append(f"| {label} | {_cell(r)} |")
+        with _started_from(0.95):
+            r = _one(cap, method="fit", range_deg=(5.0, 50.0))
+        print("paper, start 0.95", _cell(r), flush=True)
+        lines.append(f"| Gauss–Newton fit started from HG 0.95 (not the best all-orders HG) | {_cell(r)} |")
+        lines += _range_budget(cap, perturbed=r)
         if not args.quick:
             lines += [
                 "",
@@ -127,6 +134,97 @@ def main(argv: list[str] | None = None) -> int:
     _plot(rows)
     print(f"wrote {OUT_MD}")
     return 0
+
+
+@contextlib.contextmanager
+def _started_from(g0: float) -> Iterator[None]:
+    """The fit started from HG(``g0``) instead of the best all-orders HG (instrumentation: the
+    start's influence on the paper setting, where the data determine only the forward angles)."""
+    from phasecat.pipelines.extract import ms_fit
+
+    orig = ms_fit.fit_multiple_scattering
+
+    def fit(outcome: Any, **kw: Any) -> Any:
+        return orig(ms_fit.parametric_outcome(outcome, g=g0, scale=outcome.raw_scale_norm), **kw)
+
+    ms_fit.fit_multiple_scattering = fit
+    try:
+        yield
+    finally:
+        ms_fit.fit_multiple_scattering = orig
+
+
+def _range_budget(cap: Any, *, perturbed: dict[str, Any]) -> list[str]:
+    """Why the measured range ends where it does: per annulus of the converged fit, E1 against the
+    noise terms, and over the ±8 % window of the range criterion the single scattering's SNR with
+    the data's shot noise alone, with the fit's Monte Carlo noise of E_ms added, and with the model
+    error MS_MODEL_REL·E_ms (correlated over the window) added — the criterion itself."""
+    import numpy as np
+
+    from phasecat.pipelines.extract import ms_fit
+
+    rec: dict[str, Any] = {}
+    orig = ms_fit.determined_bins
+
+    def recording(sel: Any, K: Any, x: Any, model: Any, **kw: Any) -> int:
+        rec.update(r=np.asarray(sel.r, float), se=sel.se, e1=K @ x, M=model.M, M_se=model.M_se)
+        return orig(sel, K, x, model, **kw)
+
+    ms_fit.determined_bins = recording  # type: ignore[assignment]
+    try:
+        _one(cap, method="fit", range_deg=(5.0, 50.0))
+    finally:
+        ms_fit.determined_bins = orig  # type: ignore[assignment]
+    if not rec:
+        return []
+    L = float(cap.calibration.depth_mm)
+    r = rec["r"]
+    th = np.degrees(np.arctan(r / L))
+    out = [
+        "",
+        "Why the measured range ends near 15° here: per radial bin (0.5 mm) of the converged fit, the single "
+        "scattering E1 against E_ms, the data's noise σ_d and the fit's Monte Carlo noise σ_MC of E_ms; then "
+        "the SNR of E1 summed over the criterion's window (±8 % of r) with σ_d alone (a perfect model of E_ms), "
+        f"with σ_MC added, and with the model error {ms_fit.MS_MODEL_REL:g}·E_ms added (correlated over the "
+        f"window: the criterion, which needs {ms_fit.MIN_SS_SNR:g}).",
+        "",
+        "| θ | E1 / E_ms | E1 / σ_d (bin) | E1 / σ_MC (bin) | SNR, σ_d | SNR, σ_d + σ_MC | SNR, + model error |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    snr = np.zeros((r.size, 3))
+    for i in range(r.size):
+        w = np.abs(r - r[i]) <= 0.08 * r[i]
+        s1 = float(np.sum(rec["e1"][w]))
+        d = float(np.sqrt(np.sum(rec["se"][w] ** 2)))
+        mc = float(np.sqrt(np.sum(rec["M_se"][w] ** 2)))
+        model = ms_fit.MS_MODEL_REL * float(np.sum(rec["M"][w]))
+        snr[i] = (s1 / d, s1 / np.hypot(d, mc), s1 / (np.hypot(d, mc) + model))
+    for a in (10, 15, 20, 25, 30, 35, 40, 45, 50):
+        if a > th[-1] + 0.5:
+            break
+        i = int(np.argmin(np.abs(th - a)))
+        out.append(f"| {a}° | {100 * rec['e1'][i] / rec['M'][i]:.2g} % | {rec['e1'][i] / rec['se'][i]:.2g} | "
+                   f"{rec['e1'][i] / rec['M_se'][i]:.2g} | {snr[i, 0]:.3g} | {snr[i, 1]:.3g} | {snr[i, 2]:.3g} |")
+
+    def reach(k: int) -> float:
+        below = np.nonzero(snr[:, k] < ms_fit.MIN_SS_SNR)[0]
+        return float(th[below[0]]) if below.size else float(th[-1])
+
+    out += [
+        "",
+        f"The single scattering stays above {ms_fit.MIN_SS_SNR:g}× the noise to {reach(0):.0f}° with the shot "
+        f"noise alone, to {reach(1):.0f}° with the fit's Monte Carlo noise of E_ms added, and to {reach(2):.0f}° "
+        f"with a {100 * ms_fit.MS_MODEL_REL:g} % model error of E_ms.  At this density E1 is "
+        f"{100 * rec['e1'][-1] / rec['M'][-1]:.2g} % of E_ms at the frame's last annulus "
+        f"({th[-1]:.0f}°): a measured range to 50° would need E_ms known to a fraction of that and, even then, "
+        f"about {max(1.0, (ms_fit.MIN_SS_SNR / max(snr[-1, 0], 1e-9)) ** 2):.0f}× the light per annulus there.  "
+        "More photons in the fit alone cannot do it: its Monte Carlo noise is already of the order of the model "
+        "error.  So the range ends where the model's accuracy, not the fit, says; beyond it the curve is the "
+        "fill (not `measured`, σ of the fill).  The row started from HG 0.95 shows what the fill rests on: "
+        + ("the fit does not converge from there and says so (`ms_not_converged`, widened σ)."
+           if not perturbed.get("converged", True) else "from there it converges to the same curve."),
+    ]
+    return out
 
 
 def _plot(rows: list[tuple[float, str, dict[str, Any]]]) -> None:
