@@ -54,7 +54,7 @@ from .kernel import annulus_kernel
 from .ms_fit import RoundCallback, tqdm_rounds
 from .spot import channel_levels, correct_lattice_sampling, measure_spot
 
-ALGORITHM_VERSION = "extract-1.2.0"
+ALGORITHM_VERSION = "extract-1.2.1"
 
 _CH_INDEX = {"R": 0, "G": 1, "B": 2}
 

@@ -69,6 +69,9 @@ MIN_BINS = 10
 MS_NOISE_RATIO = 0.3
 TARGET_PATHS = 250_000
 MAX_PHOTON_GROWTH = 8
+#: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
+#: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
+REJECT_CHI2_NOISE = 10.0
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,7 @@ class FitState:
     traces: int = 0
     history: list[float] = field(default_factory=list)
     photon_counts: list[int] = field(default_factory=list)
+    rejected: int = 0
 
 
 def single_scattering_kernel(sel: Any, nodes: np.ndarray, *, coef: ChannelCoefficients,
@@ -344,6 +348,7 @@ def fit_multiple_scattering(
     anchor = None
     mc_change = np.zeros(len(theta_out))
     iterates: list[tuple[float, Any]] = []
+    accepted: tuple[float, Any] | None = None
     for _it in range(max_iterations):
         phase = _phase_of(current)
         need_trace = paths is None
@@ -373,6 +378,25 @@ def fit_multiple_scattering(
         # that does not converge is the best of the iterates, never a worse later one
         var = sel.se**2 + model.M_se**2 + (MS_MODEL_REL * model.M) ** 2
         chi2 = float(np.sum((sel.y - K @ x - model.M) ** 2 / np.maximum(var, 1e-300)))
+        n_bins = sel.y.size
+        if accepted is not None and chi2 > accepted[0] + max(REJECT_CHI2_NOISE * math.sqrt(2.0 * n_bins), accepted[0]):
+            # the last step made the all-orders misfit far worse than its noise: a step taken with too
+            # few photons (its Jacobian and M are noise), not a move towards the minimum.  Back to the
+            # accepted curve, with more photons; at the final count the accepted curve stands, and is
+            # converged when every order together already explains the data within the noise
+            current = accepted[1]
+            anchor = None
+            prev_same_paths = False
+            state.rejected += 1
+            if n_cur < n_final:
+                n_cur = min(n_final, 4 * n_cur)
+                paths = None
+                continue
+            converged = accepted[0] <= n_bins + 3.0 * math.sqrt(2.0 * n_bins)
+            reason_extra += (f"; the Gauss–Newton steps left the curve that fits every order "
+                             f"(χ²/n = {accepted[0] / n_bins:.3g}) at the final photon count: that curve kept")
+            break
+        accepted = (chi2, current)
         iterates.append((chi2, current))
         # every bin enters the steps (the prior fills in where the data are weak); the measured
         # range is cut only once the curve has converged, below
