@@ -150,6 +150,23 @@ def test_paper_simulation_converges(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("g", [0.7, 0.5])
+def test_paper_density_less_forward_media(g: float, tmp_path: Path) -> None:
+    """The paper's claim table at its own density (σt·L = 3.8, L = 200 mm): HG 0.7 converges; HG 0.5
+    converges too or is flagged; either way no measured value ≤ 0 and the truth within 3σ."""
+    cap, res = _run(tmp_path, phase=f"hg:{g}", tau=3.8, albedo=1.0, depth_mm=200.0, pitch_mm=0.5)
+    rep = res.diagnostics[0].ms_correction
+    err = shape_errors(res, cap, "G", range_deg=(5.0, 50.0))
+    msg = (err, rep.history, rep.reason)
+    assert err["finite"] and err["min_measured"] > 0, msg
+    assert err["coverage3"] >= COVERAGE_MIN, msg
+    if g >= 0.7:
+        assert rep.converged, msg
+    if not rep.converged:
+        assert "ms_not_converged" in {f.code for f in res.quality_flags}, msg
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("phase,tau", [("hg:0.9", 3.8), ("hg:0.9", 5.0), ("2hg:0.85,0.95,0.4", 5.0),
                                        ("mie:d=1um,m=1.1,sigma=0.3", 4.0)])
 def test_stress_never_confident_and_wrong(phase: str, tau: float, tmp_path: Path) -> None:

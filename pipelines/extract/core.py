@@ -174,18 +174,24 @@ def select_bins(
     return Selection(lo[idx], hi[idx], prof.r_mean_mm[idx], prof.mean[idx], prof.stderr[idx], idx, r_core, halo_sat_to)
 
 
+def _pixel_box(shape: tuple[int, ...], cx: float, cy: float, half: float) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) of the pixels within ``half`` (px) of (cx, cy), clipped to ``shape``; None when empty."""
+    y0, y1 = max(0, int(cy - half)), min(int(shape[0]), int(cy + half) + 1)
+    x0, x1 = max(0, int(cx - half)), min(int(shape[1]), int(cx + half) + 1)
+    return (y0, y1, x0, x1) if y0 < y1 and x0 < x1 else None
+
+
 def _spot_noise_model(
     profiles: dict[int, RadialProfile], mosaic: Mosaic, center: tuple[float, float], pitch: float, bin_mm: float,
     spot_mm: float, e_per_dn: float, read_dn: float,
 ) -> None:
     """Per spot bin, Σ of the samples' modelled variances (DN/s)²: (x·Σt/gain + n·σ_read²)/(Σt)²."""
     n_in = int(math.ceil(spot_mm / bin_mm)) + 1
-    rp = n_in * bin_mm / pitch + 2
     cy0, cx0 = center[1] - mosaic.y0, center[0] - mosaic.x0
-    ya, yb = max(0, int(cy0 - rp)), min(mosaic.shape[0], int(cy0 + rp) + 1)
-    xa, xb = max(0, int(cx0 - rp)), min(mosaic.shape[1], int(cx0 + rp) + 1)
-    if ya >= yb or xa >= xb:
+    box = _pixel_box(mosaic.shape, cx0, cy0, n_in * bin_mm / pitch + 2)
+    if box is None:
         return
+    ya, yb, xa, xb = box
     yy, xx = np.mgrid[ya:yb, xa:xb]
     k = (np.hypot(xx - cx0, yy - cy0) * (pitch / bin_mm)).astype(np.int64)
     ts_all = np.asarray(mosaic.time_sum, float)

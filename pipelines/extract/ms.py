@@ -190,6 +190,24 @@ def parametric_start(
 _LAST_START_SCALE = [math.nan]
 
 
+def _subtracted(
+    channel_fn: Callable[..., Any], ch: str, sel: Any, prof: RadialProfile, ms_y: np.ndarray, ms_se: np.ndarray, *,
+    coef: ChannelCoefficients, calibration: RigCalibration, method: EstimatorMethod, theta_out: np.ndarray,
+    rule: str, max_ratio: float, previous: Any = None,
+) -> Any | None:
+    """The estimate with ``ms_y`` (± ``ms_se``, per selected bin) subtracted, on the bins where single
+    scattering is left (:func:`_single_scattering_range`); None when no curve comes out."""
+    sub, keep = _single_scattering_range(sel, ms_y, max_ratio)
+    try:
+        return channel_fn(
+            ch, sub, prof, method=method, depth_mm=float(calibration.depth_mm), sigma_t=float(coef.sigma_t),
+            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+            ms_profile=ms_y[keep], ms_stderr=ms_se[keep], previous=previous,
+        )
+    except ValueError:
+        return None
+
+
 def _final_step(
     current: Any, *, ch: str, sel: Any, prof: RadialProfile, coef: ChannelCoefficients,
     calibration: RigCalibration, method: EstimatorMethod, theta_out: np.ndarray, rule: str,
@@ -209,14 +227,10 @@ def _final_step(
     if not (math.isfinite(scale) and scale > 0):
         return None
     ms_y = scale * e_ms[sel.index]
-    sub, keep = _single_scattering_range(sel, ms_y, max_ratio)
-    try:
-        cand = channel_fn(
-            ch, sub, prof, method=method, depth_mm=float(calibration.depth_mm), sigma_t=float(coef.sigma_t),
-            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-            ms_profile=ms_y[keep], ms_stderr=scale * e_ms_se[sel.index][keep], previous=current.estimate,
-        )
-    except ValueError:
+    cand = _subtracted(channel_fn, ch, sel, prof, ms_y, scale * e_ms_se[sel.index], coef=coef,
+                       calibration=calibration, method=method, theta_out=theta_out, rule=rule, max_ratio=max_ratio,
+                       previous=current.estimate)
+    if cand is None:
         return None
     if _positive_fraction(cand) < min(0.9, _positive_fraction(current)) - 0.05:
         return None
@@ -286,15 +300,8 @@ def correct_multiple_scattering(
         )
         start_note = f"; started from the best all-orders HG (g = {g0:.3f})"
         total_photons += n_runs * photons
-        sub, keep = _single_scattering_range(sel, ms0, max_ratio)
-        try:
-            outcome = channel_fn(
-                ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-                beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                ms_profile=ms0[keep], ms_stderr=ms0_se[keep],
-            )
-        except ValueError:
-            outcome = None
+        outcome = _subtracted(channel_fn, ch, sel, prof, ms0, ms0_se, coef=coef, calibration=calibration,
+                              method=method, theta_out=theta_out, rule=rule, max_ratio=max_ratio)
         if outcome is None:
             report = MsCorrectionReport(
                 applied=True, reason=f"σs·L = {coef.sigma_s * L:.3g}: even the best all-orders HG (g = {g0:.3f}) "
@@ -360,16 +367,9 @@ def correct_multiple_scattering(
             if ms_y_prev is None and _try > 0:
                 ms_y = target * step / relaxation
             ms_se = scale * e_ms_se[sel.index]
-            sub, keep = _single_scattering_range(sel, ms_y, max_ratio)
-            try:
-                cand = channel_fn(
-                    ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-                    beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                    ms_profile=ms_y[keep], ms_stderr=ms_se[keep],
-                    previous=current.estimate if _it > 0 else None,
-                )
-            except ValueError:
-                cand = None
+            cand = _subtracted(channel_fn, ch, sel, prof, ms_y, ms_se, coef=coef, calibration=calibration,
+                               method=method, theta_out=theta_out, rule=rule, max_ratio=max_ratio,
+                               previous=current.estimate if _it > 0 else None)
             if cand is not None and _positive_fraction(cand) >= min(0.9, _positive_fraction(current)) - 0.05:
                 new = cand
                 break

@@ -335,6 +335,18 @@ def fit_multiple_scattering(
     L = float(calibration.depth_mm)
     last = int(sel.index[-1])
     edges = prof.edges_mm[: last + 2]
+
+    def gn_step(sub: Any, model: _Model, K: np.ndarray, x: np.ndarray, previous: Any) -> Any:
+        """One Gauss–Newton step on the first ``sub.y.size`` bins: the regularised solve of
+        Ē − M(x) + J x = (K + J) x, the Monte Carlo and model error of M in every bin's noise."""
+        k = slice(0, sub.y.size)
+        return channel_fn(
+            ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
+            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+            ms_profile=model.M[k] - model.J[k] @ x, ms_stderr=np.hypot(model.M_se[k], MS_MODEL_REL * model.M[k]),
+            previous=previous, kernel=K[k] + model.J[k],
+        )
+
     n_final = max(int(final_photons), int(photons))
     n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
     state = FitState(photons=int(start_photons))
@@ -400,17 +412,9 @@ def fit_multiple_scattering(
         iterates.append((chi2, current))
         # every bin enters the steps (the prior fills in where the data are weak); the measured
         # range is cut only once the curve has converged, below
-        n_keep = sel.y.size
-        sub = _subset(sel, n_keep)
-        k = slice(0, n_keep)
+        sub = sel
         try:
-            cand = channel_fn(
-                ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-                beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                ms_profile=model.M[k] - model.J[k] @ x,
-                ms_stderr=np.hypot(model.M_se[k], MS_MODEL_REL * model.M[k]),
-                previous=anchor if anchor is not None else est, kernel=K[k] + model.J[k],
-            )
+            cand = gn_step(sub, model, K, x, anchor if anchor is not None else est)
         except ValueError as exc:
             reason_extra = f"; a step failed ({exc})"
             break
@@ -463,15 +467,8 @@ def fit_multiple_scattering(
         n_keep = determined_bins(sel, K, x, model)
         for _try in range(3):
             sub = _subset(sel, n_keep)
-            k = slice(0, n_keep)
             try:
-                cand = channel_fn(
-                    ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-                    beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                    ms_profile=model.M[k] - model.J[k] @ x,
-                    ms_stderr=np.hypot(model.M_se[k], MS_MODEL_REL * model.M[k]),
-                    previous=anchor if anchor is not None else est, kernel=K[k] + model.J[k],
-                )
+                cand = gn_step(sub, model, K, x, anchor if anchor is not None else est)
             except ValueError:
                 break
             t = cand.table
