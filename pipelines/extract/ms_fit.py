@@ -394,8 +394,9 @@ def fit_multiple_scattering(
         if accepted is not None and chi2 > accepted[0] + max(REJECT_CHI2_NOISE * math.sqrt(2.0 * n_bins), accepted[0]):
             # the last step made the all-orders misfit far worse than its noise: a step taken with too
             # few photons (its Jacobian and M are noise), not a move towards the minimum.  Back to the
-            # accepted curve, with more photons; at the final count the accepted curve stands, and is
-            # converged when every order together already explains the data within the noise
+            # accepted curve, with more photons; at the final count the accepted curve stands, not
+            # converged (a χ² within the noise does not make it the minimum: the tests at σt·L ≥ 3.8
+            # found such curves 4–70 % off in shape)
             current = accepted[1]
             anchor = None
             prev_same_paths = False
@@ -404,9 +405,8 @@ def fit_multiple_scattering(
                 n_cur = min(n_final, 4 * n_cur)
                 paths = None
                 continue
-            converged = accepted[0] <= n_bins + 3.0 * math.sqrt(2.0 * n_bins)
-            reason_extra += (f"; the Gauss–Newton steps left the curve that fits every order "
-                             f"(χ²/n = {accepted[0] / n_bins:.3g}) at the final photon count: that curve kept")
+            reason_extra += (f"; the Gauss–Newton steps left the curve that fits every order best "
+                             f"(χ²/n = {accepted[0] / n_bins:.3g}) even at the final photon count: that curve kept")
             break
         accepted = (chi2, current)
         iterates.append((chi2, current))
