@@ -360,7 +360,7 @@ def fit_multiple_scattering(
     anchor = None
     mc_change = np.zeros(len(theta_out))
     iterates: list[tuple[float, Any]] = []
-    accepted: tuple[float, Any] | None = None
+    accepted: tuple[float, Any, int] | None = None
     for _it in range(max_iterations):
         phase = _phase_of(current)
         need_trace = paths is None
@@ -391,12 +391,14 @@ def fit_multiple_scattering(
         var = sel.se**2 + model.M_se**2 + (MS_MODEL_REL * model.M) ** 2
         chi2 = float(np.sum((sel.y - K @ x - model.M) ** 2 / np.maximum(var, 1e-300)))
         n_bins = sel.y.size
-        if accepted is not None and chi2 > accepted[0] + max(REJECT_CHI2_NOISE * math.sqrt(2.0 * n_bins), accepted[0]):
-            # the last step made the all-orders misfit far worse than its noise: a step taken with too
-            # few photons (its Jacobian and M are noise), not a move towards the minimum.  Back to the
-            # accepted curve, with more photons; at the final count the accepted curve stands, not
-            # converged (a χ² within the noise does not make it the minimum: the tests at σt·L ≥ 3.8
-            # found such curves 4–70 % off in shape)
+        if (accepted is not None and n_cur == accepted[2]
+                and chi2 > accepted[0] + max(REJECT_CHI2_NOISE * math.sqrt(2.0 * n_bins), accepted[0])):
+            # the last step made the all-orders misfit far worse than its noise (at the same photon
+            # count: more photons shrink the Monte Carlo term of the noise and raise χ² by themselves):
+            # a step taken with too few photons (its Jacobian and M are noise), not a move towards the
+            # minimum.  Back to the accepted curve with more photons; at the final count that curve
+            # stands, not converged (a χ² within the noise proved no minimum: 4–70 % off in shape at
+            # σt·L ≥ 3.8)
             current = accepted[1]
             anchor = None
             prev_same_paths = False
@@ -405,10 +407,10 @@ def fit_multiple_scattering(
                 n_cur = min(n_final, 4 * n_cur)
                 paths = None
                 continue
-            reason_extra += (f"; the Gauss–Newton steps left the curve that fits every order best "
-                             f"(χ²/n = {accepted[0] / n_bins:.3g}) even at the final photon count: that curve kept")
+            reason_extra += (f"; the steps left the curve that fits every order best (χ²/n = "
+                             f"{accepted[0] / n_bins:.3g}) even at the final photon count: that curve kept")
             break
-        accepted = (chi2, current)
+        accepted = (chi2, current, n_cur)
         iterates.append((chi2, current))
         # every bin enters the steps (the prior fills in where the data are weak); the measured
         # range is cut only once the curve has converged, below
@@ -495,6 +497,9 @@ def fit_multiple_scattering(
         th = math.degrees(math.atan2(float(final_sub.hi[-1]), L))
         reason += (f"; measured to {th:.3g}° (beyond, the single scattering is below {MIN_SS_SNR:g}× the noise "
                    "of the data and of the multiple-scattering model)")
+    if state.rejected:
+        reason += (f"; {state.rejected} step(s) that made the all-orders misfit far worse were undone and "
+                   "retraced with more photons")
     reason += reason_extra
     if not converged and not stopped_early:
         reason += f"; no convergence within {max_iterations} iterations"
