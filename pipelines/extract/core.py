@@ -51,9 +51,10 @@ from .estimators import (
 from .frames import FrameInput, Mosaic, check_signal, decode, merge
 from .geometry import ScreenGeometry, screen_geometry
 from .kernel import annulus_kernel
+from .ms_fit import RoundCallback, tqdm_rounds
 from .spot import channel_levels, correct_lattice_sampling, measure_spot
 
-ALGORITHM_VERSION = "extract-1.2.0"
+ALGORITHM_VERSION = "extract-1.2.1"
 
 _CH_INDEX = {"R": 0, "G": 1, "B": 2}
 
@@ -173,18 +174,24 @@ def select_bins(
     return Selection(lo[idx], hi[idx], prof.r_mean_mm[idx], prof.mean[idx], prof.stderr[idx], idx, r_core, halo_sat_to)
 
 
+def _pixel_box(shape: tuple[int, ...], cx: float, cy: float, half: float) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) of the pixels within ``half`` (px) of (cx, cy), clipped to ``shape``; None when empty."""
+    y0, y1 = max(0, int(cy - half)), min(int(shape[0]), int(cy + half) + 1)
+    x0, x1 = max(0, int(cx - half)), min(int(shape[1]), int(cx + half) + 1)
+    return (y0, y1, x0, x1) if y0 < y1 and x0 < x1 else None
+
+
 def _spot_noise_model(
     profiles: dict[int, RadialProfile], mosaic: Mosaic, center: tuple[float, float], pitch: float, bin_mm: float,
     spot_mm: float, e_per_dn: float, read_dn: float,
 ) -> None:
     """Per spot bin, Σ of the samples' modelled variances (DN/s)²: (x·Σt/gain + n·σ_read²)/(Σt)²."""
     n_in = int(math.ceil(spot_mm / bin_mm)) + 1
-    rp = n_in * bin_mm / pitch + 2
     cy0, cx0 = center[1] - mosaic.y0, center[0] - mosaic.x0
-    ya, yb = max(0, int(cy0 - rp)), min(mosaic.shape[0], int(cy0 + rp) + 1)
-    xa, xb = max(0, int(cx0 - rp)), min(mosaic.shape[1], int(cx0 + rp) + 1)
-    if ya >= yb or xa >= xb:
+    box = _pixel_box(mosaic.shape, cx0, cy0, n_in * bin_mm / pitch + 2)
+    if box is None:
         return
+    ya, yb, xa, xb = box
     yy, xx = np.mgrid[ya:yb, xa:xb]
     k = (np.hypot(xx - cx0, yy - cy0) * (pitch / bin_mm)).astype(np.int64)
     ts_all = np.asarray(mosaic.time_sum, float)
@@ -356,6 +363,7 @@ def extract_frame_set(
     exposure_times_s: Sequence[float] | None = None,
     truth: Mapping[Any, Any] | None = None,
     progress: bool = False,
+    ms_progress: RoundCallback | None = None,
 ) -> ExtractionResult:
     """Extract per-channel phase functions from one frame set (an exposure bracket of one capture).
 
@@ -368,7 +376,11 @@ def extract_frame_set(
         reference: optional clear-water frame of the same rig (same gain): σt and σs from it.
         exposure_times_s: per frame, when the files do not carry them.
         truth: only used by plots/benchmarks (ignored here).
-        progress: tqdm progress bars for brackets.
+        progress: tqdm progress bars (on stderr) for brackets and for the rounds of the
+            multiple-scattering correction.
+        ms_progress: called after every round of the multiple-scattering correction with its
+            :class:`~phasecat.pipelines.extract.ms_fit.MsRound` (channel, round k, relative change,
+            photons); replaces the rounds' tqdm bar.
 
     Raises:
         ValueError: naming the file and problem for bad input (see docs/architecture.md).
@@ -381,6 +393,7 @@ def extract_frame_set(
         return _extract(
             frames, calibration=calibration, options=options, coefficients=coefficients, dark=dark,
             flat=flat, reference=reference, exposure_times_s=exposure_times_s, progress=progress,
+            ms_progress=ms_progress,
         )
 
 
@@ -395,6 +408,7 @@ def _extract(
     reference: FrameInput | None,
     exposure_times_s: Sequence[float] | None,
     progress: bool,
+    ms_progress: RoundCallback | None = None,
 ) -> ExtractionResult:
     opts = options or ExtractionOptions()
     t_start = time.perf_counter()
@@ -573,16 +587,24 @@ def _extract(
 
             t1 = time.perf_counter()
             start_reason = _unusable_start(outcome)
-            outcome, ms_report = correct_multiple_scattering(
-                None if start_reason else outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration,
-                method=opts.method, theta_out=theta_out, rule=rule, channel_fn=channel_fn,
-                seed=int(opts.extra.get("ms_seed", 1)),
-                photons=int(opts.extra.get("ms_photons", 400_000)),
-                max_iterations=int(opts.extra.get("ms_max_iterations", 16)),
-                max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
-                final_photons=int(opts.extra["ms_final_photons"]) if "ms_final_photons" in opts.extra else None,
-                ms_method=str(opts.extra.get("ms_method", "fit")),
-            )
+            max_rounds = int(opts.extra.get("ms_max_iterations", 16))
+            on_round, close_bar = ms_progress, None
+            if on_round is None and progress:
+                on_round, close_bar = tqdm_rounds(ch, max_rounds)
+            try:
+                outcome, ms_report = correct_multiple_scattering(
+                    None if start_reason else outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration,
+                    method=opts.method, theta_out=theta_out, rule=rule, channel_fn=channel_fn,
+                    seed=int(opts.extra.get("ms_seed", 1)),
+                    photons=int(opts.extra.get("ms_photons", 400_000)),
+                    max_iterations=max_rounds,
+                    max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
+                    final_photons=int(opts.extra["ms_final_photons"]) if "ms_final_photons" in opts.extra else None,
+                    ms_method=str(opts.extra.get("ms_method", "fit")), progress=on_round,
+                )
+            finally:
+                if close_bar is not None:
+                    close_bar()
             t_ms += time.perf_counter() - t1
             if start_reason and ms_report is not None:
                 ms_report.reason += f" (the single-scattering estimate was no usable first guess: {start_reason})"

@@ -69,6 +69,44 @@ MIN_BINS = 10
 MS_NOISE_RATIO = 0.3
 TARGET_PATHS = 250_000
 MAX_PHOTON_GROWTH = 8
+#: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
+#: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
+REJECT_CHI2_NOISE = 10.0
+
+
+@dataclass(frozen=True)
+class MsRound:
+    """One round of the multiple-scattering correction, as reported to a progress callback.
+
+    ``round``: 1-based; ``max_rounds``: the iteration cap; ``rel_change``: rms relative change of the
+    curve over the measured range in this round; ``photons``: photons per trace in this round;
+    ``photons_total``: photons traced for this channel so far (the start included)."""
+
+    channel: str
+    round: int
+    max_rounds: int
+    rel_change: float
+    photons: int
+    photons_total: int
+
+
+#: A progress callback: called once per round of the multiple-scattering correction.
+RoundCallback = Callable[[MsRound], None]
+
+
+def tqdm_rounds(channel: str, total: int) -> Any:
+    """A tqdm bar on stderr for the rounds of one channel; returns (callback, close)."""
+    import sys
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=f"ms correction {channel}", unit="round", file=sys.stderr, leave=False)
+
+    def update(r: MsRound) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"Δ {100 * r.rel_change:.2g} %, {r.photons_total / 1e6:.2f} M photons", refresh=True)
+
+    return update, bar.close
 
 
 @dataclass
@@ -79,6 +117,7 @@ class FitState:
     traces: int = 0
     history: list[float] = field(default_factory=list)
     photon_counts: list[int] = field(default_factory=list)
+    rejected: int = 0
 
 
 def single_scattering_kernel(sel: Any, nodes: np.ndarray, *, coef: ChannelCoefficients,
@@ -281,8 +320,11 @@ def fit_multiple_scattering(
     max_iterations: int,
     start_note: str = "",
     start_photons: int = 0,
+    progress: RoundCallback | None = None,
 ) -> tuple[Any, MsCorrectionReport]:
     """Gauss–Newton fit of Ē = K x + M(x) from the estimate ``outcome`` (see the module docstring).
+
+    ``progress``: called after every round with its :class:`MsRound`.
 
     ``photons``: the photon count of a trace far from convergence is a fraction of ``final_photons``
     (at least ``photons`` / 4); near convergence it grows to ``final_photons``.  Returns the outcome
@@ -293,6 +335,18 @@ def fit_multiple_scattering(
     L = float(calibration.depth_mm)
     last = int(sel.index[-1])
     edges = prof.edges_mm[: last + 2]
+
+    def gn_step(sub: Any, model: _Model, K: np.ndarray, x: np.ndarray, previous: Any) -> Any:
+        """One Gauss–Newton step on the first ``sub.y.size`` bins: the regularised solve of
+        Ē − M(x) + J x = (K + J) x, the Monte Carlo and model error of M in every bin's noise."""
+        k = slice(0, sub.y.size)
+        return channel_fn(
+            ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
+            beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
+            ms_profile=model.M[k] - model.J[k] @ x, ms_stderr=np.hypot(model.M_se[k], MS_MODEL_REL * model.M[k]),
+            previous=previous, kernel=K[k] + model.J[k],
+        )
+
     n_final = max(int(final_photons), int(photons))
     n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
     state = FitState(photons=int(start_photons))
@@ -306,6 +360,7 @@ def fit_multiple_scattering(
     anchor = None
     mc_change = np.zeros(len(theta_out))
     iterates: list[tuple[float, Any]] = []
+    accepted: tuple[float, Any, int] | None = None
     for _it in range(max_iterations):
         phase = _phase_of(current)
         need_trace = paths is None
@@ -335,20 +390,33 @@ def fit_multiple_scattering(
         # that does not converge is the best of the iterates, never a worse later one
         var = sel.se**2 + model.M_se**2 + (MS_MODEL_REL * model.M) ** 2
         chi2 = float(np.sum((sel.y - K @ x - model.M) ** 2 / np.maximum(var, 1e-300)))
+        n_bins = sel.y.size
+        if (accepted is not None and n_cur == accepted[2]
+                and chi2 > accepted[0] + max(REJECT_CHI2_NOISE * math.sqrt(2.0 * n_bins), accepted[0])):
+            # the last step made the all-orders misfit far worse than its noise (at the same photon
+            # count: more photons shrink the Monte Carlo term of the noise and raise χ² by themselves):
+            # a step taken with too few photons (its Jacobian and M are noise), not a move towards the
+            # minimum.  Back to the accepted curve with more photons; at the final count that curve
+            # stands, not converged (a χ² within the noise proved no minimum: 4–70 % off in shape at
+            # σt·L ≥ 3.8)
+            current = accepted[1]
+            anchor = None
+            prev_same_paths = False
+            state.rejected += 1
+            if n_cur < n_final:
+                n_cur = min(n_final, 4 * n_cur)
+                paths = None
+                continue
+            reason_extra += (f"; the steps left the curve that fits every order best (χ²/n = "
+                             f"{accepted[0] / n_bins:.3g}) even at the final photon count: that curve kept")
+            break
+        accepted = (chi2, current, n_cur)
         iterates.append((chi2, current))
         # every bin enters the steps (the prior fills in where the data are weak); the measured
         # range is cut only once the curve has converged, below
-        n_keep = sel.y.size
-        sub = _subset(sel, n_keep)
-        k = slice(0, n_keep)
+        sub = sel
         try:
-            cand = channel_fn(
-                ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-                beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                ms_profile=model.M[k] - model.J[k] @ x,
-                ms_stderr=np.hypot(model.M_se[k], MS_MODEL_REL * model.M[k]),
-                previous=anchor if anchor is not None else est, kernel=K[k] + model.J[k],
-            )
+            cand = gn_step(sub, model, K, x, anchor if anchor is not None else est)
         except ValueError as exc:
             reason_extra = f"; a step failed ({exc})"
             break
@@ -363,6 +431,9 @@ def fit_multiple_scattering(
         change_sigma, rel = _change(cand, current)
         state.history.append(rel)
         state.photon_counts.append(n_cur)
+        if progress is not None:
+            progress(MsRound(channel=ch, round=len(state.history), max_rounds=max_iterations, rel_change=rel,
+                             photons=n_cur, photons_total=state.photons))
         if need_trace and state.traces > 1:
             # a step right after a retrace moves the curve by the Monte Carlo noise of E_ms (two path
             # sets of N/2 and N photons): kept as that noise's size in the final σ
@@ -398,15 +469,8 @@ def fit_multiple_scattering(
         n_keep = determined_bins(sel, K, x, model)
         for _try in range(3):
             sub = _subset(sel, n_keep)
-            k = slice(0, n_keep)
             try:
-                cand = channel_fn(
-                    ch, sub, prof, method=method, depth_mm=L, sigma_t=float(coef.sigma_t),
-                    beam_radius_mm=float(calibration.beam_radius_mm), theta_out=theta_out, rule=rule,
-                    ms_profile=model.M[k] - model.J[k] @ x,
-                    ms_stderr=np.hypot(model.M_se[k], MS_MODEL_REL * model.M[k]),
-                    previous=anchor if anchor is not None else est, kernel=K[k] + model.J[k],
-                )
+                cand = gn_step(sub, model, K, x, anchor if anchor is not None else est)
             except ValueError:
                 break
             t = cand.table
@@ -433,6 +497,9 @@ def fit_multiple_scattering(
         th = math.degrees(math.atan2(float(final_sub.hi[-1]), L))
         reason += (f"; measured to {th:.3g}° (beyond, the single scattering is below {MIN_SS_SNR:g}× the noise "
                    "of the data and of the multiple-scattering model)")
+    if state.rejected:
+        reason += (f"; {state.rejected} step(s) that made the all-orders misfit far worse were undone and "
+                   "retraced with more photons")
     reason += reason_extra
     if not converged and not stopped_early:
         reason += f"; no convergence within {max_iterations} iterations"
