@@ -53,6 +53,7 @@ def _phasecat_extract(cap: Capture, out: Path, *extra: str) -> subprocess.Comple
     return subprocess.run(argv, capture_output=True, text=True, timeout=600, env=dict(os.environ))
 
 
+@pytest.mark.slow  # a real dense extraction in a subprocess: about a minute
 def test_cli_shows_the_rounds_on_stderr(capture: Capture, tmp_path: Path) -> None:
     shown = _phasecat_extract(capture, tmp_path / "a.json")
     assert shown.returncode == 0, shown.stderr
