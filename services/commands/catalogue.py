@@ -24,11 +24,13 @@ from ._output import check_output_path, write_output
 
 def _backend(args: argparse.Namespace) -> Any:
     """An HTTP client (``--url``) or the database itself, behind the same methods."""
+    # lazy: the settings (pydantic-settings) are read only when a command runs
     from phasecat.services.config import get_settings
 
     settings = get_settings()
     url = args.url or settings.catalogue.url
     if url:
+        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
         from phasecat.services.catalogue.client import CatalogueClient
 
         token = args.token
@@ -46,6 +48,7 @@ DEMO_DATABASE_URL = "sqlite:///demo-output/phasecat-data/catalogue.sqlite"
 
 def require_existing_sqlite(database_url: str) -> None:
     """Refuse to read a SQLite catalogue that does not exist: opening it would create an empty one."""
+    # lazy: SQLAlchemy (the [catalogue] and [pipeline] extras), not needed for --help
     from sqlalchemy.engine import make_url
 
     try:
@@ -69,6 +72,7 @@ class _Local:
     """The client's methods, answered from the database directly."""
 
     def __init__(self, database_url: str, *, create: bool = False) -> None:
+        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
         from phasecat.services.catalogue.repository import Catalogue
 
         if not create:
@@ -85,6 +89,7 @@ class _Local:
                 return out
 
     def get_phase_function(self, slug: str, channel: str, *, version: str = "latest") -> Any:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import Channel
 
         return self.cat.get_version(slug, Channel(channel), version)
@@ -93,6 +98,7 @@ class _Local:
         return self.cat.get_all_channels(slug, version)
 
     def history(self, slug: str, channel: str) -> list[Any]:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import Channel
 
         out, cursor = [], None
@@ -104,6 +110,7 @@ class _Local:
                 return out
 
     def diff(self, slug: str, channel: str, a: str, b: str) -> Any:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import Channel
 
         return self.cat.diff(slug, Channel(channel), a, b)
@@ -111,6 +118,7 @@ class _Local:
     def export(
         self, slug: str, channel: str, fmt: str, *, version: str = "latest", n: int | None = None
     ) -> bytes:
+        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
         from phasecat.services.catalogue import exports
 
         return exports.render(self.get_phase_function(slug, channel, version=version), fmt, n=n)
@@ -124,6 +132,7 @@ class _Local:
         medium_name: str | None = None,
         force: bool = False,
     ) -> list[Any]:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas.catalogue import VersionStatus
         from phasecat.services.catalogue.publish import publish_body
 
@@ -136,11 +145,13 @@ class _Local:
         return self.cat.upsert_medium(slug, medium)[0]
 
     def retract(self, slug: str, channel: str, version: int, reason: str) -> Any:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import Channel
 
         return self.cat.retract(slug, Channel(channel), version, reason)
 
     def move_alias(self, slug: str, channel: str, name: str, version: int) -> Any:
+        # lazy: the schemas (pydantic models): slow to import, not needed for --help
         from phasecat.schemas import Channel
 
         return self.cat.move_alias(slug, Channel(channel), name, version, if_match=None)
@@ -172,6 +183,7 @@ def _catch(func: Any) -> Any:
     """Turn catalogue and client errors into the CLI's one-line ValueError."""
 
     def run(args: argparse.Namespace) -> int:
+        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
         from phasecat.services.catalogue.client import CatalogueClientError
         from phasecat.services.catalogue.repository import CatalogueError
 
@@ -205,6 +217,7 @@ def _channel(args: argparse.Namespace, *, required: bool = True) -> str | None:
 
 
 def _serve(args: argparse.Namespace) -> int:
+    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
     from phasecat.services.catalogue.api import create_app, serve
     from phasecat.services.catalogue.environment import load_settings
 
@@ -223,6 +236,7 @@ def _serve(args: argparse.Namespace) -> int:
 
 def _redact(url: str) -> str:
     """The database URL without its password."""
+    # lazy: SQLAlchemy (the [catalogue] and [pipeline] extras), not needed for --help
     from sqlalchemy.engine import make_url
 
     try:
@@ -279,6 +293,7 @@ def _history(args: argparse.Namespace) -> int:
     if args.json:
         _print(items, True)
         return 0
+    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
     from phasecat.services.catalogue.client import summary_line
 
     if not items:
@@ -324,6 +339,7 @@ def _export(args: argparse.Namespace) -> int:
 
 @_catch
 def _publish(args: argparse.Namespace) -> int:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import ExtractionResult
     from phasecat.schemas.catalogue import PublishRequest
 
@@ -370,6 +386,7 @@ def _publish(args: argparse.Namespace) -> int:
 
 def _medium_create(m: Any, **update: Any) -> Any:
     """A MediumCreate holding ``m``'s descriptive fields, with ``update`` applied."""
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas.catalogue import MediumCreate
 
     fields = {"name": m.name, "description": m.description, "tags": list(m.tags), "coefficients": dict(m.coefficients),
@@ -387,6 +404,7 @@ def _adopt_coefficients(backend: Any, slug: str, coefficients: Any) -> None:
 
 def _ensure_medium_named(client: Any, slug: str, name: str) -> None:
     """``--name`` through a server: create the medium with that name when it does not exist yet."""
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas.catalogue import MediumCreate
     from phasecat.services.catalogue.client import CatalogueClientError
 
@@ -405,6 +423,7 @@ def _parse_tags(text: str | None) -> list[str] | None:
 def _parse_conditions(args: argparse.Namespace, current: Any) -> Any:
     """The medium's conditions after ``--conditions-file`` then ``--conditions KEY=VALUE …`` update the
     current ones (``KEY=`` removes a field); None when neither option is given."""
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import MeasurementConditions
 
     if args.conditions is None and args.conditions_file is None:
@@ -441,6 +460,7 @@ def _conditions_text(conditions: Any) -> str:
 
 @_catch
 def _medium_set(args: argparse.Namespace) -> int:
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
     from phasecat.schemas import Channel, ChannelCoefficients
     from phasecat.schemas.catalogue import MediumCreate
 
@@ -455,6 +475,7 @@ def _medium_set(args: argparse.Namespace) -> int:
             }
         except ValidationError as exc:
             raise ValueError(f"--sigma-t/--sigma-s: {exc.errors()[0]['msg']}") from None
+    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
     from phasecat.services.catalogue.client import CatalogueClientError
     from phasecat.services.catalogue.errors import NotFound
 
@@ -490,6 +511,7 @@ def _medium_set(args: argparse.Namespace) -> int:
 
 @_catch
 def _retract(args: argparse.Namespace) -> int:
+    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
     from phasecat.services.catalogue.client import summary_line
 
     v = _backend(args).retract(args.slug, _channel(args), args.version, args.reason)
@@ -505,6 +527,7 @@ def _alias(args: argparse.Namespace) -> int:
 
 @_catch
 def _snapshot(args: argparse.Namespace) -> int:
+    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
     from phasecat.services.catalogue.snapshot import write_static_snapshot
     from phasecat.services.config import get_settings
 

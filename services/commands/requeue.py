@@ -33,6 +33,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the pipeline's stack (SQLAlchemy, Celery: the [pipeline] extra), not needed for --help
     from ..campaign import wait_for_sets
     from ..config import get_settings
     from ..jobs import JobStore
@@ -47,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if args.wait and report.requeued:
         worker = None
         if settings.embedded and not args.no_worker:
+            # lazy: the embedded runner starts Celery, only for --wait
             from ..embedded import start_worker
 
             worker = start_worker(settings, queues="extract,photon")
