@@ -328,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
          ylabel="pixel noise / image mean (two seeds)", title="Fig. 8 milk in the glass: noise against time")
 
     # ---- report
+    load_avg = os.getloadavg()
     lines = [
         "## Preview renderer (Mitsuba 3)",
         "",
@@ -365,13 +366,25 @@ def main(argv: list[str] | None = None) -> int:
             cells += [fmt_s(tn), fmt_s(td, ex)]
         lines.append(f"| {variant} | {size}² | " + " | ".join(cells) + " |")
     if len(variants) == 2:
-        speed = []
+        speed, ratios = [], []
         for size in sizes:
             a, b = study["scalar_rgb", size], study["llvm_ad_rgb", size]
+            ratios += [ra["wall"] / rb["wall"] for ra, rb in zip(a, b, strict=True)]
             speed.append(f"{size}²: " + ", ".join(
                 f"{ra['spp']} spp {ra['wall'] / rb['wall']:.2f}×" for ra, rb in zip(a, b, strict=True)))
         lines += ["", "LLVM against scalar, render time ratio at equal samples (> 1: LLVM faster) — "
                   + "; ".join(speed) + "."]
+        # the variant `auto` prefers is a per-machine fact: say what this run found, and how to override it
+        if max(ratios) < 1.0:
+            verdict = ("scalar_rgb was faster in every cell; `auto` prefers llvm_ad_rgb wherever a libLLVM is "
+                       "found, so on a machine like this one set `PHASECAT_MITSUBA_VARIANT=scalar_rgb`")
+        elif min(ratios) > 1.0:
+            verdict = "llvm_ad_rgb was faster in every cell, as `auto` assumes"
+        else:
+            verdict = "neither variant was faster in every cell (read the ratios above)"
+        load = ", ".join(f"{x:.1f}" for x in load_avg)
+        lines += ["", f"Load average (1, 5, 15 min) at the end of the run: {load}. In this run {verdict}. Denoising reaches "
+                  "the targets several times sooner than more samples do (the two right-hand columns)."]
     lines += [
         "",
         "![noise against render time](render_noise.png)",
