@@ -28,7 +28,9 @@ Building the object reads the environment; importing this module reads nothing.
 
 from __future__ import annotations
 
+import difflib
 import functools
+import logging
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -91,6 +93,19 @@ ENVIRONMENT: dict[str, tuple[str | None, str]] = {
     "API_TOKEN": ("catalogue", "api_token"),
 }
 _BY_FIELD = {place: name for name, place in ENVIRONMENT.items()}
+#: variables read elsewhere: by the science functions themselves (they take no settings object), by the
+#: deployment (the systemd units' command lines, ``deploy/stack.py``) and by the example notebook
+OTHER_VARIABLES = frozenset({
+    "MITSUBA_VARIANT", "RENDER_THREADS", "OPENCL_DEVICE",
+    "RIG_FOLDER", "RIG_ID", "CAMPAIGN", "MEDIUM", "WORKER_METRICS_PORT", "STACK_DIR",
+    "NOTEBOOK_QUERY", "NOTEBOOK_FIGURE",
+})
+#: variables earlier versions read, and what replaced them
+RETIRED_VARIABLES = {
+    "MAX_RETRIES": "transient errors are now retried over a time horizon, PHASECAT_TRANSIENT_RETRY_HORIZON_S",
+}
+#: names under this prefix belong to the test suite's fault hooks and figure switches
+_TEST_PREFIX = "TEST_"
 #: fields whose value is never shown in an error message
 _SECRET_FIELDS = frozenset({"BROKER_URL", "RESULT_BACKEND", "STORE_URL", "DATABASE_URL", "API_TOKENS", "API_TOKEN"})
 
@@ -380,7 +395,31 @@ def environment_for(settings: PhasecatSettings) -> dict[str, str]:
     return out
 
 
+def unknown_variables(environ: Mapping[str, str]) -> dict[str, str]:
+    """``PHASECAT_*`` variables of ``environ`` that nothing reads → why (retired, or the nearest real name).
+
+    A misspelt variable is otherwise silently ignored, and the default it meant to change stays in force.
+    """
+    known = set(ENVIRONMENT) | OTHER_VARIABLES
+    out: dict[str, str] = {}
+    for key in sorted(environ):
+        name = key.removeprefix(PREFIX)
+        if not key.startswith(PREFIX) or name in known or name.startswith(_TEST_PREFIX):
+            continue
+        if name in RETIRED_VARIABLES:
+            out[key] = f"no longer read: {RETIRED_VARIABLES[name]}"
+            continue
+        near = difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.75)
+        out[key] = f"not a Phasecat setting (did you mean {PREFIX}{near[0]}?)" if near else "not a Phasecat setting"
+    return out
+
+
 @functools.lru_cache(maxsize=1)
 def get_settings() -> PhasecatSettings:
-    """The process-wide settings, read on first call (tests build their own :class:`PhasecatSettings`)."""
+    """The process-wide settings, read on first call (tests build their own :class:`PhasecatSettings`).
+
+    Each ``PHASECAT_*`` variable that nothing reads is logged as a warning, once (the call is cached).
+    """
+    for key, why in unknown_variables(os.environ).items():
+        logging.getLogger("phasecat.config").warning("%s: %s", key, why)
     return PhasecatSettings()

@@ -51,7 +51,7 @@ def test_catalogue_notebook_runs(tmp_path: Path) -> None:
                 pass
             assert server.poll() is None and time.monotonic() < deadline, "catalogue server did not start"
             time.sleep(0.2)
-        figure = Path(os.environ.get("PHASECAT_NOTEBOOK_FIGURE_DIR", tmp_path)) / "versions.png"
+        figure = Path(os.environ.get("PHASECAT_TEST_NOTEBOOK_FIGURE_DIR", tmp_path)) / "versions.png"
         os.environ.update(PHASECAT_CATALOGUE_URL=url, PHASECAT_NOTEBOOK_FIGURE=str(figure))
         try:
             nb = nbformat.read(NOTEBOOK, as_version=4)

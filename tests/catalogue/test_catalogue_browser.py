@@ -1,7 +1,7 @@
 """The catalogue page in headless Chromium (Debian's /usr/bin/chromium driven by Playwright; nothing downloaded).
 
 Search finds a medium, its plot image and its rendered preview load, the download links return the
-files.  ``PHASECAT_UPDATE_SCREENSHOT=1`` also writes ``docs/catalogue.png``.
+files.  ``PHASECAT_TEST_UPDATE_SCREENSHOT=1`` also writes ``docs/catalogue.png``.
 """
 
 from __future__ import annotations
@@ -145,7 +145,7 @@ def test_page_search_plot_and_downloads(sqlite_url: str, browser: Any, tmp_path:
         shot = tmp_path / "catalogue.png"
         page.screenshot(path=str(shot), full_page=False)
         assert shot.stat().st_size > 30_000
-        if os.environ.get("PHASECAT_UPDATE_SCREENSHOT") == "1":
+        if os.environ.get("PHASECAT_TEST_UPDATE_SCREENSHOT") == "1":
             shutil.copyfile(shot, SCREENSHOT)
         assert page.locator("#channel-R tr[id^=v-R-]").count() == 3
         assert page.locator(".preview").count() == 5, "a preview slot per version"

@@ -12,7 +12,14 @@ from pathlib import Path
 import pytest
 
 from phasecat.services.catalogue.settings import CatalogueSettings
-from phasecat.services.config import ENVIRONMENT, PhasecatSettings, SettingsError, environment_for
+from phasecat.services.config import (
+    ENVIRONMENT,
+    OTHER_VARIABLES,
+    PhasecatSettings,
+    SettingsError,
+    environment_for,
+    unknown_variables,
+)
 from tests.services.servers import http_get, pipeline_env, wait_for
 from tests.services.synthetic import FrameFactory
 from tests.services.test_render_task import make_catalogue
@@ -75,6 +82,27 @@ def test_a_bad_variable_is_one_readable_cli_line(tmp_path: Path) -> None:
     assert out.returncode == 2, out
     assert "PHASECAT_STORE_URL" in out.stderr and "needs a bucket" in out.stderr and SECRET not in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_unknown_variables_are_named_with_the_nearest_real_one() -> None:
+    env = {"PHASECAT_BROKER_ULR": "redis://x", "PHASECAT_MAX_RETRIES": "5", "PHASECAT_WHATEVER": "1",
+           "PHASECAT_TEST_HOLD_FILE": "/tmp/x", "HOME": "/root",
+           **{f"PHASECAT_{name}": "1" for name in (*ENVIRONMENT, *OTHER_VARIABLES)}}
+    found = unknown_variables(env)
+    assert set(found) == {"PHASECAT_BROKER_ULR", "PHASECAT_MAX_RETRIES", "PHASECAT_WHATEVER"}, found
+    assert "did you mean PHASECAT_BROKER_URL?" in found["PHASECAT_BROKER_ULR"]
+    assert "PHASECAT_TRANSIENT_RETRY_HORIZON_S" in found["PHASECAT_MAX_RETRIES"]
+    assert found["PHASECAT_WHATEVER"] == "not a Phasecat setting"
+
+
+def test_a_misspelt_variable_is_a_warning_on_stderr(tmp_path: Path) -> None:
+    env = pipeline_env(data_dir=tmp_path / "data", extra={"PHASECAT_TRANSIENT_RETRY_HORIZON": "60"})
+    out = subprocess.run([sys.executable, "-m", "phasecat.services.cli", "status"], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out
+    line = "PHASECAT_TRANSIENT_RETRY_HORIZON: not a Phasecat setting (did you mean PHASECAT_TRANSIENT_RETRY_HORIZON_S?)"
+    assert out.stderr.count(line) == 1, out.stderr
+    assert line not in out.stdout
 
 
 def test_repr_hides_urls_and_tokens(tmp_path: Path) -> None:
