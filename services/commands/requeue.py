@@ -14,6 +14,8 @@ import json
 import sys
 from typing import Any
 
+from ._embedded import embedded_worker
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("requeue", help="send failed frame sets to the workers again (--transient: only "
@@ -34,9 +36,8 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # lazy: the pipeline's stack (SQLAlchemy, Celery: the [pipeline] extra), not needed for --help
-    from ..campaign import wait_for_sets
     from ..config import get_settings
-    from ..jobs import JobStore
+    from ..jobs import JobStore, wait_for_sets
     from ..requeue import requeue_with_settings
 
     if not (args.frame_sets or args.campaign or args.transient):
@@ -46,19 +47,10 @@ def run(args: argparse.Namespace) -> int:
                                    frame_set_ids=args.frame_sets, dry_run=args.dry_run)
     states: dict[str, str] = {}
     if args.wait and report.requeued:
-        worker = None
-        if settings.embedded and not args.no_worker:
-            # lazy: the embedded runner starts Celery, only for --wait
-            from ..embedded import start_worker
-
-            worker = start_worker(settings, queues="extract,photon")
-        try:
+        with embedded_worker(settings, wanted=not args.no_worker, concurrency=1) as worker:
             states = wait_for_sets(JobStore(settings.database.url), report.requeued, timeout_s=args.timeout_s,
                                    progress=not args.json and sys.stderr.isatty(),
                                    check=worker.check if worker else None)
-        finally:
-            if worker is not None:
-                worker.stop()
     if args.json:
         print(json.dumps({**report.as_dict(), "states": states}, indent=1))
     else:
