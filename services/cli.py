@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.worker",
     "phasecat.services.commands.status",
     "phasecat.services.commands.simulate",
+    "phasecat.services.commands.devices",
     "phasecat.services.commands.extract",
     "phasecat.services.commands.calibrate",
     "phasecat.services.commands.catalogue",
@@ -63,7 +64,7 @@ def _redacted(url: str | None) -> str:
 
 
 def unreachable_message(command: str, args: argparse.Namespace, exc: BaseException) -> str | None:
-    """One line for a service that cannot be reached (HTTP, database, Redis); None for other errors.
+    """One line for a service or device that cannot be reached (HTTP, database, Redis, OpenCL); None otherwise.
 
     Classified by the exception's type, so that no optional package is imported to recognise it.
     """
@@ -83,6 +84,8 @@ def unreachable_message(command: str, args: argparse.Namespace, exc: BaseExcepti
         return (f"phasecat {command}: error: cannot open the database {_redacted(url)} ({reason}); "
                 "start PostgreSQL (or the database it names) or point --database-url / PHASECAT_DATABASE_URL "
                 "at a reachable one")
+    if "phasecat.pipelines.photon.opencl.OpenCLDeviceError" in names:
+        return f"phasecat {command}: error: {exc}; 'phasecat devices' lists what works here"
     if "redis.exceptions.ConnectionError" in names or "kombu.exceptions.OperationalError" in names:
         from phasecat.services.config import get_settings
 

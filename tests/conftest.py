@@ -34,19 +34,21 @@ def require_binary(name: str) -> str:
 
 
 def _opencl_devices() -> list[tuple[str, str]]:
-    """(``PHASECAT_OPENCL_DEVICE`` value, test id) of every OpenCL device present, e.g. both PoCL builds
-    (Debian's pocl-opencl-icd and pip's pocl-binary-distribution) where both are installed."""
+    """(``PHASECAT_OPENCL_DEVICE`` value, test id) of every OpenCL device that builds kernels here, e.g. both
+    PoCL builds (Debian's pocl-opencl-icd and pip's pocl-binary-distribution) where both work.  A device that
+    lists but cannot build (pip's PoCL 3.0-rc2 on AMD Zen-4) is left out; with none working the id is
+    ``no-device`` and the tests' ``require_opencl()`` fails under CI with the devices' reasons."""
     try:
-        from phasecat.pipelines.photon.opencl import list_devices
+        from phasecat.pipelines.photon.opencl import working_devices
 
-        devices = list_devices()
+        devices = working_devices()
     except Exception:  # no ICD loader or no platform: the tests' require_opencl() reports it
         return [("", "no-device")]
     out = []
-    for p, d, text in devices:
-        words = text.partition(" | ")[0].replace("(", " ").replace(")", " ").split()
+    for dev in devices:
+        words = dev.description.partition(" | ")[0].replace("(", " ").replace(")", " ").split()
         build = f"pocl-{words[words.index('PoCL') + 1]}" if "PoCL" in words[:-1] else words[0].lower()
-        out.append((f"{p}:{d}", f"{p}:{d}-{build}"))
+        out.append((dev.selector, f"{dev.selector}-{build}"))
     return out or [("", "no-device")]
 
 
