@@ -41,11 +41,16 @@ def paths_against_kernel(sc: SlabScene) -> tuple[PathSample, np.ndarray, Any]:
 
 def dense_capture(
     directory: Path, *, phase: str, tau: float, albedo: float, depth_mm: float = 50.0, pitch_mm: float = 0.25,
-    size: tuple[int, int] = (800, 600), seed: int = 5, ms_photons: int = 4_000_000, name: str = "frame",
+    size: tuple[int, int] = (800, 600), seed: int = 5, ms_photons: int = 16_000_000, name: str = "frame",
     exposures: tuple[float, ...] = (1 / 25,),
 ) -> Capture:
     """A capture whose halo holds every scattering order (exact E1 + the tracer's E_ms, seed 99); with
-    the defaults a 200 mm × 150 mm screen at L = 50 mm (corners at θ ≈ 68°)."""
+    the defaults a 200 mm × 150 mm screen at L = 50 mm (corners at θ ≈ 68°).
+
+    The frame's E_ms is one Monte Carlo realisation, a noise a real frame does not have and the
+    extraction cannot see.  With 4 M photons (Mie 1 µm, σt·L = 2, albedo 1, 6.85 mm annuli) its standard
+    error is 6 % of E1 at 32°, 16 % at 42° and 39 % at 49°: enough to decide a fit's success by the
+    realisation (it differed between AVX2 and AVX-512 float rounding).  16 M photons halve it."""
     st = tau / depth_mm
     ss = albedo * st
     w, h = size

@@ -72,6 +72,9 @@ MAX_PHOTON_GROWTH = 8
 #: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
 #: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
 REJECT_CHI2_NOISE = 10.0
+#: Independent path sets tried at the final photon count after a rejected step, before the accepted curve
+#: is kept as not converged: a step misled by one realisation's Jacobian is retried on another.
+FINAL_COUNT_RETRACES = 2
 
 
 @dataclass(frozen=True)
@@ -268,6 +271,29 @@ def _linearise(paths: Any, outcome: Any, *, sel: Any, coef: ChannelCoefficients,
     return _Model(M=N / ss * Es[idx], M_se=N / ss * Es_se[idx], J=J[idx], ess=ess)
 
 
+def _after_inner_ringing(p: np.ndarray, measured: np.ndarray, bad: np.ndarray, *, min_left: int = 30) -> int | None:
+    """Index where the measured range restarts when its values ≤ 0 (``bad``) lie at its inner edge.
+
+    The innermost nodes rest on the fewest annuli, next to the spot: an inversion that rings there dips
+    to ≤ 0 and overshoots after it.  When the positive run beyond the last dip is longer than the one
+    before the first, the range starts one half-period of the ringing past its first crest after the
+    dip (the crest lies a half-period from the dip); ``None`` when the dips are not at the inner edge
+    or fewer than ``min_left`` samples would stay measured.
+    """
+    idx = np.nonzero(measured)[0]
+    first, last = int(idx[0]), int(idx[-1])
+    b = int(bad[-1])
+    if last - b <= int(bad[0]) - first:
+        return None
+    k = b + 1
+    while k < last and p[k + 1] > p[k]:
+        k += 1
+    start = k + (k - b)
+    if last - start < min_left:
+        return None
+    return start
+
+
 def determined_bins(sel: Any, K: np.ndarray, x: np.ndarray, model: _Model, *, window_rel: float = 0.08) -> int:
     """How many bins (from the inside out) the data determine: the single scattering K x of a window
     of neighbouring bins (±``window_rel``·r) stays above :data:`MIN_SS_SNR` times the noise of that
@@ -361,6 +387,8 @@ def fit_multiple_scattering(
     mc_change = np.zeros(len(theta_out))
     iterates: list[tuple[float, Any]] = []
     accepted: tuple[float, Any, int] | None = None
+    path_seed = int(seed)
+    retraces_left = FINAL_COUNT_RETRACES
     for _it in range(max_iterations):
         phase = _phase_of(current)
         need_trace = paths is None
@@ -369,7 +397,7 @@ def fit_multiple_scattering(
             need_trace = ess < MIN_EFFECTIVE_FRACTION
         if need_trace:
             scene = _scene(ch, coef, calibration, edges, phase)
-            paths = trace_paths(scene, scene.media[0], photons=n_cur, seed=seed)
+            paths = trace_paths(scene, scene.media[0], photons=n_cur, seed=path_seed)
             state.photons += n_cur
             state.traces += 1
             if S is None or S.shape[0] != paths.bins:
@@ -405,6 +433,12 @@ def fit_multiple_scattering(
             state.rejected += 1
             if n_cur < n_final:
                 n_cur = min(n_final, 4 * n_cur)
+                paths = None
+                continue
+            if retraces_left > 0:
+                # the same count, independent photons: the next linearisation owes nothing to this one's noise
+                retraces_left -= 1
+                path_seed += 1_000_003
                 paths = None
                 continue
             reason_extra += (f"; the steps left the curve that fits every order best (χ²/n = "
@@ -499,7 +533,7 @@ def fit_multiple_scattering(
                    "of the data and of the multiple-scattering model)")
     if state.rejected:
         reason += (f"; {state.rejected} step(s) that made the all-orders misfit far worse were undone and "
-                   "retraced with more photons")
+                   "retraced with more or independent photons")
     reason += reason_extra
     if not converged and not stopped_early:
         reason += f"; no convergence within {max_iterations} iterations"
@@ -532,7 +566,17 @@ def fit_multiple_scattering(
         p = np.where(np.isfinite(p), np.maximum(p, 0.0), 0.0)
         first_m = int(np.argmax(m))
         th_bad = math.degrees(float(t.theta_array()[bad[0]]))
-        if bad[0] - first_m >= 4:
+        restart = _after_inner_ringing(p, m, bad)
+        if restart is not None:
+            # dips next to the spot with a longer positive range beyond: the inner edge rings, the range
+            # starts after the ringing instead of ending at its first dip
+            m[:restart] = False
+            top = float(np.max(p[m]))
+            sig = np.where(m, sig, np.maximum(sig, np.maximum(p, top)))
+            th_start = math.degrees(float(t.theta_array()[restart]))
+            report.reason += (f"; measured range starts at {th_start:.3g}° (the curve rings to ≤ 0 at "
+                              f"{math.degrees(float(t.theta_array()[bad[-1]])):.3g}° next to the spot)")
+        elif bad[0] - first_m >= 4:
             m[bad[0]:] = False
             top = float(np.max(p[m]))
             sig = np.where(m, sig, np.maximum(sig, np.maximum(p, top)))
