@@ -158,7 +158,7 @@ def test_denoise_off_keeps_one_image():
 
 
 def test_libllvm_search_skips_the_versions_that_crash(tmp_path, monkeypatch):
-    from phasecat.pipelines import render
+    from phasecat.pipelines.render import variant as render
 
     for name in ("libLLVM-14.so.1", "libLLVM-15.so", "libLLVM.so"):
         (tmp_path / name).write_bytes(b"")
