@@ -221,6 +221,63 @@ def _progress_bar(total: int, enabled: bool | Callable[[int], None] | None) -> t
     return bar.update, bar
 
 
+def _mc_engine(backend: Backend) -> tuple[Callable[..., BatchTallies], str]:
+    """The Monte Carlo tracer of ``backend`` and the device it runs on, in words."""
+    # each engine is imported only when a Monte Carlo run needs it
+    if backend == "numpy":
+        from .reference import run_reference
+
+        return run_reference, "NumPy reference tracer (float64, CPU)"
+    from .opencl import get_runtime, run_opencl
+
+    return run_opencl, get_runtime().description
+
+
+def _trace_medium(
+    runner: Callable[..., BatchTallies],
+    scene: SlabScene,
+    med: Medium,
+    *,
+    photons: int,
+    seed: int,
+    cap: int,
+    target_rel_error: float | None,
+    target_tallies: Sequence[str],
+    backend: Backend,
+    launch: dict[str, Any],
+    max_events: int,
+    update: Callable[[int], None] | None,
+    bar: Any,
+) -> tuple[BatchTallies, int]:
+    """Trace one medium with ``runner``: ``photons`` photons, then, with a ``target_rel_error``, rounds of
+    new photon indices until every tally in ``target_tallies`` reaches it or ``cap`` photons are traced.
+    Returns the summed tallies and the number of photons traced."""
+    bt = BatchTallies.zeros(scene.bins)
+    done = 0
+    n = photons
+    while True:
+        kwargs = dict(launch)
+        kwargs["max_events"] = max_events
+        if backend == "opencl":
+            kwargs["progress"] = update
+        part = runner(scene, med, photons=n, seed=seed, first_index=done, **kwargs)
+        if backend == "numpy" and update is not None:
+            update(n)
+        bt += part
+        done += n
+        if target_rel_error is None or done >= cap:
+            break
+        worst = _worst_rel_error(bt, target_tallies)
+        if worst <= target_rel_error:
+            break
+        # stderr ∝ 1/√N: the photons the target needs, plus 10 %.
+        need = int(math.ceil(done * (worst / target_rel_error) ** 2 * 1.1))
+        n = int(min(cap - done, max(need - done, done // 10, 1)))
+        if bar is not None:
+            bar.total += n
+    return bt, done
+
+
 def simulate(
     scene: SlabScene,
     *,
@@ -292,42 +349,16 @@ def simulate(
             out = (_diffusion_channel if diffusion else _analytic_channel)(scene, members[0])
             _fan_out(out, members, outputs)
     else:
-        if backend == "numpy":
-            from .reference import run_reference as runner
-
-            device = "NumPy reference tracer (float64, CPU)"
-        else:
-            from .opencl import get_runtime
-            from .opencl import run_opencl as runner  # type: ignore[assignment]
-
-            device = get_runtime().description
+        runner, device = _mc_engine(backend)
         update, bar = _progress_bar(photons * len(groups), progress)
         try:
             for members in groups.values():
                 med = members[0]
-                bt = BatchTallies.zeros(scene.bins)
-                done = 0
-                n = photons
-                while True:
-                    kwargs = dict(launch)
-                    kwargs["max_events"] = max_events
-                    if backend == "opencl":
-                        kwargs["progress"] = update
-                    part = runner(scene, med, photons=n, seed=seed, first_index=done, **kwargs)
-                    if backend == "numpy" and update is not None:
-                        update(n)
-                    bt += part
-                    done += n
-                    if target_rel_error is None or done >= cap:
-                        break
-                    worst = _worst_rel_error(bt, target_tallies)
-                    if worst <= target_rel_error:
-                        break
-                    # stderr ∝ 1/√N: the photons the target needs, plus 10 %.
-                    need = int(math.ceil(done * (worst / target_rel_error) ** 2 * 1.1))
-                    n = int(min(cap - done, max(need - done, done // 10, 1)))
-                    if bar is not None:
-                        bar.total += n
+                bt, done = _trace_medium(
+                    runner, scene, med, photons=photons, seed=seed, cap=cap, target_rel_error=target_rel_error,
+                    target_tallies=target_tallies, backend=backend, launch=launch, max_events=max_events,
+                    update=update, bar=bar,
+                )
                 traced += done
                 out = _mc_channel(scene, med, bt)
                 _fan_out(out, members, outputs)

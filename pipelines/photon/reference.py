@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .scene import Medium, SlabScene, phase_kind, phase_table_one_minus_mu
+from .scene import Beam, Medium, SlabScene, phase_kind, phase_table_one_minus_mu
 from .tally import DEFAULT_MAX_EVENTS, NBATCH, BatchTallies
 
 __all__ = ["run_reference", "sample_one_minus_mu"]
@@ -76,6 +76,79 @@ def _fresnel(n1: float, n2: np.ndarray, ca1: np.ndarray) -> np.ndarray:
     return np.clip(r, 0.0, 1.0)
 
 
+def _entry_points(beam: Beam, rng: np.random.Generator, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) in mm where ``m`` photons enter the medium: on the axis (pencil beam) or drawn from the
+    beam's profile (top hat or Gaussian of radius ``beam.radius_mm``)."""
+    if beam.profile == "pencil":
+        x = np.zeros(m)
+        y = np.zeros(m)
+        return x, y
+    ub, phb = rng.random(m), 2 * math.pi * rng.random(m)
+    rb = beam.radius_mm * (np.sqrt(ub) if beam.profile == "tophat" else np.sqrt(-0.5 * np.log1p(-ub)))
+    return rb * np.cos(phb), rb * np.sin(phb)
+
+
+def _wall_distance(tank: int, ta: float, tb: float, xs: np.ndarray, ys: np.ndarray, uxs: np.ndarray,
+                   uys: np.ndarray) -> np.ndarray:
+    """Path length (mm, ≥ 0) to the tank's side wall: cylinder of radius ``ta`` (code 1), box of half
+    widths ``ta``, ``tb`` (code 2), none (slab: ∞).  Call under ``np.errstate``: a direction along an
+    axis divides by zero."""
+    if tank == 1:
+        a2 = uxs * uxs + uys * uys
+        bq = xs * uxs + ys * uys
+        cq = xs * xs + ys * ys - ta * ta
+        dw = np.where(a2 > 1e-300, (-bq + np.sqrt(np.maximum(bq * bq - a2 * cq, 0.0))) / a2, np.inf)
+        return np.maximum(dw, 0.0)
+    if tank == 2:
+        dxw = np.where(np.abs(uxs) > 1e-300, (np.where(uxs > 0, ta, -ta) - xs) / uxs, np.inf)
+        dyw = np.where(np.abs(uys) > 1e-300, (np.where(uys > 0, tb, -tb) - ys) / uys, np.inf)
+        return np.maximum(np.minimum(dxw, dyw), 0.0)
+    return np.full(xs.size, np.inf)
+
+
+def _scattered_direction(uxs: np.ndarray, uys: np.ndarray, uzs: np.ndarray, om: np.ndarray, ct: np.ndarray,
+                         u3: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit directions after scattering by 1 − μ = ``om`` (μ = ``ct``) at azimuth 2π·``u3`` (MCML's
+    rotation, with its special case for a direction along ±z), renormalised."""
+    stt = np.sqrt(np.maximum(om * (2.0 - om), 0.0))
+    phi = 2.0 * math.pi * u3
+    cp, sp = np.cos(phi), np.sin(phi)
+    tmp = np.sqrt(uxs * uxs + uys * uys)
+    along = tmp < 1e-10
+    with np.errstate(divide="ignore", invalid="ignore"):
+        itmp = 1.0 / np.maximum(tmp, 1e-300)
+        nux = stt * (uxs * uzs * cp - uys * sp) * itmp + uxs * ct
+        nuy = stt * (uys * uzs * cp + uxs * sp) * itmp + uys * ct
+    nuz = -stt * cp * tmp + uzs * ct
+    nux = np.where(along, stt * cp, nux)
+    nuy = np.where(along, stt * sp, nuy)
+    nuz = np.where(along, np.where(uzs >= 0, ct, -ct), nuz)
+    nrm = 1.0 / np.sqrt(nux * nux + nuy * nuy + nuz * nuz)
+    return nux * nrm, nuy * nrm, nuz * nrm
+
+
+def _tally_screen(out: BatchTallies, b: np.ndarray, ns: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                  uzs: np.ndarray, ws: np.ndarray, bot: np.ndarray, *, r_max: float, bins: int,
+                  screen_w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Add the photons leaving through the bottom (``bot``) within ``r_max`` mm of the axis to the radial
+    tally, by batch ``b`` and scattering order ``ns``; (mask, bin, weight) of them, None when none does."""
+    r = np.hypot(xs, ys)
+    binned = bot & (r < r_max)
+    if not binned.any():
+        return None
+    ib = np.minimum((r[binned] * (bins / r_max)).astype(np.int64), bins - 1)
+    wb = ws[binned]
+    if screen_w is not None:
+        # the kernel's rule: T at the incidence cosine |uz|, linear in the table uniform in
+        # cos from 0 to 1; only the radial tally (what the camera sees) carries it
+        cu = np.minimum(np.abs(uzs[binned]), 1.0) * (screen_w.size - 1)
+        ci = np.minimum(cu.astype(np.int64), screen_w.size - 2)
+        cf = cu - ci
+        wb = wb * (screen_w[ci] * (1.0 - cf) + screen_w[ci + 1] * cf)
+    np.add.at(out.radial, (b[binned], np.minimum(ns[binned], 2), ib), wb)
+    return binned, ib, wb
+
+
 def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, first_index: int = 0,
                   chunk: int = 65536, table_n: int = 16385, record: Any = None,
                   max_events: int = DEFAULT_MAX_EVENTS) -> BatchTallies:
@@ -106,15 +179,7 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
         m = min(chunk, photons - done)
         idx = first_index + done + np.arange(m)
         batch = idx % NBATCH
-        # entry point
-        if scene.beam.profile == "pencil":
-            x = np.zeros(m)
-            y = np.zeros(m)
-        else:
-            ub, phb = rng.random(m), 2 * math.pi * rng.random(m)
-            rb = scene.beam.radius_mm * (np.sqrt(ub) if scene.beam.profile == "tophat"
-                                         else np.sqrt(-0.5 * np.log1p(-ub)))
-            x, y = rb * np.cos(phb), rb * np.sin(phb)
+        x, y = _entry_points(scene.beam, rng, m)
         z = np.zeros(m)
         ux, uy, uz = np.zeros(m), np.zeros(m), np.ones(m)
         w = np.full(m, w0)
@@ -134,18 +199,7 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
                 down = uzs > 0
                 dz = np.where(np.abs(uzs) > 1e-300, np.where(down, L - zs, -zs) / uzs, np.inf)
                 dz = np.maximum(dz, 0.0)
-                if tank == 1:
-                    a2 = uxs * uxs + uys * uys
-                    bq = xs * uxs + ys * uys
-                    cq = xs * xs + ys * ys - ta * ta
-                    dw = np.where(a2 > 1e-300, (-bq + np.sqrt(np.maximum(bq * bq - a2 * cq, 0.0))) / a2, np.inf)
-                    dw = np.maximum(dw, 0.0)
-                elif tank == 2:
-                    dxw = np.where(np.abs(uxs) > 1e-300, (np.where(uxs > 0, ta, -ta) - xs) / uxs, np.inf)
-                    dyw = np.where(np.abs(uys) > 1e-300, (np.where(uys > 0, tb, -tb) - ys) / uys, np.inf)
-                    dw = np.maximum(np.minimum(dxw, dyw), 0.0)
-                else:
-                    dw = np.full(k, np.inf)
+                dw = _wall_distance(tank, ta, tb, xs, ys, uxs, uys)
             hitz = (dz <= d) & (dz <= dw)
             hitw = ~hitz & (dw < d)
             inter = ~hitz & ~hitw
@@ -167,23 +221,10 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
             ws = ws - dwt
             # scattering
             om, ct = sample_one_minus_mu(medium, u2, table)
-            stt = np.sqrt(np.maximum(om * (2.0 - om), 0.0))
-            phi = 2.0 * math.pi * u3
-            cp, sp = np.cos(phi), np.sin(phi)
-            tmp = np.sqrt(uxs * uxs + uys * uys)
-            along = tmp < 1e-10
-            with np.errstate(divide="ignore", invalid="ignore"):
-                itmp = 1.0 / np.maximum(tmp, 1e-300)
-                nux = stt * (uxs * uzs * cp - uys * sp) * itmp + uxs * ct
-                nuy = stt * (uys * uzs * cp + uxs * sp) * itmp + uys * ct
-            nuz = -stt * cp * tmp + uzs * ct
-            nux = np.where(along, stt * cp, nux)
-            nuy = np.where(along, stt * sp, nuy)
-            nuz = np.where(along, np.where(uzs >= 0, ct, -ct), nuz)
-            nrm = 1.0 / np.sqrt(nux * nux + nuy * nuy + nuz * nuz)
-            uxs = np.where(inter, nux * nrm, uxs)
-            uys = np.where(inter, nuy * nrm, uys)
-            uzs = np.where(inter, nuz * nrm, uzs)
+            nux, nuy, nuz = _scattered_direction(uxs, uys, uzs, om, ct, u3)
+            uxs = np.where(inter, nux, uxs)
+            uys = np.where(inter, nuy, uys)
+            uzs = np.where(inter, nuz, uzs)
             ns = nscat[live] + inter
             if record is not None and inter.any():
                 record.scatter(done + live[inter], ct[inter])
@@ -200,21 +241,10 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
             truncated = (ev >= max_events) & ~esc & ~hitw
             np.add.at(out.scalars[:, 4], b[hitw], ws[hitw])
             np.add.at(out.scalars[:, 5], b[truncated], ws[truncated])
-            r = np.hypot(xs, ys)
-            binned = bot & (r < r_max)
-            if binned.any():
-                ib = np.minimum((r[binned] * (bins / r_max)).astype(np.int64), bins - 1)
-                wb = ws[binned]
-                if screen_w is not None:
-                    # the kernel's rule: T at the incidence cosine |uz|, linear in the table uniform in
-                    # cos from 0 to 1; only the radial tally (what the camera sees) carries it
-                    cu = np.minimum(np.abs(uzs[binned]), 1.0) * (screen_w.size - 1)
-                    ci = np.minimum(cu.astype(np.int64), screen_w.size - 2)
-                    cf = cu - ci
-                    wb = wb * (screen_w[ci] * (1.0 - cf) + screen_w[ci + 1] * cf)
-                np.add.at(out.radial, (b[binned], np.minimum(ns[binned], 2), ib), wb)
-                if record is not None:
-                    record.screen(done + live[binned], ib, wb, ns[binned])
+            hits = _tally_screen(out, b, ns, xs, ys, uzs, ws, bot, r_max=r_max, bins=bins, screen_w=screen_w)
+            if hits is not None and record is not None:
+                binned, ib, wb = hits
+                record.screen(done + live[binned], ib, wb, ns[binned])
             dead = esc | hitw | truncated | (ws <= 0.0)
             np.add.at(out.photons, b[dead], 1)
             x[live], y[live], z[live] = xs, ys, zs
