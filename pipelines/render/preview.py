@@ -77,7 +77,7 @@ def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
     return int(value)
 
 
-def _checked_counts(
+def _checked_arguments(
     scene: str,
     *,
     width: Any,
@@ -300,7 +300,7 @@ def render_preview(
     (``"denoise"``, 0 or 1 of 1).
     """
     t0 = time.perf_counter()
-    width, height, samples, seed, max_depth, rr_depth, cap = _checked_counts(
+    width, height, samples, seed, max_depth, rr_depth, cap = _checked_arguments(
         scene, width=width, height=height, samples=samples, seed=seed, max_depth=max_depth, rr_depth=rr_depth,
         channel_grouping=channel_grouping, noise_metric=noise_metric, target_rel_noise=target_rel_noise,
         max_samples=max_samples, ior=ior, density_scale=density_scale, time_budget_s=time_budget_s,

@@ -151,6 +151,8 @@ def _mi() -> Any:
 
 
 def renderer_name(max_depth: int, rr_depth: int | None = None) -> str:
+    """What renders a preview, in words: Mitsuba's version and variant, the integrator's path depths and
+    :data:`RENDERER_VERSION` (the PNG's ``Software`` and the result's ``renderer``)."""
     import mitsuba as mi
 
     rr = "" if rr_depth is None else f" rr_depth={rr_depth}"
