@@ -30,6 +30,7 @@ from .catalogue import (
     VersionDiff,
 )
 from .common import (
+    CHANNELS,
     SCHEMA_VERSION,
     Channel,
     PhasecatModel,
@@ -102,6 +103,7 @@ def export_json_schemas(directory: Path = JSON_DIR) -> list[Path]:
 
 
 __all__ = [
+    "CHANNELS",
     "SCHEMA_VERSION",
     "CampaignManifest",
     "CampaignReport",

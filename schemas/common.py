@@ -31,6 +31,11 @@ class Channel(StrEnum):
     B = "B"
 
 
+#: The channel names in camera order, ``("R", "G", "B")``: the one tuple that schemas, pipelines
+#: and services iterate over (derived from :class:`Channel`, so the two cannot drift apart).
+CHANNELS: tuple[str, ...] = tuple(c.value for c in Channel)
+
+
 class PhaseNormalization(StrEnum):
     """How a phase function is normalised over the sphere.
 
