@@ -15,7 +15,9 @@ if TYPE_CHECKING:
     from .photon import SimulationOutput
     from .synth import SynthFrameSet
 
-_CHANNELS = ("R", "G", "B")
+#: The colour channels, equal to :data:`phasecat.schemas.CHANNELS` (tests/test_phase_spec.py checks it).
+#: Spelled out here because importing ``phasecat.schemas`` loads NumPy, which ``import phasecat`` must not.
+_CHANNELS: tuple[str, ...] = ("R", "G", "B")
 
 
 def _per_channel(name: str, value: float | Sequence[float] | Mapping[str, float], channels: Sequence[str]

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas import Channel, PhaseFunctionTable, Provenance
+from ..schemas import CHANNELS, Channel, PhaseFunctionTable, Provenance
 
 #: Angles in the common range needed for a comparison.
 MIN_COMMON_ANGLES = 5
@@ -333,7 +333,7 @@ def check_consistency(
     if min_rigs < 2:
         raise ValueError(f"min_rigs = {min_rigs!r} must be ≥ 2")
     data = {r: {Channel(c): t for c, t in chans.items()} for r, chans in curves.items()}
-    channels = sorted({c for chans in data.values() for c in chans}, key=lambda c: "RGB".index(c.value))
+    channels = sorted({c for chans in data.values() for c in chans}, key=lambda c: CHANNELS.index(c.value))
     rigs = list(data)
     verdicts = {r: RigVerdict(rig=r) for r in rigs}
     notes: list[str] = []

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas import Channel, PhaseFunctionTable, RigCalibration
+from ..schemas import CHANNELS, Channel, PhaseFunctionTable, RigCalibration
 from ..schemas.campaign import (
     CampaignReport,
     ChannelConsistency,
@@ -48,7 +48,7 @@ def medium_report(
     result = check_consistency(curves, threshold=threshold, min_rigs=min_rigs)
     rigs = []
     for rig, verdict in result.verdicts.items():
-        tables = [curves[rig][c] for c in sorted(curves[rig], key=lambda c: "RGB".index(Channel(c).value))]
+        tables = [curves[rig][c] for c in sorted(curves[rig], key=lambda c: CHANNELS.index(Channel(c).value))]
         rigs.append(RigReport(
             rig=rig,
             chi2_per_dof=verdict.chi2_per_dof,
@@ -66,7 +66,7 @@ def medium_report(
         ))
     combined = CombinedReport(
         rigs=[r for r, v in result.verdicts.items() if v.used_in_combination],
-        channels=[result.combined[c].table for c in sorted(result.combined, key=lambda c: "RGB".index(c.value))],
+        channels=[result.combined[c].table for c in sorted(result.combined, key=lambda c: CHANNELS.index(c.value))],
     )
     report = MediumReport(slug=slug, name=name, conditions=conditions or MeasurementConditions(), rigs=rigs,
                           combined=combined, notes=list(result.notes))

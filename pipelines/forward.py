@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validation import finite_number
-from .phase import PhaseModel, TabulatedPhase, parse_phase_spec
+from .phase import PhaseModel, TabulatedPhase, coerce_phase
 
 __all__ = [
     "paper_eq6_flux",
@@ -105,11 +105,7 @@ def _beam(beam_radius_mm: Any) -> float:
 
 
 def _phase(phase: Any) -> PhaseModel:
-    if isinstance(phase, str):
-        return parse_phase_spec(phase)
-    if not callable(getattr(phase, "pdf", None)):
-        raise ValueError(f"phase = {phase!r} is neither a phase model nor a spec string")
-    return phase  # type: ignore[no-any-return]
+    return coerce_phase(phase)
 
 
 @lru_cache(maxsize=16)

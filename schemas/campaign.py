@@ -118,7 +118,7 @@ class CampaignManifest(PhasecatModel):
     schema_version: str = SCHEMA_VERSION
     campaign: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$", description="campaign identifier")
     description: str | None = None
-    channels: list[Channel] = Field(default_factory=lambda: [Channel.R, Channel.G, Channel.B], min_length=1)
+    channels: list[Channel] = Field(default_factory=lambda: list(Channel), min_length=1)
     media: list[CampaignMedium] = Field(min_length=1)
     rigs: list[CampaignRig] = Field(min_length=1)
     captures: list[CampaignCapture] = Field(min_length=1)

@@ -79,7 +79,7 @@ class ExtractionOptions(PhasecatModel):
     """Parameters that change an extraction's result (part of its idempotency key)."""
 
     method: EstimatorMethod = EstimatorMethod.INVERSE
-    channels: list[Channel] = Field(default_factory=lambda: [Channel.R, Channel.G, Channel.B], min_length=1)
+    channels: list[Channel] = Field(default_factory=lambda: list(Channel), min_length=1)
     ms_correction: MsCorrection = MsCorrection.AUTO
     n_theta: int = Field(default=181, ge=8, le=4096, description="samples of the output θ grid")
     radial_bin_mm: PositiveFloat | None = Field(default=None, description="radial bin width; automatic if None")

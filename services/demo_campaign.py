@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-CHANNELS = ("R", "G", "B")
+from phasecat.schemas import CHANNELS
 
 
 @dataclass(frozen=True)
@@ -111,9 +111,9 @@ CAMPAIGN = "demo-campaign"
 
 
 def truth_models(medium: CampaignMediumSpec) -> dict[str, Any]:
-    from phasecat.pipelines import phase as phase_models
+    from phasecat.pipelines.phase import phase_per_channel
 
-    return {c: phase_models.parse_phase_spec(spec, channel=c) for c, spec in medium.phase.items()}
+    return phase_per_channel(medium.phase, channels=list(medium.phase), name=f"{medium.slug} phase")
 
 
 def _calibration_yaml(rig: CampaignRigSpec) -> str:

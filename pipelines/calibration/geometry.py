@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from phasecat.schemas import ScreenMapping
+from phasecat.schemas import CHANNELS, ScreenMapping
 
 from .._hashing import file_sha256_or_none
 from .lens import distort, local_pitch_mm, pixels_to_screen
@@ -90,7 +90,7 @@ def frame_to_grey(frame: Any) -> np.ndarray:
             m = frame.channel_map == c
             top = float(np.percentile(v[m], 95))
             if not top > 0:
-                raise ValueError(f"{frame.source}: channel {'RGB'[int(c)]} is dark: no board to see")
+                raise ValueError(f"{frame.source}: channel {CHANNELS[int(c)]} is dark: no board to see")
             out[m] = v[m] / top
         return out
     if isinstance(frame, LinearFrame):

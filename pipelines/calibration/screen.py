@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from phasecat.schemas import (
+    CHANNELS,
     Channel,
     MsCorrection,
     RigCalibration,
@@ -43,7 +44,7 @@ MIN_RANGE_DEG = 10.0
 #: T is reported up to the angle whose bin gets at most this fraction of its light from beyond the
 #: measured range (where T is extrapolated).
 REPORT_BEYOND_FRACTION = 0.2
-_CH_INDEX = {"R": 0, "G": 1, "B": 2}
+_CH_INDEX = {c: i for i, c in enumerate(CHANNELS)}
 
 
 @dataclass
@@ -68,7 +69,7 @@ def _per_channel(value: float | Sequence[float] | Mapping[str, float], name: str
             vals = vals * 3
         if len(vals) != 3:
             raise ValueError(f"{name} needs one value or three (R,G,B), got {len(vals)}")
-        out = {c: vals["RGB".index(c)] for c in chans}
+        out = {c: vals[_CH_INDEX[c]] for c in chans}
     for c, v in out.items():
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{name}[{c}] must be a finite value ≥ 0 mm⁻¹, got {v!r}")
@@ -77,17 +78,14 @@ def _per_channel(value: float | Sequence[float] | Mapping[str, float], name: str
 
 def _phase_model(phase: Any, channel: str) -> tuple[Any, str]:
     """A valid phase function (∫p dω = 1, p ≥ 0, finite) for ``channel``, with its spec text."""
-    from phasecat.pipelines.phase import parse_phase_spec
+    from phasecat.pipelines.phase import coerce_phase
     from phasecat.schemas import sphere_integral
 
-    if isinstance(phase, str):
-        try:
-            model = parse_phase_spec(phase, channel=channel)
-        except (ValueError, OSError) as exc:
-            raise ValueError(f"--phase {phase!r} is not a valid phase function: {exc}") from exc
-        text = phase
-    else:
-        model, text = phase, str(getattr(phase, "spec", lambda: type(phase).__name__)())
+    try:
+        model = coerce_phase(phase, channel)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"--phase {phase!r} is not a valid phase function: {exc}") from exc
+    text = phase if isinstance(phase, str) else str(getattr(model, "spec", lambda: type(model).__name__)())
     th = np.linspace(0.0, math.pi, 20001)
     try:
         p = np.asarray(model.pdf(th), np.float64)
@@ -251,7 +249,7 @@ def calibrate_screen_response(
     sigma_t: float | Sequence[float] | Mapping[str, float],
     sigma_s: float | Sequence[float] | Mapping[str, float],
     depth_mm: float | None = None,
-    channels: Sequence[str] = ("R", "G", "B"),
+    channels: Sequence[str] = CHANNELS,
     dark: Any = None,
     flat: Any = None,
     exposure_times_s: Sequence[float] | None = None,

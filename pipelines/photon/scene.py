@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .._validation import finite_number
-from ..phase import HenyeyGreenstein, PhaseModel, TwoLobeHG, parse_phase_spec
+from ..phase import CHANNELS, HenyeyGreenstein, PhaseModel, TwoLobeHG, coerce_phase
 
 __all__ = [
     "DEFAULT_TABLE_N",
@@ -41,12 +41,11 @@ DEFAULT_TABLE_N = 16385
 _num = finite_number
 
 
-def _as_phase(phase: PhaseModel | str, channel: str) -> PhaseModel:
-    if isinstance(phase, str):
-        return parse_phase_spec(phase, channel=channel)
-    if not callable(getattr(phase, "sampling_table", None)) or not callable(getattr(phase, "pdf", None)):
-        raise ValueError(f"phase for channel {channel} = {phase!r} is neither a phase model nor a spec string")
-    return phase
+def _as_phase(phase: Any, channel: str) -> PhaseModel:
+    model = coerce_phase(phase, channel, name=f"phase for channel {channel}")
+    if not callable(getattr(model, "sampling_table", None)):
+        raise ValueError(f"phase for channel {channel} = {phase!r} has no sampling_table: the tracer samples μ from it")
+    return model
 
 
 def phase_kind(phase: PhaseModel) -> int:
@@ -89,7 +88,7 @@ class Medium:
 
     def __post_init__(self) -> None:
         ch = str(self.channel)
-        if ch not in ("R", "G", "B"):
+        if ch not in CHANNELS:
             raise ValueError(f"channel = {self.channel!r} must be one of 'R', 'G', 'B'")
         st = _num(f"sigma_t[{ch}]", self.sigma_t, "mm⁻¹")
         ss = _num(f"sigma_s[{ch}]", self.sigma_s, "mm⁻¹")
@@ -267,7 +266,7 @@ class SlabScene:
 
     @classmethod
     def uniform(cls, *, depth_mm: float, sigma_t: float | dict[str, float], sigma_s: float | dict[str, float],
-                phase: Any, channels: tuple[str, ...] = ("R", "G", "B"), **kwargs: Any) -> SlabScene:
+                phase: Any, channels: tuple[str, ...] = CHANNELS, **kwargs: Any) -> SlabScene:
         """Convenience: one value (or a channel → value mapping) for σt, σs and the phase."""
 
         def pick(v: Any, c: str) -> Any:

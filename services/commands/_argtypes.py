@@ -9,7 +9,9 @@ import argparse
 from fractions import Fraction
 from typing import Any
 
-CHANNELS = ("R", "G", "B")
+#: The colour channels, equal to :data:`phasecat.schemas.CHANNELS` (tests/test_phase_spec.py checks it).
+#: Spelled out here because importing ``phasecat.schemas`` loads NumPy, which ``phasecat --help`` must not.
+CHANNELS: tuple[str, ...] = ("R", "G", "B")
 
 
 def numbers(text: str, name: str) -> list[float]:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ._argtypes import coefficients
+from ._argtypes import CHANNELS, coefficients
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +109,7 @@ def load_coefficients(args: argparse.Namespace) -> Any:
     if args.sigma_t is None or args.sigma_s is None:
         raise ValueError("give both --sigma-t and --sigma-s, or neither")
     return {Channel(c): ChannelCoefficients(sigma_t=t, sigma_s=s)
-            for c, t, s in zip("RGB", args.sigma_t, args.sigma_s, strict=True)}
+            for c, t, s in zip(CHANNELS, args.sigma_t, args.sigma_s, strict=True)}
 
 
 def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:

@@ -18,7 +18,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from ._argtypes import channels, coefficients
+from ._argtypes import CHANNELS, channels, coefficients
 from ._output import write_output, write_with_plot
 
 
@@ -50,7 +50,7 @@ def register(subparsers: Any) -> None:
                    help="known phase function of the reference: mie:… (beads of a stated size) | hg:G | table:FILE")
     s.add_argument("--flat", default=None, help="flat field (divides out vignetting)")
     s.add_argument("--dark", default=None, help="dark frame")
-    s.add_argument("--channels", type=channels, default=["R", "G", "B"], help="channels that enter the fit")
+    s.add_argument("--channels", type=channels, default=list(CHANNELS), help="channels that enter the fit")
     s.add_argument("--ms-correction", choices=("auto", "on", "off"), default="auto",
                    help="trace the reference's multiple scattering (weighted by T) and fit with it")
     s.add_argument("--max-degree", type=int, default=6, help="largest degree in sin²θ of T")

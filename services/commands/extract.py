@@ -21,7 +21,7 @@ from typing import Any
 
 from pydantic import TypeAdapter, ValidationError
 
-from ._argtypes import center, channels, coefficients, numbers
+from ._argtypes import CHANNELS, center, channels, coefficients, numbers
 from ._output import check_output_path, write_output, write_with_plot
 from .calibrate import load_calibration_dict
 
@@ -46,7 +46,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--sigma-t", type=coefficients, default=None, help="extinction σt, mm⁻¹: one value or R,G,B")
     p.add_argument("--sigma-s", type=coefficients, default=None, help="scattering σs, mm⁻¹: one value or R,G,B")
     p.add_argument("--method", choices=("inverse", "exact", "paper"), default="inverse", help="estimator")
-    p.add_argument("--channels", type=channels, default=["R", "G", "B"], help="channels to extract")
+    p.add_argument("--channels", type=channels, default=list(CHANNELS), help="channels to extract")
     p.add_argument("--ms-correction", choices=("auto", "on", "off"), default="auto",
                    help="multiple-scattering correction with the photon tracer")
     p.add_argument("--n-theta", type=int, default=181, help="samples of the output θ grid")
@@ -194,12 +194,10 @@ def _renamed(fr: Any, name: str) -> Any:
 
 def _truth_models(sidecar: dict[str, Any]) -> dict[str, Any]:
     # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
-    from phasecat.pipelines.phase import TabulatedPhase
+    from phasecat.pipelines.phase import phase_per_channel
 
-    out: dict[str, Any] = {}
-    for ch, table in (sidecar.get("phase") or {}).items():
-        out[ch] = TabulatedPhase(table["theta"], table["values"])
-    return out
+    tables = sidecar.get("phase") or {}
+    return phase_per_channel(tables, channels=list(tables), name="truth sidecar phase")
 
 
 def _read_json(path: str, option: str) -> Any:
@@ -267,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sigma_t is not None:
         coefficients = {
             Channel(c): ChannelCoefficients(sigma_t=st, sigma_s=ss)
-            for c, st, ss in zip("RGB", args.sigma_t, args.sigma_s, strict=True)
+            for c, st, ss in zip(CHANNELS, args.sigma_t, args.sigma_s, strict=True)
         }
     sidecar = _read_json(args.truth, "--truth") if args.truth else None
     frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)

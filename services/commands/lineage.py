@@ -8,11 +8,13 @@ import argparse
 import json
 from typing import Any
 
+from ._argtypes import CHANNELS
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("lineage", help="where a catalogue version comes from", description=__doc__)
     p.add_argument("slug", help="the medium")
-    p.add_argument("--channel", required=True, choices=["R", "G", "B"], help="colour channel")
+    p.add_argument("--channel", required=True, choices=list(CHANNELS), help="colour channel")
     p.add_argument("--version", default="latest", help="version number or alias (default latest)")
     p.add_argument("--json", action="store_true", help="print the lineage as JSON")
     p.set_defaults(func=run)

@@ -26,12 +26,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._argtypes import coefficients, size_type
+from ._argtypes import CHANNELS, coefficients, size_type
 from ._output import check_output_path
 from .catalogue import require_existing_sqlite
-
-CHANNELS = ("R", "G", "B")
-
 
 _size = size_type(minimum=16, maximum=4096, example="256x256")
 
