@@ -10,13 +10,13 @@ import pytest
 from scipy.integrate import quad
 
 from phasecat.pipelines.forward import (
-    _alpha,
     paper_eq6_flux,
     single_scattering_irradiance,
     single_scattering_irradiance_depth_integral,
     single_scattering_kernel,
     unscattered_power,
 )
+from phasecat.pipelines.forward.single import _alpha
 from phasecat.pipelines.phase import HenyeyGreenstein, MiePhase, PhaseModel, TwoLobeHG, phase_grid
 
 L = 50.0  # mm
