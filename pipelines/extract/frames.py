@@ -231,88 +231,122 @@ def merge(
     t_k² / (σ_read² + x̂·t_k/gain), which reduces to Σ DN / Σ t when read noise is negligible
     or unknown.
     """
-    y0, y1, x0, x1 = box
-    for extra, role in ((dark, "dark frame"), (flat, "flat field")):
-        if extra is not None and extra.shape != frames[0].shape:
-            raise ValueError(
-                f"{extra.source}: {role} size {extra.shape[1]}x{extra.shape[0]} does not match the frames "
-                f"({frames[0].shape[1]}x{frames[0].shape[0]})"
-            )
-        if extra is not None and type(extra) is not type(frames[0]):
-            raise ValueError(f"{extra.source}: {role} is not the same kind of image as the frames")
+    _check_companions(frames[0], dark, flat)
     times = [fr.exposure_time_s or 1.0 for fr in frames]
-    order = np.argsort(times)
     if isinstance(frames[0], RawFrame):
-        rf0 = frames[0]
-        channel_map: np.ndarray | None = rf0.channel_map[y0:y1, x0:x1]
-        plane_channels: tuple[int, ...] = ()
-        dark_dn = None
-        if dark is not None:
-            assert isinstance(dark, RawFrame)
-            dark_dn = dark.cfa[y0:y1, x0:x1].astype(np.float32)
+        raw = _RawBracket(frames, box, times, margin, dark)
         flat_gain = None
         if flat is not None:
             assert isinstance(flat, RawFrame)
             fc, fb, fch = _crop_raw(flat, box)
-            flat_gain = fc.astype(np.float32) - fb
-            flat_gain = _normalise_flat(flat_gain, fch, flat.source)
-        white = min(float(fr.white_level or 0.0) for fr in frames)
-
-        def frame_values(k: int) -> tuple[np.ndarray, np.ndarray, float]:
-            fr = frames[k]
-            assert isinstance(fr, RawFrame)
-            cfa, black, _ = _crop_raw(fr, box)
-            limit = fr.white_level - margin
-            if len(frames) > 1 and k != int(order[0]):
-                # near full scale the noise is clipped (a biased mean); a shorter exposure has those samples
-                b0 = float(np.mean(fr.raw_black))
-                limit = min(limit, b0 + HDR_USABLE * (fr.white_level - b0))
-            v = cfa.astype(np.float32) - (dark_dn if dark_dn is not None else black)
-            return v, cfa < limit, float(times[k])
-
+            flat_gain = _normalise_flat(fc.astype(np.float32) - fb, fch, flat.source)
         if len(frames) == 1 and flat_gain is None:
-            # one exposure: no merge, just black (or dark) subtraction per sample, in float32
-            fr = frames[0]
-            assert isinstance(fr, RawFrame)
-            cfa = fr.cfa[y0:y1, x0:x1]
-            v = cfa.astype(np.float32)
-            if dark_dn is not None:
-                v -= dark_dn
-            else:
-                _subtract_black(v, fr, y0, x0)
-            t = float(times[0])
-            if t != 1.0:
-                v *= np.float32(1.0 / t)
-            valid = cfa < np.uint16(max(min(fr.white_level - margin, 65535), 0))
-            saturated = ~valid
-            v[saturated] = 0.0
-            return Mosaic(v, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white / t, t, 1)
+            return raw.single()
+        return raw.merged(flat_gain, read_noise_dn, gain_e_per_dn)
+    return _merge_planes(frames, box, channels, times, margin, dark, flat)
 
-        # pass 1: Σ DN / Σ t over the unsaturated exposures (optimal when shot noise dominates)
+
+def _check_companions(
+    first: RawFrame | LinearFrame, dark: RawFrame | LinearFrame | None, flat: RawFrame | LinearFrame | None
+) -> None:
+    """A dark frame and a flat field must be images of the frames' size and kind."""
+    for extra, role in ((dark, "dark frame"), (flat, "flat field")):
+        if extra is not None and extra.shape != first.shape:
+            raise ValueError(
+                f"{extra.source}: {role} size {extra.shape[1]}x{extra.shape[0]} does not match the frames "
+                f"({first.shape[1]}x{first.shape[0]})"
+            )
+        if extra is not None and type(extra) is not type(first):
+            raise ValueError(f"{extra.source}: {role} is not the same kind of image as the frames")
+
+
+class _RawBracket:
+    """A bracket of RAW frames cropped to one box: per-exposure values and the merge into DN/s."""
+
+    def __init__(self, frames: Sequence[RawFrame | LinearFrame], box: tuple[int, int, int, int],
+                 times: list[float], margin: float, dark: RawFrame | LinearFrame | None) -> None:
+        y0, y1, x0, x1 = box
+        self.frames, self.box, self.times, self.margin = frames, box, times, margin
+        self.order = np.argsort(times)
+        first = frames[0]
+        assert isinstance(first, RawFrame)
+        self.channel_map = first.channel_map[y0:y1, x0:x1]
+        self.dark_dn = None
+        if dark is not None:
+            assert isinstance(dark, RawFrame)
+            self.dark_dn = dark.cfa[y0:y1, x0:x1].astype(np.float32)
+        self.white = min(float(fr.white_level or 0.0) for fr in frames)
+
+    def values(self, k: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Exposure k: dark- (or black-) subtracted DN, the usable-sample mask, the exposure time (s)."""
+        fr = self.frames[k]
+        assert isinstance(fr, RawFrame)
+        cfa, black, _ = _crop_raw(fr, self.box)
+        limit = fr.white_level - self.margin
+        if len(self.frames) > 1 and k != int(self.order[0]):
+            # near full scale the noise is clipped (a biased mean); a shorter exposure has those samples
+            b0 = float(np.mean(fr.raw_black))
+            limit = min(limit, b0 + HDR_USABLE * (fr.white_level - b0))
+        v = cfa.astype(np.float32) - (self.dark_dn if self.dark_dn is not None else black)
+        return v, cfa < limit, float(self.times[k])
+
+    def single(self) -> Mosaic:
+        """One exposure: no merge, just black (or dark) subtraction per sample, in float32."""
+        y0, y1, x0, x1 = self.box
+        fr = self.frames[0]
+        assert isinstance(fr, RawFrame)
+        cfa = fr.cfa[y0:y1, x0:x1]
+        v = cfa.astype(np.float32)
+        if self.dark_dn is not None:
+            v -= self.dark_dn
+        else:
+            _subtract_black(v, fr, y0, x0)
+        t = float(self.times[0])
+        if t != 1.0:
+            v *= np.float32(1.0 / t)
+        valid = cfa < np.uint16(max(min(fr.white_level - self.margin, 65535), 0))
+        saturated = ~valid
+        v[saturated] = 0.0
+        return Mosaic(v, self.channel_map, (), valid, saturated, x0, y0, tuple(self.times), self.white / t, t, 1)
+
+    def _sum_dn(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | int]:
+        """Pass 1: Σ DN and Σ t over the unsaturated exposures (optimal when shot noise dominates)."""
         num: np.ndarray | None = None
         den: np.ndarray | None = None
         n_used: np.ndarray | int = 0
-        for k in order:
-            v, ok, t = frame_values(int(k))
+        for k in self.order:
+            v, ok, t = self.values(int(k))
             vk = np.where(ok, v, np.float32(0.0))
             tk = np.where(ok, np.float32(t), np.float32(0.0))
             num = vk if num is None else num + vk
             den = tk if den is None else den + tk
             n_used = n_used + ok.astype(np.uint8)
-        assert den is not None
-        time_sum: np.ndarray = den
-        if len(frames) > 1 and read_noise_dn and gain_e_per_dn:
-            # pass 2: weights t²/(σ_read² + x̂·t/gain) from the pass-1 estimate x̂ (not from each frame's
-            # own value, which would correlate weight and value and bias the mean)
-            assert num is not None and den is not None
-            pilot = np.maximum(np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0), 0.0).astype(np.float32)
-            num = den = None
-            for k in order:
-                v, ok, t = frame_values(int(k))
-                wk = np.where(ok, (t * t) / (read_noise_dn**2 + pilot * (t / gain_e_per_dn)), 0.0).astype(np.float32)
-                num = wk * (v / np.float32(t)) if num is None else num + wk * (v / np.float32(t))
-                den = wk if den is None else den + wk
         assert num is not None and den is not None
+        return num, den, n_used
+
+    def _weighted(self, pilot: np.ndarray, read_noise_dn: float, gain_e_per_dn: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Pass 2: Σ w·DN/t and Σ w with w = t²/(σ_read² + x̂·t/gain) from the pass-1 estimate x̂ (not
+        from each frame's own value, which would correlate weight and value and bias the mean)."""
+        num: np.ndarray | None = None
+        den: np.ndarray | None = None
+        for k in self.order:
+            v, ok, t = self.values(int(k))
+            wk = np.where(ok, (t * t) / (read_noise_dn**2 + pilot * (t / gain_e_per_dn)), 0.0).astype(np.float32)
+            num = wk * (v / np.float32(t)) if num is None else num + wk * (v / np.float32(t))
+            den = wk if den is None else den + wk
+        assert num is not None and den is not None
+        return num, den
+
+    def merged(self, flat_gain: np.ndarray | None, read_noise_dn: float | None,
+               gain_e_per_dn: float | None) -> Mosaic:
+        """The bracket merged into DN/s (the two passes), divided by the flat's relative gain."""
+        y0, _, x0, _ = self.box
+        num, den, n_used = self._sum_dn()
+        time_sum: np.ndarray = den
+        if len(self.frames) > 1 and read_noise_dn and gain_e_per_dn:
+            pilot = np.maximum(np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0), 0.0).astype(np.float32)
+            num, den = self._weighted(pilot, read_noise_dn, gain_e_per_dn)
         valid = den > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             values = np.where(valid, num / np.where(valid, den, 1.0), np.float32(0.0)).astype(np.float32)
@@ -322,16 +356,22 @@ def merge(
             valid &= good
         saturated = den <= 0  # saturated in every exposure
         if not np.isfinite(values).all():
-            raise ValueError(f"{frames[0].source}: NaN or infinite values after the bracket merge")
-        white_rate = white / float(max(times))
-        return Mosaic(values, channel_map, plane_channels, valid, saturated, x0, y0, tuple(times), white_rate,
+            raise ValueError(f"{self.frames[0].source}: NaN or infinite values after the bracket merge")
+        white_rate = self.white / float(max(self.times))
+        return Mosaic(values, self.channel_map, (), valid, saturated, x0, y0, tuple(self.times), white_rate,
                       time_sum, n_used)
 
-    # linear images: one plane per requested channel
+
+def _merge_planes(
+    frames: Sequence[RawFrame | LinearFrame], box: tuple[int, int, int, int], channels: Sequence[str],
+    times: list[float], margin: float, dark: RawFrame | LinearFrame | None, flat: RawFrame | LinearFrame | None,
+) -> Mosaic:
+    """Linear images: one plane per requested channel, Σ value / Σ t over the unsaturated exposures."""
+    y0, y1, x0, x1 = box
     idx = tuple(CHANNEL_INDEX[c] for c in channels)
     num_p = None
     den_p = None
-    for k in order:
+    for k in np.argsort(times):
         lf = frames[int(k)]
         assert isinstance(lf, LinearFrame)
         planes = np.stack([lf.linear(c)[y0:y1, x0:x1] for c in channels])
@@ -352,18 +392,25 @@ def merge(
     saturated = ~valid
     if flat is not None:
         assert isinstance(flat, LinearFrame)
-        fp = np.stack([flat.linear(c)[y0:y1, x0:x1] for c in channels]).astype(np.float32)
-        for i in range(fp.shape[0]):
-            m = float(np.median(fp[i][fp[i] > 0])) if np.any(fp[i] > 0) else 0.0
-            if not m > 0:
-                raise ValueError(f"{flat.source}: flat field has no positive values in channel {channels[i]}")
-            fp[i] /= m
+        fp = _plane_gains(flat, box, channels)
         good = fp > 0
         values = np.where(good, values / np.where(good, fp, 1.0), 0.0).astype(np.float32)
         valid &= good
     wl = min((fr.white_level for fr in frames if isinstance(fr, LinearFrame) and fr.white_level), default=None)
     white_rate = float(wl) / float(max(times)) if wl else math.inf
     return Mosaic(values, None, idx, valid, saturated, x0, y0, tuple(times), white_rate)
+
+
+def _plane_gains(flat: LinearFrame, box: tuple[int, int, int, int], channels: Sequence[str]) -> np.ndarray:
+    """A linear flat field → relative gain per plane, median 1 over the crop's positive values."""
+    y0, y1, x0, x1 = box
+    fp = np.stack([flat.linear(c)[y0:y1, x0:x1] for c in channels]).astype(np.float32)
+    for i in range(fp.shape[0]):
+        m = float(np.median(fp[i][fp[i] > 0])) if np.any(fp[i] > 0) else 0.0
+        if not m > 0:
+            raise ValueError(f"{flat.source}: flat field has no positive values in channel {channels[i]}")
+        fp[i] /= m
+    return fp
 
 
 def _subtract_black(v: np.ndarray, fr: RawFrame, y0: int, x0: int) -> None:
