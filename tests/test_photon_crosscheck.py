@@ -79,7 +79,7 @@ def test_comparison_detects_a_wrong_medium(mitsuba_all: dict[str, ScreenEstimate
 
 @pytest.mark.slow
 def test_single_scattering_of_both_sides_is_exact() -> None:
-    """Orders 0 and 1 only (Mitsuba's max_depth = 2) against the exact model of pipelines/forward.py:
+    """Orders 0 and 1 only (Mitsuba's max_depth = 2) against the exact model of pipelines/forward/:
     this checks each side's geometry, phase orientation and normalisation on their own."""
     _prerequisites()
     case = CASES["tau1"]

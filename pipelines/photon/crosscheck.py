@@ -170,7 +170,7 @@ def tracer_screen(case: CrossCase, *, photons: int, seed: int = 1, order: str = 
 
 
 def analytic_single(case: CrossCase) -> ScreenEstimate:
-    """The exact unscattered plus singly scattered light per annulus (pipelines/forward.py), no noise."""
+    """The exact unscattered plus singly scattered light per annulus (pipelines/forward/), no noise."""
     from . import analytic
 
     scene = case.scene()
