@@ -17,10 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from phasecat.pipelines._validation import finite_number
+from phasecat.pipelines.phase import CHANNELS, coerce_phase
 
-from .tabphase import Tabulation, _as_phase_model, _tabphase_string, tabulate_phase
-
-CHANNELS: tuple[str, ...] = ("R", "G", "B")
+from .tabphase import Tabulation, _tabphase_string, tabulate_phase
 
 FloatArray = NDArray[np.float64]
 
@@ -81,7 +80,7 @@ def _parse_media(media: Mapping[Any, Any], density_scale: float, tolerance: floa
             )
         sigma_s = min(sigma_s, sigma_t)
         try:
-            model = _as_phase_model(f"media[{name!r}]", phase, name)
+            model = coerce_phase(phase, name, name=f"media[{name!r}]")
             # the same object for several channels is tabulated once
             tab = tabs.get(id(phase)) or tabulate_phase(model, tolerance=tolerance)
         except ValueError as exc:

@@ -13,14 +13,13 @@ extrapolated parts (``measured`` False) included: they are what fills the sphere
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from phasecat.pipelines.phase import TabulatedPhase, parse_phase_spec
+from phasecat.pipelines.phase import coerce_phase
 
 FloatArray = NDArray[np.float64]
 
@@ -58,22 +57,6 @@ def _linear_mean_cosine(mu: FloatArray, p: FloatArray) -> float:
     return m1 / m0
 
 
-def _as_phase_model(name: str, phase: Any, channel: str | None = None) -> Any:
-    """A PhaseModel from a model, a ``PhaseFunctionTable`` record, a ``{'theta', 'values'}`` mapping or a spec."""
-    if hasattr(phase, "pdf_mu") and hasattr(phase, "mean_cosine"):
-        return phase
-    if hasattr(phase, "to_unit_sphere"):  # schemas.PhaseFunctionTable (scale does not matter: renormalised)
-        return TabulatedPhase.from_record(phase)
-    if isinstance(phase, Mapping) or (hasattr(phase, "theta") and hasattr(phase, "values")):
-        return TabulatedPhase.from_record(phase)
-    if isinstance(phase, str):  # a spec such as "hg:0.9" or "table:FILE"
-        return parse_phase_spec(phase, channel=channel)
-    raise ValueError(
-        f"{name}: phase of type {type(phase).__name__} is neither a phase model, a PhaseFunctionTable, "
-        "a mapping with 'theta' and 'values' nor a spec such as 'hg:0.9'"
-    )
-
-
 def _cap_mass(model: Any, x: float) -> float:
     """Probability that 1 − μ < x, from the model's own CDF when it has one."""
     if hasattr(model, "cap_mass"):
@@ -90,7 +73,7 @@ def tabulate_phase(
     ``phase``: a phase model (``phasecat.pipelines.phase``), a ``schemas.PhaseFunctionTable`` or a mapping with
     ``theta`` (rad) and ``values`` (sr⁻¹, any scale).  ``tolerance`` bounds |Δ(1 − g)| / (1 − g).
     """
-    model = _as_phase_model("phase", phase)
+    model = coerce_phase(phase, name="phase")
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tolerance = {tolerance!r} must be a positive number")
