@@ -1,28 +1,9 @@
-"""Camera frames in, camera frames out: RAW files (LibRaw), linear images (OpenImageIO), DNG writing.
+"""Reading frames: RAW files through LibRaw (:func:`read_raw`), linear TIFF/EXR/PNG through
+OpenImageIO (:func:`read_linear_image`), NumPy arrays (:func:`frame_from_array`), and
+:func:`load_frame`, which picks the right one.
 
-Measurement works on the **CFA mosaic directly** (docs/physics.md §4): every sample
-keeps its own colour and its own pixel position, with no demosaicing, gamma,
-white balance or auto-brightness.  :func:`read_raw` decodes a RAW container
-once into a :class:`RawFrame`; :func:`read_linear_image` reads a linear
-TIFF/EXR/PNG into a :class:`LinearFrame` (every pixel carries every channel);
-:func:`frame_from_array` wraps NumPy arrays; :func:`load_frame` picks the
-right one.  :func:`write_dng` writes an uncompressed CFA DNG that LibRaw reads
-back bit-exactly (the synthetic frames of :mod:`phasecat.pipelines.synth`).
-
-Both frame kinds answer the same questions, so the extraction code need not
-care where a frame came from::
-
-    frame.shape, frame.channels, frame.exposure_time_s
-    frame.linear(channel)        # float32 (H, W), black level subtracted
-    frame.channel_mask(channel)  # bool (H, W): which samples belong to it
-    frame.saturated(margin)      # bool (H, W): at or near the white level
-
-Pixel coordinates: ``x`` is the column, ``y`` the row, and pixel centres sit at
-integer coordinates (pixel ``[i, j]`` covers x ∈ [j − ½, j + ½]).
-
-rawpy and OpenImageIO are imported inside the functions: nothing is
-initialised at import time, so a forking worker (Celery prefork) initialises
-them per process (rawpy#265).
+rawpy and OpenImageIO are imported inside the functions: nothing is initialised at import time, so a
+forking worker (Celery prefork) initialises them per process (rawpy#265).
 """
 
 from __future__ import annotations
@@ -33,216 +14,31 @@ import logging
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from .frames import (
+    CHANNEL_INDEX,
+    CHANNELS,
+    Frame,
+    LinearFrame,
+    RawFrame,
+    _black_per_channel,
+    _channel_index,
+    _readonly,
+    cfa_channel_map,
+    parse_cfa_pattern,
+)
+from .tags import TAG_EXPOSURE_TIME, TAG_MAKE, TAG_MODEL, TAG_UNIQUE_CAMERA_MODEL
 
-#: Channel names in channel-index order (``channel_map`` values).
-CHANNELS: tuple[str, ...] = ("R", "G", "B")
-CHANNEL_INDEX: dict[str, int] = {c: i for i, c in enumerate(CHANNELS)}
-
-#: Default white level of the synthetic 14-bit sensor.
-WHITE_LEVEL_14BIT = 16383
+# The package's logger name, as before the package was split: logging configuration keeps applying.
+log = logging.getLogger(__package__)
 
 #: File extensions read through OpenImageIO rather than LibRaw.
 LINEAR_IMAGE_EXTENSIONS = frozenset({".tif", ".tiff", ".exr", ".png", ".hdr", ".pfm"})
-
-# LibRaw refuses frames smaller than this in either direction (dcraw heritage).
-MIN_RAW_SIZE = 22
-
-# TIFF/DNG tag codes (TIFF 6.0, TIFF/EP, EXIF 2.3, DNG 1.4 specifications).
-TAG_MAKE = 271
-TAG_MODEL = 272
-TAG_CFA_REPEAT_PATTERN_DIM = 33421
-TAG_CFA_PATTERN = 33422
-TAG_EXPOSURE_TIME = 33434
-TAG_ISO_SPEED = 34855
-TAG_DNG_VERSION = 50706
-TAG_DNG_BACKWARD_VERSION = 50707
-TAG_UNIQUE_CAMERA_MODEL = 50708
-TAG_CFA_PLANE_COLOR = 50710
-TAG_CFA_LAYOUT = 50711
-TAG_BLACK_LEVEL_REPEAT_DIM = 50713
-TAG_BLACK_LEVEL = 50714
-TAG_WHITE_LEVEL = 50717
-TAG_COLOR_MATRIX_1 = 50721
-TAG_AS_SHOT_NEUTRAL = 50728
-TAG_CALIBRATION_ILLUMINANT_1 = 50778
-PHOTOMETRIC_CFA = 32803
-ILLUMINANT_D65 = 21
-
-
-# ---------------------------------------------------------------------------
-# Frames
-# ---------------------------------------------------------------------------
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
-
-
-@dataclass(frozen=True, eq=False)
-class RawFrame:
-    """One decoded CFA mosaic (raw DN, as the sensor wrote them).
-
-    Attributes:
-        cfa: uint16 (H, W) visible mosaic in DN (``raw_image_visible``), read-only.
-        channel_map: int8 (H, W): 0 = R, 1 = G (G1 and G2 merged), 2 = B per sample.
-        raw_colors: uint8 (H, W) LibRaw colour index per sample (index into ``color_desc``;
-            keeps G1 and G2 apart for the per-colour black level).
-        raw_black: float per LibRaw colour index (``black_level_per_channel``), DN.
-        white_level: saturation level in DN (``white_level``).
-        exposure_time_s: exposure time in seconds when the file or a sidecar says; else None.
-        camera_model: camera name from the file (``UniqueCameraModel`` or Make + Model), or None.
-        color_desc: LibRaw's colour letters, e.g. ``"RGBG"``.
-        source: file name (or ``"<bytes>"``/``"<array>"``) for messages.
-    """
-
-    cfa: np.ndarray
-    channel_map: np.ndarray
-    raw_colors: np.ndarray
-    raw_black: tuple[float, ...]
-    white_level: float
-    exposure_time_s: float | None = None
-    camera_model: str | None = None
-    color_desc: str = "RGBG"
-    source: str = "<array>"
-    metadata: Mapping[str, Any] = field(default_factory=dict)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return (int(self.cfa.shape[0]), int(self.cfa.shape[1]))
-
-    @property
-    def channels(self) -> tuple[str, ...]:
-        present = np.unique(self.channel_map)
-        return tuple(CHANNELS[i] for i in present if 0 <= i < len(CHANNELS))
-
-    @property
-    def black_levels(self) -> dict[str, float]:
-        """Mean black level per merged channel (G1 and G2 averaged when they differ), DN."""
-        values: dict[str, list[float]] = {}
-        for idx, letter in enumerate(self.color_desc):
-            if letter in CHANNEL_INDEX and idx < len(self.raw_black):
-                values.setdefault(letter, []).append(self.raw_black[idx])
-        return {c: float(np.mean(v)) for c, v in values.items()}
-
-    def black_per_sample(self) -> np.ndarray:
-        """float32 (H, W) black level of every sample, DN."""
-        lut = np.zeros(max(int(self.raw_colors.max()) + 1, len(self.raw_black)), np.float32)
-        lut[: len(self.raw_black)] = self.raw_black
-        return lut[self.raw_colors]
-
-    def linear(self, channel: str | None = None, *, dtype: Any = np.float32) -> np.ndarray:
-        """Black-subtracted values (H, W) in DN as ``dtype``; the whole mosaic (``channel`` is ignored:
-        select samples with :meth:`channel_mask`)."""
-        return (self.cfa.astype(dtype) - self.black_per_sample().astype(dtype, copy=False)).astype(
-            dtype, copy=False
-        )
-
-    def channel_mask(self, channel: str) -> np.ndarray:
-        """bool (H, W): the samples of ``channel`` ("R", "G" or "B")."""
-        return self.channel_map == _channel_index(channel)
-
-    def saturated(self, margin: float = 0.0) -> np.ndarray:
-        """bool (H, W): samples at or above ``white_level − margin`` (DN)."""
-        return self.cfa >= (self.white_level - margin)
-
-    @property
-    def white_linear(self) -> dict[str, float]:
-        """Saturation level above black per channel, DN."""
-        return {c: self.white_level - b for c, b in self.black_levels.items()}
-
-
-@dataclass(frozen=True, eq=False)
-class LinearFrame:
-    """A linear image where every pixel carries every channel.
-
-    Attributes:
-        planes: float32 (H, W, C) linear values, read-only.
-        channels: channel name of each plane ("R", "G", "B").
-        white_level: value at which samples clip (1.0 for integer files read as float), or None.
-        exposure_time_s: from the file's metadata or the caller, else None.
-    """
-
-    planes: np.ndarray
-    channels: tuple[str, ...]
-    white_level: float | None = None
-    exposure_time_s: float | None = None
-    camera_model: str | None = None
-    source: str = "<array>"
-    metadata: Mapping[str, Any] = field(default_factory=dict)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return (int(self.planes.shape[0]), int(self.planes.shape[1]))
-
-    def _plane_index(self, channel: str | None) -> int:
-        if channel is None:
-            if len(self.channels) != 1:
-                raise ValueError(f"{self.source}: channel must be given for a {len(self.channels)}-channel image")
-            return 0
-        _channel_index(channel)
-        try:
-            return self.channels.index(channel)
-        except ValueError:
-            raise ValueError(
-                f"{self.source}: channel {channel!r} not in image channels {list(self.channels)}"
-            ) from None
-
-    def linear(self, channel: str | None = None, *, dtype: Any = np.float32) -> np.ndarray:
-        return self.planes[:, :, self._plane_index(channel)].astype(dtype, copy=False)
-
-    def channel_mask(self, channel: str) -> np.ndarray:
-        self._plane_index(channel)
-        return np.ones(self.shape, dtype=bool)
-
-    def saturated(self, margin: float = 0.0, channel: str | None = None) -> np.ndarray:
-        """bool (H, W): samples at or above ``white_level − margin``; any channel when ``channel`` is None."""
-        if self.white_level is None:
-            return np.zeros(self.shape, dtype=bool)
-        limit = self.white_level - margin
-        if channel is None:
-            return np.any(self.planes >= limit, axis=2)
-        return self.linear(channel) >= limit
-
-
-Frame = RawFrame | LinearFrame
-
-
-def _channel_index(channel: str) -> int:
-    try:
-        return CHANNEL_INDEX[channel]
-    except KeyError:
-        raise ValueError(f"channel must be one of {list(CHANNELS)}, got {channel!r}") from None
-
-
-# ---------------------------------------------------------------------------
-# CFA patterns
-# ---------------------------------------------------------------------------
-
-
-def parse_cfa_pattern(pattern: str) -> np.ndarray:
-    """``"RGGB"`` → int8 [[0, 1], [1, 2]] (2×2 Bayer, row-major; letters R, G, B)."""
-    text = str(pattern).strip().upper()
-    if len(text) != 4 or any(ch not in CHANNEL_INDEX for ch in text):
-        raise ValueError(f"cfa_pattern must be 4 letters of R, G, B (row-major 2x2), got {pattern!r}")
-    if sorted(text) != ["B", "G", "G", "R"]:
-        raise ValueError(f"cfa_pattern must be a Bayer pattern (one R, two G, one B), got {pattern!r}")
-    return np.array([CHANNEL_INDEX[ch] for ch in text], dtype=np.int8).reshape(2, 2)
-
-
-def cfa_channel_map(pattern: str, height: int, width: int) -> np.ndarray:
-    """int8 (height, width) channel index of every sample for a 2×2 Bayer pattern."""
-    tile = parse_cfa_pattern(pattern)
-    reps = (-(-height // 2), -(-width // 2))
-    return np.ascontiguousarray(np.tile(tile, reps)[:height, :width])
 
 
 # ---------------------------------------------------------------------------
@@ -586,121 +382,3 @@ def load_frame(
     if suffix in LINEAR_IMAGE_EXTENSIONS:
         return read_linear_image(source, channels=channels, exposure_time_s=exposure_time_s)
     return read_raw(source, sidecar=sidecar, exposure_time_s=exposure_time_s)
-
-
-# ---------------------------------------------------------------------------
-# DNG writing (tifffile)
-# ---------------------------------------------------------------------------
-
-
-def _black_per_channel(black_level: float | Mapping[str, float]) -> dict[str, float]:
-    if isinstance(black_level, Mapping):
-        missing = [c for c in CHANNELS if c not in black_level]
-        if missing:
-            raise ValueError(f"black_level needs a value for every channel, missing {missing}")
-        out = {c: float(black_level[c]) for c in CHANNELS}
-    else:
-        out = {c: float(black_level) for c in CHANNELS}
-    for c, v in out.items():
-        if not (math.isfinite(v) and 0 <= v < 65535):
-            raise ValueError(f"black_level[{c!r}] must be in [0, 65535) DN, got {v!r}")
-    return out
-
-
-def _rational(value: float, max_den: int = 1_000_000) -> tuple[int, int]:
-    f = Fraction(value).limit_denominator(max_den)
-    return int(f.numerator), int(f.denominator)
-
-
-def write_dng(
-    path: str | os.PathLike[str],
-    cfa: np.ndarray,
-    *,
-    cfa_pattern: str = "RGGB",
-    black_level: float | Mapping[str, float] = 512.0,
-    white_level: int = WHITE_LEVEL_14BIT,
-    exposure_time_s: float | None = None,
-    camera_model: str = "Phasecat Synthetic",
-    make: str = "Phasecat",
-    iso: int | None = None,
-    color_matrix: Sequence[float] | None = None,
-    as_shot_neutral: Sequence[float] = (1.0, 1.0, 1.0),
-    description: str | None = None,
-) -> Path:
-    """Write an uncompressed 16-bit CFA DNG (DNG 1.4, backward 1.1) that LibRaw reads bit-exactly.
-
-    Args:
-        cfa: uint16 (H, W) mosaic in DN, H and W ≥ 22 (LibRaw's minimum).
-        cfa_pattern: 2×2 Bayer pattern, row-major (``RGGB``, ``BGGR``, ``GRBG``, ``GBRG``).
-        black_level: DN, scalar or per channel (written per CFA position, BlackLevelRepeatDim 2×2).
-        white_level: DN (16383 for a 14-bit sensor).
-        exposure_time_s: seconds, written as the ExposureTime rational.
-        color_matrix: ColorMatrix1 (XYZ → camera, 9 values); identity by default — the measurement
-            never colour-converts, the tag only has to exist.
-
-    Returns:
-        The path written.
-    """
-    import tifffile
-
-    a = np.asarray(cfa)
-    if a.ndim != 2:
-        raise ValueError(f"cfa must be a 2-D mosaic, got shape {a.shape}")
-    if a.dtype != np.uint16:
-        raise ValueError(f"cfa must be uint16, got {a.dtype}")
-    if a.shape[0] < MIN_RAW_SIZE or a.shape[1] < MIN_RAW_SIZE:
-        raise ValueError(f"cfa must be at least {MIN_RAW_SIZE}x{MIN_RAW_SIZE} samples for LibRaw, got {a.shape}")
-    pattern = parse_cfa_pattern(cfa_pattern)
-    blacks = _black_per_channel(black_level)
-    if not (0 < int(white_level) <= 65535) or int(white_level) <= max(blacks.values()):
-        raise ValueError(f"white_level must be in (black_level, 65535] DN, got {white_level!r}")
-    for c, v in blacks.items():
-        if v != round(v):
-            raise ValueError(f"black_level[{c!r}] must be a whole number of DN (LibRaw keeps integers), got {v!r}")
-    # Black level per CFA position (row-major over the 2×2 repeat).
-    black_pos = [int(blacks[CHANNELS[int(ch)]]) for ch in pattern.ravel()]
-    matrix = list(color_matrix) if color_matrix is not None else [1, 0, 0, 0, 1, 0, 0, 0, 1]
-    if len(matrix) != 9:
-        raise ValueError(f"color_matrix must have 9 values, got {len(matrix)}")
-    if len(as_shot_neutral) != 3:
-        raise ValueError(f"as_shot_neutral must have 3 values, got {len(as_shot_neutral)}")
-
-    def flat(pairs: Sequence[tuple[int, int]]) -> tuple[int, ...]:
-        return tuple(v for p in pairs for v in p)
-
-    extratags: list[tuple[int, str, int, Any, bool]] = [
-        (TAG_MAKE, "s", 0, make, True),
-        (TAG_MODEL, "s", 0, camera_model, True),
-        (TAG_CFA_REPEAT_PATTERN_DIM, "H", 2, (2, 2), True),
-        (TAG_CFA_PATTERN, "B", 4, tuple(int(v) for v in pattern.ravel()), True),
-        (TAG_DNG_VERSION, "B", 4, (1, 4, 0, 0), True),
-        (TAG_DNG_BACKWARD_VERSION, "B", 4, (1, 1, 0, 0), True),
-        (TAG_UNIQUE_CAMERA_MODEL, "s", 0, camera_model, True),
-        (TAG_CFA_PLANE_COLOR, "B", 3, (0, 1, 2), True),
-        (TAG_CFA_LAYOUT, "H", 1, 1, True),  # rectangular
-        (TAG_BLACK_LEVEL_REPEAT_DIM, "H", 2, (2, 2), True),
-        (TAG_BLACK_LEVEL, "I", 4, tuple(black_pos), True),
-        (TAG_WHITE_LEVEL, "I", 1, int(white_level), True),
-        (TAG_COLOR_MATRIX_1, "2i", 9, flat([_rational(float(v), 10000) for v in matrix]), True),
-        (TAG_AS_SHOT_NEUTRAL, "2I", 3, flat([_rational(float(v), 10000) for v in as_shot_neutral]), True),
-        (TAG_CALIBRATION_ILLUMINANT_1, "H", 1, ILLUMINANT_D65, True),
-    ]
-    if exposure_time_s is not None:
-        if not (math.isfinite(exposure_time_s) and exposure_time_s > 0):
-            raise ValueError(f"exposure_time_s must be positive, got {exposure_time_s!r}")
-        extratags.append((TAG_EXPOSURE_TIME, "2I", 1, _rational(exposure_time_s), True))
-    if iso is not None:
-        extratags.append((TAG_ISO_SPEED, "H", 1, int(iso), True))
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tifffile.imwrite(
-        out,
-        np.ascontiguousarray(a),
-        photometric=PHOTOMETRIC_CFA,
-        subfiletype=0,
-        software="phasecat",
-        description=description,
-        metadata=None,
-        extratags=extratags,
-    )
-    return out
