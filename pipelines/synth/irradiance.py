@@ -23,14 +23,15 @@ from .profiles import ProfileLike, RadialProfile, _as_profile
 
 BeamProfile = Literal["disc", "gaussian"]
 
-# Supersampling tiers (see the module docstring).
+# Supersampling tiers (see the module docstring): tier radii in px, sub-samples per pixel side.
 _MID_TIER_PX = 32.0
 _MID_SUPERSAMPLE = 8
 _INNER_SUPERSAMPLE_MAX = 32
-_ROW_BLOCK = 256
-_SUPERSAMPLE_CHUNK = 1 << 20  # sub-samples per batch
 _CORE_PX = 1.5
 _CORE_SUPERSAMPLE = 128
+# Batch sizes that keep memory small: rows per block of the midpoint pass, sub-samples per batch.
+_ROW_BLOCK = 256
+_SUPERSAMPLE_CHUNK = 1 << 20
 
 
 def _spot_irradiance(r_mm: np.ndarray, power: float, radius_mm: float, profile: BeamProfile) -> np.ndarray:
