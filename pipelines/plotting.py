@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from phasecat.schemas import CHANNELS
+
 #: Colours of the R, G, B channels (anything else cycles through matplotlib's palette).
 CHANNEL_COLOURS = {"R": "#d62728", "G": "#2ca02c", "B": "#1f77b4"}
 #: Markers and line widths per channel: drawn R (widest) first, B (narrowest) last, so that equal
@@ -127,7 +129,7 @@ def _measured_spans(curves: Sequence[Curve]) -> list[tuple[float, float]]:
 
 def _order(curves: Sequence[Curve]) -> list[int]:
     """Draw order: wider channel lines first, references last."""
-    rank = {"R": 0, "G": 1, "B": 2}
+    rank = {c: i for i, c in enumerate(CHANNELS)}
     return sorted(range(len(curves)), key=lambda i: (curves[i].style == "--", rank.get(curves[i].channel or "", 3), i))
 
 

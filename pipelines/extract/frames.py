@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from phasecat.pipelines.rawio import CHANNEL_INDEX, LinearFrame, RawFrame, load_frame
+from phasecat.pipelines.rawio import CHANNEL_INDEX, CHANNELS, LinearFrame, RawFrame, load_frame
 
 FrameInput = str | os.PathLike[str] | bytes | bytearray | np.ndarray | RawFrame | LinearFrame
 
@@ -454,6 +454,6 @@ def _normalise_flat(gain: np.ndarray, chmap: np.ndarray, source: str) -> np.ndar
         vals = out[m]
         pos = vals[vals > 0]
         if pos.size == 0:
-            raise ValueError(f"{source}: flat field has no positive values in channel {'RGB'[c]}")
+            raise ValueError(f"{source}: flat field has no positive values in channel {CHANNELS[c]}")
         out[m] = vals / np.float32(np.median(pos))
     return out

@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from phasecat.schemas import CHANNELS
+
 #: Channel names in channel-index order (``channel_map`` values).
-CHANNELS: tuple[str, ...] = ("R", "G", "B")
 CHANNEL_INDEX: dict[str, int] = {c: i for i, c in enumerate(CHANNELS)}
 
 #: Default white level of the synthetic 14-bit sensor.

@@ -214,7 +214,7 @@ def _map_planes(
         _channel_index(c)
     n = planes.shape[2]
     upper = [str(nm).upper() for nm in names]
-    if n >= 3 and all(c in upper for c in ("R", "G", "B")):
+    if n >= 3 and all(c in upper for c in CHANNELS):
         order = [upper.index(c) for c in channels]
     elif n >= 3:
         order = [CHANNEL_INDEX[c] for c in channels]

@@ -16,12 +16,12 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..phase import phase_per_channel
 from ..rawio import CHANNELS, WHITE_LEVEL_14BIT
 from .frame_set import SynthFrameSet
 from .halo import (
     _add_multiple_scattering,
     _model_spec,
-    _phase_models,
     _screen_response,
     _screen_weight_table,
     _single_scattering_profiles,
@@ -235,7 +235,7 @@ def _checked_capture(
     for t in times:
         if not (math.isfinite(t) and t > 0):
             raise ValueError(f"exposure times must be positive, got {t!r} s")
-    models = _phase_models(phase, channels)
+    models = phase_per_channel(phase, channels)
     specs = {c: _model_spec(m) for c, m in models.items()}
     response_fn, response_spec = _screen_response(screen_response)
     return _Capture(

@@ -17,22 +17,6 @@ from .irradiance import BeamProfile
 from .profiles import RadialProfile
 
 
-def _phase_models(phase: Any, channels: Sequence[str]) -> dict[str, Any]:
-    """One phase model per channel.  A text spec is parsed per channel, so ``mie:`` without ``wl``
-    gets each channel's wavelength (:data:`phasecat.pipelines.phase.CHANNEL_WAVELENGTHS_NM`) and a
-    ``table:`` file with one table per channel gives each its own."""
-    from .. import phase as phase_mod
-
-    if isinstance(phase, Mapping):
-        missing = [c for c in channels if c not in phase]
-        if missing:
-            raise ValueError(f"phase has no model for channel(s) {missing}")
-        raw = {c: phase[c] for c in channels}
-    else:
-        raw = {c: phase for c in channels}
-    return {c: phase_mod.parse_phase_spec(p, channel=c) if isinstance(p, str) else p for c, p in raw.items()}
-
-
 def _model_spec(model: Any) -> str:
     try:
         return str(model.spec())
