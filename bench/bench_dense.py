@@ -36,7 +36,7 @@ def _one(cap: Any, *, method: str, estimator: str = "inverse", range_deg: tuple[
     try:
         res = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
                                 options=ExtractionOptions(ms_correction="on", channels=["G"], method=estimator,
-                                                          extra={"ms_method": method}))
+                                                          ms_method=method))
     except ValueError as exc:
         return {"error": str(exc)[:80], "time": time.perf_counter() - t0}
     dt = time.perf_counter() - t0

@@ -40,13 +40,13 @@ CASES = [
     ("mie:d=0.8um,m=1.1,sigma=0.4", 1.0),
 ]
 
-# (label, method, options.extra / fields)
+# (label, method, ExtractionOptions fields)
 VARIANTS: list[tuple[str, str, dict[str, Any]]] = [
     ("paper", "paper", {}),
     ("exact", "exact", {}),
     ("inverse (evidence)", "inverse", {}),
-    ("inverse (GCV)", "inverse", {"extra": {"regularisation_rule": "gcv"}}),
-    ("inverse (discrepancy)", "inverse", {"extra": {"regularisation_rule": "discrepancy"}}),
+    ("inverse (GCV)", "inverse", {"regularisation_rule": "gcv"}),
+    ("inverse (discrepancy)", "inverse", {"regularisation_rule": "discrepancy"}),
     ("inverse, coarse bins 0.6 mm", "inverse", {"radial_bin_mm": 0.6}),
     ("inverse, n_theta 91", "inverse", {"n_theta": 91}),
 ]
@@ -200,7 +200,7 @@ def paper_claim(tmp: Path, quick: bool) -> list[str]:
                                options=ExtractionOptions(method="inverse", ms_correction="off", channels=["G"]))
         mb = _try(extract_frame_set, fb, calibration=b.calibration, coefficients=b.coefficients,
                                options=ExtractionOptions(method="inverse", ms_correction="on", channels=["G"],
-                                                         extra={"ms_max_iterations": 8 if quick else 16}))
+                                                         ms_max_iterations=8 if quick else 16))
         cells = []
         for res, cap in ((pa, a), (ia, a), (pb, b), (ib, b), (mb, b)):
             if isinstance(res, Exception):

@@ -4,8 +4,8 @@ A manifest names the campaign, its channels, its media (with the conditions they
 optionally, their coefficients), its rigs (a calibration file or an inline calibration) and its captures
 (a glob of RAW files per (medium, rig)).  :meth:`CampaignManifest.from_file` reads the YAML, resolves
 calibration files and globs relative to the manifest and refuses invalid content with the field and the
-value named: σs > σt, an unknown rig or medium, a capture whose glob matches no file, a duplicated slug
-or rig id, coefficients with the wrong number of channels.
+value named: an unknown key (with the nearest valid name), σs > σt, an unknown rig or medium, a capture
+whose glob matches no file, a duplicated slug or rig id, coefficients with the wrong number of channels.
 """
 
 from __future__ import annotations
@@ -13,18 +13,20 @@ from __future__ import annotations
 import glob
 import os
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 from pydantic import Field, PrivateAttr, ValidationError, ValidationInfo, field_validator, model_validator
 
 from .common import (
     SCHEMA_VERSION,
+    UNKNOWN_KEY,
     Channel,
     FiniteFloat,
     NonNegativeFloat,
     PhasecatModel,
     PositiveFloat,
     Slug,
+    SuggestUnknownKeys,
 )
 from .messages import ExtractionOptions
 from .phase import PhaseFunctionTable
@@ -42,7 +44,7 @@ class ManifestError(ValueError):
         super().__init__(f"{source}: " + "; ".join(problems))
 
 
-class ManifestCoefficients(PhasecatModel):
+class ManifestCoefficients(SuggestUnknownKeys, PhasecatModel):
     """σt and σs per channel (mm⁻¹), in the order of the manifest's ``channels``."""
 
     sigma_t: list[NonNegativeFloat] = Field(min_length=1, description="extinction coefficient per channel, mm⁻¹")
@@ -65,7 +67,7 @@ class ManifestCoefficients(PhasecatModel):
                 for c, t, s in zip(channels, self.sigma_t, self.sigma_s, strict=True)}
 
 
-class CampaignMedium(PhasecatModel):
+class CampaignMedium(SuggestUnknownKeys, PhasecatModel):
     """A medium of the campaign."""
 
     slug: Slug
@@ -82,7 +84,7 @@ class InlineCalibration(RigCalibration):
     rig_id: str | None = Field(default=None, min_length=1, max_length=100)  # type: ignore[assignment]
 
 
-class CampaignRig(PhasecatModel):
+class CampaignRig(SuggestUnknownKeys, PhasecatModel):
     """A rig: its id and its calibration (a RigCalibration file relative to the manifest, or inline)."""
 
     id: str = Field(pattern=RIG_ID_PATTERN, description="rig identifier")
@@ -90,7 +92,7 @@ class CampaignRig(PhasecatModel):
     description: str | None = None
 
 
-class CampaignCapture(PhasecatModel):
+class CampaignCapture(SuggestUnknownKeys, PhasecatModel):
     """The frames of one medium on one rig."""
 
     medium: Slug
@@ -104,15 +106,17 @@ class CampaignCapture(PhasecatModel):
         return [self.frames] if isinstance(self.frames, str) else list(self.frames)
 
 
-class ConsistencyOptions(PhasecatModel):
+class ConsistencyOptions(SuggestUnknownKeys, PhasecatModel):
     """The inter-rig consistency check (see :mod:`phasecat.pipelines.campaign`)."""
+
+    unknown_key_noun: ClassVar[str] = "option"
 
     chi2_threshold: PositiveFloat = Field(
         default=2.0, description="a rig is flagged when its χ²/dof against the others exceeds this")
     min_rigs: int = Field(default=3, ge=2, description="rigs needed to tell which of them is wrong")
 
 
-class CampaignManifest(PhasecatModel):
+class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
     """A campaign: media measured on rigs (YAML, see docs/campaigns.md)."""
 
     schema_version: str = SCHEMA_VERSION
@@ -326,7 +330,8 @@ def _problems(exc: ValidationError) -> list[str]:
         loc = tuple(p for p in err["loc"] if p not in ("str", "InlineCalibration", "list[str]"))
         where = _location(loc)
         msg = str(err["msg"]).removeprefix("Value error, ")
-        if err["type"] not in ("value_error",) and "input" in err and not isinstance(err["input"], dict | list):
+        # an unknown key's message names the nearest valid one; its value is beside the point
+        if err["type"] not in ("value_error", UNKNOWN_KEY) and "input" in err and not isinstance(err["input"], dict | list):
             msg = f"{msg} (got {err['input']!r})"
         lines.append(f"{where}: {msg}" if where else msg)
     return lines

@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from datetime import datetime
 from enum import StrEnum
-from typing import Any, Literal, Self
+from typing import Any, ClassVar, Literal, Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from .common import (
     SCHEMA_VERSION,
@@ -23,10 +24,11 @@ from .common import (
     Provenance,
     Sha256,
     Slug,
+    SuggestUnknownKeys,
     utc_now,
 )
 from .phase import PhaseFit, PhaseFunctionTable
-from .records import ChannelCoefficients, FrameRef, MeasurementConditions, RigCalibration
+from .records import ChannelCoefficients, CompactConditions, FrameRef, MeasurementConditions, RigCalibration
 
 
 def canonical_sha256(payload: Any) -> str:
@@ -75,8 +77,36 @@ class FrameCaptured(PhasecatModel):
 # ---------------------------------------------------------------- extraction
 
 
-class ExtractionOptions(PhasecatModel):
-    """Parameters that change an extraction's result (part of its idempotency key)."""
+#: Photon counts of the multiple-scattering tracer: fewer than this many paths say nothing about E_ms,
+#: more than the upper bound take hours per trace.
+MS_PHOTONS_MIN, MS_PHOTONS_MAX = 1_000, 1_000_000_000
+
+#: The tuning fields of :class:`ExtractionOptions` (once the free ``extra`` mapping).
+TUNING_FIELDS: tuple[str, ...] = (
+    "regularisation_rule", "normalisation", "ms_method", "ms_max_iterations", "ms_seed", "ms_photons",
+    "ms_max_ratio", "ms_final_photons",
+)
+
+#: The tuning values that result keys computed before the tuning was typed leave out (their
+#: ``"extra": {}``).  Frozen, not read from the field defaults: a result key names only the values that
+#: differ from these, so the keys of those results stay valid, and a default changed later changes the
+#: key of every result it changes.  Never edit.
+KEYLESS_TUNING: dict[str, Any] = {
+    "regularisation_rule": "evidence", "normalisation": None, "ms_method": "fit", "ms_max_iterations": 16,
+    "ms_seed": 1, "ms_photons": 400_000, "ms_max_ratio": None, "ms_final_photons": None,
+}
+
+
+class ExtractionOptions(SuggestUnknownKeys, PhasecatModel):
+    """Parameters that change an extraction's result (part of its idempotency key).
+
+    The estimator tuning (``regularisation_rule`` … ``ms_final_photons``) is typed like every other
+    option: an unknown name is refused with the nearest valid one (``ms_photon: unknown option; did you
+    mean ms_photons?``).  A message written when the tuning was a free mapping, ``"extra": {...}``, still
+    loads: its keys are read as these fields.
+    """
+
+    unknown_key_noun: ClassVar[str] = "option"
 
     method: EstimatorMethod = EstimatorMethod.INVERSE
     channels: list[Channel] = Field(default_factory=lambda: [Channel.R, Channel.G, Channel.B], min_length=1)
@@ -86,7 +116,65 @@ class ExtractionOptions(PhasecatModel):
     roi_radius_mm: PositiveFloat | None = Field(default=None, description="crop radius around the beam")
     saturation_margin_dn: NonNegativeFloat = 0.0
     beam_core_radius_mm: NonNegativeFloat | None = Field(default=None, description="masked around the beam")
-    extra: dict[str, Any] = Field(default_factory=dict)
+
+    # ---- estimator tuning
+    regularisation_rule: Literal["evidence", "gcv", "discrepancy"] = Field(
+        default="evidence",
+        description="how the inverse estimator weights its smoothness prior: maximum marginal likelihood "
+        "('evidence'), generalised cross-validation ('gcv') or the discrepancy principle ('discrepancy')")
+    normalisation: Literal["auto", "beam", "sphere"] | None = Field(
+        default=None,
+        description="absolute scale of p: 'sphere' (∫p dω = 1 over the filled sphere), 'beam' (from the "
+        "unscattered beam power, needs σt, σs), 'auto' (the beam when the bracket recorded it unsaturated, "
+        "else the sphere); None: 'auto' for a channel whose σt, σs are given, 'sphere' otherwise")
+    ms_method: Literal["fit", "fixed_point"] = Field(
+        default="fit",
+        description="multiple-scattering correction: 'fit' (Gauss–Newton fit of single plus multiple "
+        "scattering, inverse estimator) or 'fixed_point' (subtract E_ms and re-estimate; the derivative "
+        "estimators always use it)")
+    ms_max_iterations: int = Field(
+        default=16, ge=1, le=1000, description="most steps (rounds) of the multiple-scattering correction")
+    ms_seed: int = Field(default=1, ge=0, le=2**63 - 1, description="seed of the photon tracer")
+    ms_photons: int = Field(
+        default=400_000, ge=MS_PHOTONS_MIN, le=MS_PHOTONS_MAX,
+        description="photons of a multiple-scattering trace far from convergence (the final count is "
+        "ms_final_photons)")
+    ms_max_ratio: PositiveFloat | None = Field(
+        default=None,
+        description="drop the bins where E_ms exceeds this multiple of the single scattering E1 "
+        "(dimensionless); None: keep every bin")
+    ms_final_photons: int | None = Field(
+        default=None, ge=MS_PHOTONS_MIN, le=MS_PHOTONS_MAX,
+        description="photons of the converged trace; None: 4 × ms_photons")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_extra(cls, data: Any) -> Any:
+        """``"extra": {...}`` (the free mapping the tuning was) read as the typed fields."""
+        if not isinstance(data, dict) or "extra" not in data:
+            return data
+        extra = data["extra"]
+        if not isinstance(extra, dict):
+            raise ValueError(f"extra = {extra!r}: give the tuning as options (e.g. ms_photons), not a mapping")
+        out = {k: v for k, v in data.items() if k != "extra"}
+        for key, value in extra.items():
+            if key in out:
+                raise ValueError(f"{key} is given both as an option and in extra")
+            # the free mapping allowed ∞ (no limit), which the typed field spells None
+            out[key] = None if key == "ms_max_ratio" and isinstance(value, float) and math.isinf(value) else value
+        return out
+
+    def key_basis(self) -> dict[str, Any]:
+        """What of these options enters a result key (see :meth:`ExtractionRequest.result_key`).
+
+        Every option as JSON, the tuning as ``"extra"``: the tuning values that differ from
+        :data:`KEYLESS_TUNING`.  Defaults are filled in before, so ``{}`` and the defaults written out give
+        the same key, and the keys of results with default tuning are those they always had.
+        """
+        data = self.model_dump(mode="json")
+        tuning = {k: data.pop(k) for k in TUNING_FIELDS}
+        data["extra"] = {k: v for k, v in tuning.items() if v != KEYLESS_TUNING[k]}
+        return data
 
 
 class ExtractionRequest(PhasecatModel):
@@ -127,7 +215,7 @@ class ExtractionRequest(PhasecatModel):
             if self.coefficients is None
             else {k.value: v.model_dump(mode="json") for k, v in sorted(self.coefficients.items())},
             "algorithm_version": algorithm_version,
-            "options": self.options.model_dump(mode="json"),
+            "options": self.options.key_basis(),
         }
         return canonical_sha256(basis)
 
@@ -205,9 +293,9 @@ class ExtractionResult(PhasecatModel):
         default_factory=dict,
         description="σt, σs per channel the extraction used (given, or estimated from the frames), mm⁻¹",
     )
-    conditions: dict[str, str | float] = Field(
-        default_factory=dict,
-        description="measurement conditions as given, e.g. dilution '1/100', temperature_c 20",
+    conditions: CompactConditions | None = Field(
+        default=None,
+        description="measurement conditions as given, e.g. dilution 100 (or '1/100'), temperature_c 20",
     )
     campaign: str | None = None
     frame_set_id: str | None = None
@@ -222,6 +310,12 @@ class ExtractionResult(PhasecatModel):
         if len(set(seen)) != len(seen):
             raise ValueError(f"channels must be unique, got {[c.value for c in seen]}")
         return self
+
+    @field_validator("conditions", mode="before")
+    @classmethod
+    def _no_conditions(cls, value: Any) -> Any:
+        # results written before the conditions were typed say "none" with an empty mapping
+        return None if value == {} else value
 
     def table(self, channel: Channel | str) -> PhaseFunctionTable:
         for t in self.channels:
@@ -399,6 +493,8 @@ __all__ = [
     "ExtractionRequest",
     "ExtractionResult",
     "FrameCaptured",
+    "KEYLESS_TUNING",
+    "TUNING_FIELDS",
     "MsCorrection",
     "MsCorrectionReport",
     "PhaseFit",

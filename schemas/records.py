@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Literal, Self
+from typing import Annotated, Any, ClassVar, Literal, Self
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, PlainSerializer, field_validator, model_validator
 
 from .common import (
     SCHEMA_VERSION,
@@ -18,6 +20,7 @@ from .common import (
     PositiveFloat,
     Sha256,
     Slug,
+    SuggestUnknownKeys,
     utc_now,
 )
 
@@ -43,16 +46,69 @@ class ChannelCoefficients(PhasecatModel):
         return self.sigma_s / self.sigma_t if self.sigma_t > 0 else 0.0
 
 
-class MeasurementConditions(PhasecatModel):
-    """Conditions of a measurement: part of the medium and of each catalogued measurement."""
+#: a dilution written as a ratio: "1:400" or "1/400" (one part of liquid in 400 parts of sample)
+_RATIO = re.compile(r"\s*([0-9.eE+-]+)\s*[:/]\s*([0-9.eE+-]+)\s*")
+
+#: names that results written before the conditions were typed may carry, and how each maps onto
+#: ``dilution`` (a factor D ≥ 1): the factor itself, or the liquid's volume fraction c = 1 / D
+_LEGACY_DILUTION: dict[str, str] = {"dilution_factor": "factor", "volume_fraction": "fraction",
+                                    "concentration": "fraction"}
+
+
+class MeasurementConditions(SuggestUnknownKeys, PhasecatModel):
+    """Conditions of a measurement: part of the medium and of each catalogued measurement.
+
+    Only these fields: an unknown one is refused with the nearest name (``dilutoin: unknown condition;
+    did you mean dilution?``).
+    """
+
+    unknown_key_noun: ClassVar[str] = "condition"
 
     temperature_c: FiniteFloat | None = Field(default=None, ge=-40.0, le=150.0,
                                              description="temperature of the liquid, °C")
     dilution: PositiveFloat | None = Field(
-        default=None, description="dilution factor of the sample (400 means 1 part in 400); ≥ 1")
+        default=None, description="dilution factor of the sample (400 means 1 part in 400); ≥ 1; "
+        "a ratio '1:400' or '1/400' is read as that factor")
     base: str | None = Field(default=None, max_length=500, description="base liquid, e.g. 'whole milk, 3.5 % fat'")
     notes: str | None = Field(default=None, max_length=4000, description="free-form notes")
     camera: str | None = Field(default=None, max_length=200, description="camera body and lens")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_dilution(cls, data: Any) -> Any:
+        """``dilution_factor``, ``volume_fraction`` or ``concentration`` (free keys of older results) as
+        ``dilution``."""
+        if not isinstance(data, dict) or not any(k in data for k in _LEGACY_DILUTION):
+            return data
+        out = dict(data)
+        for key, kind in _LEGACY_DILUTION.items():
+            if key not in out:
+                continue
+            value = out.pop(key)
+            if "dilution" in out:
+                raise ValueError(f"{key} = {value!r} and dilution both give the dilution: keep dilution")
+            if kind == "factor":
+                out["dilution"] = value
+                continue
+            try:
+                c = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{key} = {value!r} is not a volume fraction (0 < c ≤ 1)") from None
+            if not (math.isfinite(c) and 0.0 < c <= 1.0):
+                raise ValueError(f"{key} = {value!r} must be a volume fraction in (0, 1]")
+            out["dilution"] = 1.0 / c
+        return out
+
+    @field_validator("dilution", mode="before")
+    @classmethod
+    def _dilution_ratio(cls, value: Any) -> Any:
+        if isinstance(value, str) and (m := _RATIO.fullmatch(value)):
+            # "1:400" is the laboratory's ratio: one part in 400 parts of sample (D = 400), not in 401
+            try:
+                return float(m.group(2)) / float(m.group(1))
+            except (ValueError, ZeroDivisionError):
+                raise ValueError(f"dilution = {value!r} is neither a number nor a ratio such as '1:400'") from None
+        return value
 
     @field_validator("dilution")
     @classmethod
@@ -68,6 +124,17 @@ class MeasurementConditions(PhasecatModel):
         data = self.model_dump(exclude_none=True)
         data.update(override.model_dump(exclude_none=True))
         return MeasurementConditions.model_validate(data)
+
+    def compact(self) -> dict[str, Any]:
+        """The fields that are set, as JSON (what results and provenance records store)."""
+        return self.model_dump(mode="json", exclude_none=True)
+
+
+#: Measurement conditions stored as the fields that are set (``{"dilution": 400.0}``), the shape the
+#: free mapping of earlier results and provenance records had.
+CompactConditions = Annotated[
+    MeasurementConditions, PlainSerializer(lambda c: c.compact(), return_type=dict[str, Any]),
+]
 
 
 class Medium(PhasecatModel):

@@ -199,7 +199,9 @@ def test_extraction_carries_medium_coefficients_and_conditions(frame: Path, tmp_
     res = ExtractionResult.model_validate_json(out.read_text())
     assert res.medium == "milk-diluted"
     assert {c.value: v.sigma_t for c, v in res.coefficients.items()} == {"R": 0.01, "G": 0.02, "B": 0.03}
-    assert res.conditions == {"dilution": "1/100", "temperature_c": 20.0}
+    # typed: the ratio '1/100' is read as the dilution factor 100
+    assert res.conditions is not None and res.conditions.compact() == {"dilution": 100.0, "temperature_c": 20.0}
+    assert '"conditions":{"temperature_c":20.0,"dilution":100.0}' in out.read_text().replace(" ", "").replace("\n", "")
     assert main([*_extract(frame, out), "--medium", "Not A Slug"]) == 2
 
 

@@ -129,7 +129,7 @@ def test_beam_normalisation_resolves_back_lobe(tmp_path: Path) -> None:
     res = {
         mode: extract_frame_set(
             cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
-            options=ExtractionOptions(ms_correction="off", extra={"normalisation": mode}),
+            options=ExtractionOptions(ms_correction="off", normalisation=mode),
         )
         for mode in ("sphere", "beam")
     }
@@ -142,7 +142,7 @@ def test_beam_normalisation_resolves_back_lobe(tmp_path: Path) -> None:
         assert np.mean(np.abs(z) <= COVERAGE_K) >= COVERAGE_MIN, f"{ch}: sphere σ does not cover its scale"
     cap2 = make_capture(tmp_path / "b", phase="hg:0.9", tau=0.25, exposures=bracket, seed=22)
     r2 = extract_frame_set(cap2.frames, calibration=cap2.calibration, coefficients=cap2.coefficients,
-                           options=ExtractionOptions(ms_correction="off", extra={"normalisation": "sphere"}))
+                           options=ExtractionOptions(ms_correction="off", normalisation="sphere"))
     for d in r2.diagnostics:
         assert d.normalisation_disagreement is not None and abs(d.normalisation_disagreement) < 0.03, (
             f"{d.channel}: beam/sphere − 1 = {d.normalisation_disagreement}"

@@ -50,7 +50,7 @@ def _extract(frames: list[str]) -> ExtractionResult:
     cal = RigCalibration(rig_id="cli", depth_mm=DEPTH, pixel_pitch_mm=PITCH)
     coef = {Channel(c): ChannelCoefficients(sigma_t=SIGMA_T, sigma_s=SIGMA_S) for c in "RGB"}
     return extract_frame_set(frames, calibration=cal, coefficients=coef,
-                             options=ExtractionOptions(extra={"ms_photons": 200_000}))
+                             options=ExtractionOptions(ms_photons=200_000))
 
 
 def _rms(result: ExtractionResult, theta_min: float = 0.0) -> dict[str, float]:

@@ -94,7 +94,7 @@ def _run(tmp: Path, *, phase: str, tau: float, albedo: float, method: str = "fit
     cap = dense_capture(tmp, phase=phase, tau=tau, albedo=albedo, **kw)  # type: ignore[arg-type]
     res = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
                             options=ExtractionOptions(ms_correction="on", channels=["G"],
-                                                      extra={"ms_method": method}))
+                                                      ms_method=method))
     return cap, res
 
 
@@ -179,10 +179,10 @@ def test_stress_never_confident_and_wrong(phase: str, tau: float, tmp_path: Path
 
 
 def test_fixed_point_still_available(tmp_path: Path) -> None:
-    """The old iteration stays selectable (``extra['ms_method'] = 'fixed_point'``) for comparison."""
+    """The old iteration stays selectable (``ms_method='fixed_point'``) for comparison."""
     cap, res = _run(tmp_path, phase="hg:0.9", tau=0.5, albedo=0.9, method="fixed_point")
     rep = res.diagnostics[0].ms_correction
     assert rep.applied and "subtracted" in rep.reason
     with pytest.raises(ValueError, match="ms_method"):
         extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
-                          options=ExtractionOptions(ms_correction="on", channels=["G"], extra={"ms_method": "x"}))
+                          options=ExtractionOptions(ms_correction="on", channels=["G"], ms_method="x"))

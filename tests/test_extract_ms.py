@@ -52,7 +52,7 @@ def test_ms_correction_cuts_error(tau: float, albedo: float, tmp_path: Path) -> 
     # auto decides to correct here (E_ms is far above the noise) and says why
     auto = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
                              options=ExtractionOptions(ms_correction="auto", channels=["G"],
-                                                       extra={"ms_max_iterations": 2}))
+                                                       ms_max_iterations=2))
     assert auto.diagnostics[0].ms_correction is not None and auto.diagnostics[0].ms_correction.applied
     # without the correction the result flags the optical thickness
     assert "optically_thick" in {f.code for f in run["off"].quality_flags}

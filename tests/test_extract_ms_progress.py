@@ -32,7 +32,7 @@ def test_callback_reports_every_round(capture: Capture, ms_method: str) -> None:
     rounds: list[MsRound] = []
     res = extract_frame_set(capture.frames, calibration=capture.calibration, coefficients=capture.coefficients,
                             options=ExtractionOptions(ms_correction="on", channels=["G"],
-                                                      extra={"ms_method": ms_method, "ms_photons": 100_000}),
+                                                      ms_method=ms_method, ms_photons=100_000),
                             ms_progress=rounds.append)
     rep = res.diagnostics[0].ms_correction
     assert rep is not None and rep.applied

@@ -25,7 +25,7 @@ Pipeline (modules):
 * ``estimators``— ``paper`` (Eq. 8), ``exact`` (cos³θ), both a local-linear derivative over ±8 % of r;
   ``inverse``: non-negative Tikhonov solve of K p = Ē whitened by the bins' standard errors, prior on
   the second differences of p / p_ref in t = ln(θ + 0.02) (p_ref: the HG/2HG fit of a first solution,
-  broadly adapted to it), weight by maximum marginal likelihood (``extra['regularisation_rule']``:
+  broadly adapted to it), weight by maximum marginal likelihood (``ExtractionOptions.regularisation_rule``:
   'evidence' default, 'gcv', 'discrepancy'); 1σ from the posterior covariance, widened by χ²/dof > 1.
 * ``coverage``  — measured range from the data (core, saturation, screen, frame); HG and 2HG fits in
   log space, Akaike-weighted fill of the unmeasured range matched to the data at each boundary;
@@ -34,7 +34,7 @@ Pipeline (modules):
 * ``core``      — per channel: estimate, normalise, beam normalisation when a bracket recorded the spot
   unsaturated (spot power minus the modelled halo under it, from the spot shape of all CFA samples
   times each channel's level, so that a sparse channel's lattice does not decide it; with caller-given
-  coefficients it replaces the sphere scale, ``extra['normalisation']`` = 'auto' | 'beam' | 'sphere'),
+  coefficients it replaces the sphere scale, ``ExtractionOptions.normalisation`` = 'auto' | 'beam' | 'sphere'),
   coefficients from a clear-water reference frame, quality flags.
 * ``ms``, ``ms_fit`` — multiple-scattering correction with the photon tracer.  Default (``ms_method``
   'fit', inverse estimator): a Gauss–Newton fit of the whole model Ē = K x + M(x), each step the
@@ -49,10 +49,12 @@ Pipeline (modules):
   error flag with widened σ.
 * ``quality``, ``plot`` — flags and the figure.
 
-``ExtractionOptions.extra`` keys: ``regularisation_rule``, ``normalisation``, ``ms_method`` ('fit' |
-'fixed_point'), ``ms_photons`` (400 000),
-``ms_seed`` (1), ``ms_final_photons`` (4 × ``ms_photons``), ``ms_max_iterations`` (16), ``ms_max_ratio`` (∞: drop bins where E_ms exceeds that
-multiple of E1).
+The estimator tuning is typed on :class:`~phasecat.schemas.ExtractionOptions` (an unknown name is
+refused with the nearest valid one): ``regularisation_rule`` ('evidence' | 'gcv' | 'discrepancy'),
+``normalisation`` ('auto' | 'beam' | 'sphere'; None: 'auto' with given σt, σs, else 'sphere'),
+``ms_method`` ('fit' | 'fixed_point'), ``ms_photons`` (400 000, 10³–10⁹), ``ms_seed`` (1),
+``ms_final_photons`` (None: 4 × ``ms_photons``), ``ms_max_iterations`` (16, 1–1000), ``ms_max_ratio``
+(None: keep every bin; else drop bins where E_ms exceeds that multiple of E1).
 """
 
 from __future__ import annotations

@@ -419,7 +419,7 @@ def _extract(
     L = float(calibration.depth_mm)
     pitch = float(calibration.pixel_pitch_mm)
     margin = float(opts.saturation_margin_dn)
-    rule = str(opts.extra.get("regularisation_rule", "evidence"))
+    rule = opts.regularisation_rule
 
     t0 = time.perf_counter()
     decoded = decode(frames, channels=chans, exposure_times_s=exposure_times_s, progress=progress)
@@ -587,7 +587,7 @@ def _extract(
 
             t1 = time.perf_counter()
             start_reason = _unusable_start(outcome)
-            max_rounds = int(opts.extra.get("ms_max_iterations", 16))
+            max_rounds = opts.ms_max_iterations
             on_round, close_bar = ms_progress, None
             if on_round is None and progress:
                 on_round, close_bar = tqdm_rounds(ch, max_rounds)
@@ -595,12 +595,12 @@ def _extract(
                 outcome, ms_report = correct_multiple_scattering(
                     None if start_reason else outcome, ch=ch, sel=sel, prof=prof, coef=coef, calibration=calibration,
                     method=opts.method, theta_out=theta_out, rule=rule, channel_fn=channel_fn,
-                    seed=int(opts.extra.get("ms_seed", 1)),
-                    photons=int(opts.extra.get("ms_photons", 400_000)),
+                    seed=opts.ms_seed,
+                    photons=opts.ms_photons,
                     max_iterations=max_rounds,
-                    max_ratio=float(opts.extra.get("ms_max_ratio", math.inf)),
-                    final_photons=int(opts.extra["ms_final_photons"]) if "ms_final_photons" in opts.extra else None,
-                    ms_method=str(opts.extra.get("ms_method", "fit")), progress=on_round,
+                    max_ratio=math.inf if opts.ms_max_ratio is None else opts.ms_max_ratio,
+                    final_photons=opts.ms_final_photons,
+                    ms_method=opts.ms_method, progress=on_round,
                 )
             finally:
                 if close_bar is not None:
@@ -634,7 +634,7 @@ def _extract(
             outcome, prof, coef, spot_mm=spot_mm, depth_mm=L, calibration=calibration,
             # coefficients measured from a reference frame already rest on the sphere normalisation
             # (σs = ∫x dω / P_ref): using them for the beam scale would be circular, so only report it
-            mode=str(opts.extra.get("normalisation", "auto" if _coefficient(coefficients, ch) else "sphere")),
+            mode=opts.normalisation or ("auto" if _coefficient(coefficients, ch) else "sphere"),
             spot=spot_powers.get(ch),
         )
         outcome.flags += quality.channel_flags(

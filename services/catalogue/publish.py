@@ -30,7 +30,7 @@ def measurement_from_result(result: ExtractionResult) -> MeasurementInput:
         method=result.method.value,
         # the measurement conditions given to the extraction (e.g. the dilution) are kept with its parameters
         parameters={**(dict(prov.parameters) if prov else {}),
-                    **({"conditions": dict(result.conditions)} if result.conditions else {})},
+                    **({"conditions": result.conditions.compact()} if result.conditions else {})},
         quality_flags=[q.model_dump(mode="json") for q in result.quality_flags],
         diagnostics=[d.model_dump(mode="json") for d in result.diagnostics],
         result_key=result.result_key,

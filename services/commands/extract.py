@@ -50,6 +50,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--ms-correction", choices=("auto", "on", "off"), default="auto",
                    help="multiple-scattering correction with the photon tracer")
     p.add_argument("--n-theta", type=int, default=181, help="samples of the output θ grid")
+    p.add_argument("--option", type=option, nargs="+", action="extend", default=None, metavar="KEY=VALUE",
+                   help="estimator tuning, e.g. regularisation_rule=gcv ms_photons=200000 ms_method=fixed_point "
+                   "normalisation=sphere (the fields of ExtractionOptions: regularisation_rule, normalisation, "
+                   "ms_method, ms_max_iterations, ms_seed, ms_photons, ms_max_ratio, ms_final_photons)")
     p.add_argument("--exposures", type=lambda t: numbers(t, "exposures"), default=None,
                    help="exposure times, s, one per frame, when the files do not carry them")
     p.add_argument("--truth", default=None, help="synthetic truth sidecar JSON (for the plot and the error report)")
@@ -81,6 +85,64 @@ def condition(text: str) -> tuple[str, str | float]:
     except ValueError:
         return key, value
     return key, (number if math.isfinite(number) else value)
+
+
+def option(text: str) -> tuple[str, str]:
+    """``KEY=VALUE`` of ``--option``; the value stays text, the options' types read it (``200000`` → int)."""
+    key, sep, value = text.partition("=")
+    key, value = key.strip(), value.strip()
+    if not sep or not key or not value:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, e.g. ms_photons=200000, got {text!r}")
+    return key, value
+
+
+#: the ExtractionOptions fields that have their own flag: ``--option`` does not set them
+OWN_FLAGS = {"method": "--method", "channels": "--channels", "ms_correction": "--ms-correction",
+             "n_theta": "--n-theta"}
+
+
+def extraction_options(args: argparse.Namespace) -> Any:
+    """The ExtractionOptions of the flags and ``--option KEY=VALUE …``; a refused value is one line
+    naming the flag, the key and, for an unknown key, the nearest valid one."""
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
+    from phasecat.schemas import ExtractionOptions
+
+    given: dict[str, str] = {}
+    for key, value in args.option or []:
+        if key in OWN_FLAGS:
+            raise ValueError(f"--option {key}: set it with {OWN_FLAGS[key]}")
+        if key in given and given[key] != value:
+            raise ValueError(f"--option {key}: given twice ({given[key]!r} and {value!r})")
+        given[key] = value
+    data: dict[str, Any] = {"method": args.method, "channels": args.channels, "ms_correction": args.ms_correction,
+                            "n_theta": args.n_theta, **given}
+    try:
+        return ExtractionOptions.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors(include_url=False):
+            key = str(err["loc"][0]) if err["loc"] else ""
+            flag = f"--option {key}" if key in given or key not in OWN_FLAGS else OWN_FLAGS[key]
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            if err["type"] not in ("value_error", "unknown_key"):
+                msg += f" (got {err.get('input')!r})"
+            lines.append(f"{flag}: {msg}")
+        raise ValueError("; ".join(lines)) from None
+
+
+def measurement_conditions(args: argparse.Namespace) -> Any:
+    """``--conditions KEY=VALUE …`` as MeasurementConditions (None without the option); a refused key or
+    value is one line naming it (an unknown key with the nearest valid one)."""
+    # lazy: the schemas (pydantic models): slow to import, not needed for --help
+    from phasecat.schemas import MeasurementConditions
+    from phasecat.schemas.common import one_line
+
+    if not args.conditions:
+        return None
+    try:
+        return MeasurementConditions.model_validate(dict(args.conditions))
+    except ValidationError as exc:
+        raise ValueError(one_line(exc, prefix="--conditions ")) from None
 
 
 #: Exit status of ``--strict`` when the result carries an error-severity quality flag.
@@ -247,8 +309,11 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from phasecat.pipelines.extract import extract_frame_set, plot_extraction
-    from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions
+    from phasecat.schemas import Channel, ChannelCoefficients
 
+    # the options and conditions first: a typo is refused before any frame is read
+    options = extraction_options(args)
+    conditions = measurement_conditions(args)
     check_output_path(args.out, option="--out")
     check_output_path(args.plot, option="--plot")
     if args.medium is not None:
@@ -271,9 +336,6 @@ def run(args: argparse.Namespace) -> int:
         }
     sidecar = _read_json(args.truth, "--truth") if args.truth else None
     frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)
-    options = ExtractionOptions(
-        method=args.method, channels=args.channels, ms_correction=args.ms_correction, n_theta=args.n_theta
-    )
     result = extract_frame_set(
         frames, calibration=calibration, options=options, coefficients=coefficients, dark=args.dark,
         flat=args.flat, reference=args.reference, exposure_times_s=args.exposures, progress=progress,
@@ -286,7 +348,7 @@ def run(args: argparse.Namespace) -> int:
     result = result.model_copy(update={
         "medium": args.medium or result.medium,
         "coefficients": used,
-        "conditions": dict(args.conditions or {}),
+        "conditions": conditions,
     })
     if args.pixel_pitch_mm is not None and calibration.mapping is not None:
         # lazy: the schemas (pydantic models): slow to import, not needed for --help
