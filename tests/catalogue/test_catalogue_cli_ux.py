@@ -171,7 +171,8 @@ def test_medium_retract_alias_and_snapshot_commands(
     assert {c.value: (v.sigma_t, v.sigma_s) for c, v in m.coefficients.items()} == {
         "R": (0.03, 0.025), "G": (0.02, 0.018)}, "a new medium takes the coefficients its result used"
     v1 = cat.get_version("milk-diluted", Channel.G, 1)
-    assert v1.measurement is not None and v1.measurement.parameters["conditions"] == {"dilution": "1/100"}
+    # the conditions are typed: the ratio '1/100' is kept as the dilution factor it means
+    assert v1.measurement is not None and v1.measurement.parameters["conditions"] == {"dilution": 100.0}
 
     assert main(["catalogue", "medium", "set", "milk-diluted", "--name", "Diluted milk", "--tags", "dairy,diluted",
                  *base]) == 0
