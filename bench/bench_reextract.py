@@ -75,7 +75,7 @@ def noop_archive(data: Path, n: int) -> float:
     from phasecat.services.jobs import JobStore, State
     from phasecat.services.keys import frame_key, request_object_key, result_object_key
     from phasecat.services.reextract import plan_and_submit
-    from phasecat.services.storage import open_store
+    from phasecat.services.stores import open_store
 
     settings = embedded_settings(data, publish="off", render_previews=False)
     settings.ensure_dirs()

@@ -28,7 +28,7 @@ from phasecat.schemas.campaign import CampaignManifest, CampaignReport, MediumRe
 from .config import PhasecatSettings
 from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
 from .reextract import RX_MARK, parent_versions_of
-from .storage import ObjectStore, open_store
+from .stores import ObjectStore, open_store
 
 log = logging.getLogger(__name__)
 

@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     from .commands.lineage import lineage
     from .embedded import embedded_settings, start_worker
     from .reextract import reextract
-    from .storage import open_store
+    from .stores import open_store
 
     stages.start("synthesise", "1/6 synthesising the campaign: 3 media × 3 rigs, DNG brackets + darks…")
     manifest_path = synthesise_campaign(out / "campaign", seed=args.seed)

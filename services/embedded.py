@@ -39,7 +39,7 @@ from .agent import AgentConfig, CaptureAgent, Outbox
 from .config import PhasecatSettings, environment_for
 from .jobs import TERMINAL, FrameSetStatus, JobStore, State
 from .keys import render_task_id
-from .storage import ObjectStore, open_store
+from .stores import ObjectStore, open_store
 from .worker.app import client_app
 
 log = logging.getLogger(__name__)

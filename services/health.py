@@ -16,7 +16,7 @@ from sqlalchemy import text
 from .config import PhasecatSettings
 from .metrics import CallbackCollector
 from .sql import get_engine
-from .storage import open_store
+from .stores import open_store
 
 log = logging.getLogger(__name__)
 

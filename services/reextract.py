@@ -39,7 +39,7 @@ from .config import PhasecatSettings
 from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
 from .keys import request_object_key, result_object_key
 from .sql import get_engine
-from .storage import ObjectStore
+from .stores import ObjectStore
 
 log = logging.getLogger(__name__)
 
@@ -348,7 +348,7 @@ def reextract(
 ) -> ReextractReport:
     """Plan (``plan``: as :func:`plan_and_submit`), submit and (``wait``) follow a re-extraction of the
     archive (see the module doc)."""
-    from .storage import open_store
+    from .stores import open_store
     from .worker.app import client_app
 
     store = open_store(settings)

@@ -24,7 +24,7 @@ from phasecat.schemas import ExtractionOptions, RigCalibration
 
 from .. import metrics
 from ..jobs import JobStore, State
-from ..storage import ObjectStore, sha256_file
+from ..stores import ObjectStore, sha256_file
 from .grouping import Grouper
 from .outbox import Outbox, OutboxError
 from .publisher import build_messages, frame_set_id, send

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from .. import metrics
 from ..keys import frame_key
-from ..storage import (
+from ..stores import (
     ChecksumMismatch,
     ObjectConflict,
     ObjectStore,

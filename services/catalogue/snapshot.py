@@ -31,8 +31,8 @@ def write_static_snapshot(database_url: str, out_dir: str | Path, *, store_url: 
 
     def copy_preview(key: str, target: Path) -> bool:
         nonlocal store
-        from phasecat.services.storage import NotFound as StoreNotFound
-        from phasecat.services.storage import open_store
+        from phasecat.services.stores import NotFound as StoreNotFound
+        from phasecat.services.stores import open_store
 
         if key.startswith(("http://", "https://")):
             return True  # the page links to it as it is

@@ -119,7 +119,7 @@ def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:
     from ..agent import AgentConfig, CaptureAgent, Outbox
     from ..config import get_settings
     from ..jobs import JobStore
-    from ..storage import open_store
+    from ..stores import open_store
     from ..worker.app import client_app
 
     if not is_slug(args.medium):

@@ -35,7 +35,7 @@ from .. import metrics
 from ..config import PhasecatSettings
 from ..jobs import JobStore
 from ..keys import ResultKind, result_object_key
-from ..storage import ChecksumMismatch, NotFound, ObjectStore, StoreUnavailable, open_store
+from ..stores import ChecksumMismatch, NotFound, ObjectStore, StoreUnavailable, open_store
 
 logger = logging.getLogger("phasecat.services.worker")
 

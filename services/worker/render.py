@@ -38,7 +38,7 @@ from phasecat.schemas.catalogue import PhaseFunctionVersionPublic, VersionStatus
 from .. import metrics
 from ..catalogue.repository import Catalogue, CatalogueError
 from ..keys import preview_key
-from ..storage import ObjectStore, sha256_bytes
+from ..stores import ObjectStore, sha256_bytes
 from .app import RENDER
 from .base import PermanentError, PipelineTask, reuse_or_compute
 

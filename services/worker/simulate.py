@@ -14,7 +14,7 @@ from phasecat.pipelines.photon import ENGINE_VERSION, simulate_request
 from phasecat.schemas import SimulationRequest, SimulationResult
 
 from ..keys import result_object_key, simulation_key
-from ..storage import ObjectStore
+from ..stores import ObjectStore
 from .app import SIMULATE
 from .base import PipelineTask, reuse_or_compute
 

@@ -77,7 +77,7 @@ def _seed(url: str, store_dir: Path | None = None) -> None:
         from PIL import Image
 
         from phasecat.schemas import Channel
-        from phasecat.services.storage import LocalStore, sha256_bytes
+        from phasecat.services.stores import LocalStore, sha256_bytes
 
         ramp = np.linspace(0, 255, 48 * 64 * 3).reshape(48, 64, 3).astype(np.uint8)
         buf = io.BytesIO()

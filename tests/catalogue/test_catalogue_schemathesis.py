@@ -32,7 +32,7 @@ from phasecat.schemas.catalogue import MediumCreate
 from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
-from phasecat.services.storage import LocalStore, sha256_bytes
+from phasecat.services.stores import LocalStore, sha256_bytes
 from tests.catalogue.helpers import TOKENS, WRITE, hg_table
 
 MAX_EXAMPLES = 8

@@ -15,7 +15,7 @@ from pathlib import Path
 from phasecat.services.agent.outbox import Outbox
 from phasecat.services.jobs import JobStore
 from phasecat.services.keys import frame_key
-from phasecat.services.storage import open_store
+from phasecat.services.stores import open_store
 from tests.services.servers import (
     Process,
     RedisServer,

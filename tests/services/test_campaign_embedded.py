@@ -102,7 +102,7 @@ def test_campaign_run_report_reextract_lineage(tmp_path: Path) -> None:
 
         # a broken item is recorded with its reason and does not stop the others
         from phasecat.services.keys import request_object_key
-        from phasecat.services.storage import open_store
+        from phasecat.services.stores import open_store
 
         first_set = JobStore(settings.database.url).get(sorted(run.frame_set_ids)[0])
         assert first_set is not None and first_set.result_key

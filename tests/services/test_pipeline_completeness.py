@@ -19,7 +19,7 @@ from phasecat.services.agent.structure import structure_problem
 from phasecat.services.agent.watcher import CompletenessTracker, list_candidates
 from phasecat.services.config import PhasecatSettings
 from phasecat.services.jobs import JobStore
-from phasecat.services.storage import LocalStore
+from phasecat.services.stores import LocalStore
 from tests.services.servers import settings_for, wait_for, worker_ready
 from tests.services.synthetic import FrameFactory
 from tests.services.test_pipeline_outages import _agent, _outbox, _setup

@@ -14,7 +14,7 @@ import pytest
 
 from phasecat.schemas import ExtractionResult
 from phasecat.services.jobs import JobStore
-from phasecat.services.storage import open_store
+from phasecat.services.stores import open_store
 from tests.services.servers import (
     Process,
     agent_argv,

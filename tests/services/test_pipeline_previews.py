@@ -17,7 +17,7 @@ from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.config import PhasecatSettings
 from phasecat.services.embedded import run_embedded_campaign
 from phasecat.services.keys import render_task_id
-from phasecat.services.storage import open_store, sha256_bytes
+from phasecat.services.stores import open_store, sha256_bytes
 from phasecat.services.worker.app import client_app, queue_lengths
 from phasecat.services.worker.extract import render_enqueuer
 from tests.services.synthetic import FrameFactory

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from phasecat.services.keys import frame_key
-from phasecat.services.s3store import S3Store
-from phasecat.services.storage import ChecksumMismatch, NotFound, StoreUnavailable
+from phasecat.services.stores import ChecksumMismatch, NotFound, StoreUnavailable
+from phasecat.services.stores.s3 import S3Store
 from tests.services.servers import VersityGW
 
 pytestmark = [pytest.mark.integration]

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from phasecat.schemas import ChannelScene, SimulationRequest, SimulationResult
-from phasecat.services.storage import open_store
+from phasecat.services.stores import open_store
 from phasecat.services.worker.app import client_app
 from tests.services.servers import settings_for, wait_for, worker, worker_ready
 

@@ -14,7 +14,7 @@ from phasecat.services.agent.watcher import CompletenessTracker, FileState, is_c
 from phasecat.services.config import PhasecatSettings
 from phasecat.services.jobs import JobStore
 from phasecat.services.keys import frame_key
-from phasecat.services.storage import ChecksumMismatch, LocalStore, NotFound, sha256_bytes
+from phasecat.services.stores import ChecksumMismatch, LocalStore, NotFound, sha256_bytes
 from phasecat.services.urls import parse_s3_url, redact_url
 from phasecat.services.worker.app import celery_config
 

@@ -21,7 +21,7 @@ from phasecat.schemas import (
 from phasecat.services.catalogue.models import PhaseVersionRow
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.keys import preview_key, result_object_key
-from phasecat.services.storage import LocalStore, open_store, sha256_bytes
+from phasecat.services.stores import LocalStore, open_store, sha256_bytes
 from phasecat.services.worker.base import PermanentError
 from phasecat.services.worker.render import run_render
 from tests.services.servers import settings_for, wait_for, worker, worker_ready

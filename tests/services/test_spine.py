@@ -14,7 +14,7 @@ from phasecat.pipelines import photon
 from phasecat.schemas import ChannelScene, ExtractionOptions, SimulationRequest, canonical_sha256
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.keys import frame_key, parse_key, preview_key, result_object_key, simulation_key
-from phasecat.services.storage import LocalStore, sha256_file
+from phasecat.services.stores import LocalStore, sha256_file
 from phasecat.services.worker.simulate import run_simulation
 from tests.services.synthetic import FrameFactory
 

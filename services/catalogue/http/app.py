@@ -25,7 +25,7 @@ from swagger_ui_bundle import swagger_ui_path
 
 from phasecat.schemas import SCHEMA_VERSION
 from phasecat.schemas.catalogue import Problem
-from phasecat.services.storage import ObjectStore
+from phasecat.services.stores import ObjectStore
 
 from ..environment import load_settings
 from ..repository import Catalogue

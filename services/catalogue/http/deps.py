@@ -14,7 +14,7 @@ from fastapi.security import HTTPBearer
 from phasecat.schemas import Channel
 from phasecat.schemas.catalogue import ALIAS_PATTERN
 from phasecat.schemas.common import SLUG_PATTERN
-from phasecat.services.storage import ObjectStore
+from phasecat.services.stores import ObjectStore
 
 from ..refs import MAX_VERSION
 from ..repository import Catalogue
@@ -91,7 +91,7 @@ async def get_store(request: Request) -> ObjectStore:
     state = request.app.state
     st: ObjectStore | None = state.store
     if st is None:
-        from phasecat.services.storage import open_store
+        from phasecat.services.stores import open_store
 
         st = state.store = open_store(state.settings.resolved_store_url())
     return st

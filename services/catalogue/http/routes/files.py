@@ -12,8 +12,8 @@ from starlette.responses import Response
 
 from phasecat.schemas import Channel
 from phasecat.schemas.catalogue import PhaseFunctionVersionPublic
-from phasecat.services.storage import ChecksumMismatch, StoreUnavailable
-from phasecat.services.storage import NotFound as StoreNotFound
+from phasecat.services.stores import ChecksumMismatch, StoreUnavailable
+from phasecat.services.stores import NotFound as StoreNotFound
 
 from ... import exports, plots
 from ...errors import NotFound

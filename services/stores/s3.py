@@ -1,7 +1,9 @@
-"""S3 through the minio SDK: any S3 server (versitygw, MinIO, Ceph RGW, AWS S3).
+"""The S3 store through the minio SDK: any S3 server (versitygw, MinIO, Ceph RGW, AWS S3).
 
 Writes send ``If-None-Match: *`` and ``x-amz-checksum-sha256``; large files go multipart with one
-checksum per part (see :mod:`.storage` for the guarantees every store gives).
+checksum per part (the package docstring, :mod:`phasecat.services.stores`, states the guarantees).
+Only :func:`~.factory.open_store` of an ``s3://`` URL imports this module, so the minio SDK and
+urllib3 load only where an S3 store is used.
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ import urllib3
 from minio import Minio
 from minio.error import MinioException, S3Error, ServerError
 
-from .keys import FRAME_PREFIX
-from .storage import (
+from ..keys import FRAME_PREFIX
+from ..urls import parse_s3_url
+from .base import (
     ChecksumMismatch,
     NotFound,
     ObjectConflict,
@@ -33,7 +36,6 @@ from .storage import (
     check_key,
     sha256_bytes,
 )
-from .urls import parse_s3_url
 
 log = logging.getLogger(__name__)
 
