@@ -83,7 +83,8 @@ def paper_errors(manifest: Any) -> dict[str, dict[str, float]]:
 def render_combined(settings: Any, report: Any, worker: Any, timeout_s: float = 600.0) -> dict[str, Any]:
     """Queue one preview render per medium of its combined versions; wait; return slug → RenderResult."""
     from phasecat import schemas
-    from phasecat.services.worker.app import RENDER, Queue, client_app
+    from phasecat.services.worker.app import client_app
+    from phasecat.services.worker.names import RENDER, Queue
 
     app = client_app(settings)
     pending = {}

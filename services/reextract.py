@@ -318,7 +318,7 @@ def wait_for_items(
 
 
 def celery_sender(celery_app: Any) -> Callable[[ExtractionRequest, str], None]:
-    from .worker.app import EXTRACT, Queue
+    from .worker.names import EXTRACT, Queue
 
     def send(request: ExtractionRequest, task_id: str) -> None:
         celery_app.send_task(EXTRACT, args=[request.model_dump(mode="json")], queue=Queue.EXTRACT, task_id=task_id)

@@ -18,7 +18,7 @@ from phasecat import schemas
 from phasecat.schemas import ExtractionOptions, ExtractionRequest, FrameCaptured, FrameRef, RigCalibration
 
 from ..keys import frame_key
-from ..worker.app import EXTRACT, FRAMES_CAPTURED, Queue
+from ..worker.names import EXTRACT, FRAMES_CAPTURED, Queue
 from .outbox import OutboxFrame, OutboxSet
 
 log = logging.getLogger(__name__)

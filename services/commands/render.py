@@ -193,7 +193,8 @@ def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], lis
 def _submit(args: argparse.Namespace) -> int:
     # lazy: Celery (optional extras); the settings: slow to import, not needed for --help
     from phasecat.services.config import get_settings
-    from phasecat.services.worker.app import RENDER, Queue, client_app
+    from phasecat.services.worker.app import client_app
+    from phasecat.services.worker.names import RENDER, Queue
 
     req = _request(args)
     app = client_app(get_settings())

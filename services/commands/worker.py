@@ -109,8 +109,9 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import metrics
     from ..health import dependency_collector
-    from ..worker.app import create_app, install_process_hooks, queue_lengths
+    from ..worker.app import queue_lengths
     from ..worker.recovery import restore_unacked
+    from ..worker.registry import create_app, install_process_hooks
 
     app = create_app(settings)
     install_process_hooks(app)

@@ -1,3 +1,11 @@
-"""The pipeline workers: the Celery app factory (:mod:`.app`), the task base (:mod:`.base`) and one
-module per kind of work (:mod:`.extract`, :mod:`.simulate`, :mod:`.render`), each a use case callable
-without Celery plus a thin task."""
+"""The pipeline workers.
+
+* :mod:`.names` — the task names and queues (all a sender needs);
+* :mod:`.app` — the Celery configuration and a sender's app (:func:`~.app.client_app`), no task code;
+* :mod:`.registry` — a worker's app (:func:`~.registry.create_app`): every task registered, the pool
+  process hooks;
+* :mod:`.base` — the task base (delivery cap, retries, time limits, metrics);
+* :mod:`.extract`, :mod:`.simulate`, :mod:`.render` — one module per kind of work, each a use case
+  callable without Celery plus a thin task added by its ``register(app)``;
+* :mod:`.recovery` — what a killed embedded worker held, queued again.
+"""

@@ -1,9 +1,10 @@
-"""The Celery application factory, with the task and queue names as constants.
+"""The Celery application a sender needs, and the configuration every app shares.
 
-:func:`create_app` builds a worker's app (every task registered); :func:`client_app` builds the app
-a sender needs (capture-agent, ``status``, the embedded runner): the same configuration, no task code,
-so those commands never load the science.  Importing this module builds nothing, creates no file and
-reads no environment; everything comes from the :class:`PhasecatSettings` passed in.
+:func:`client_app` builds the app of a sender (capture-agent, ``status``, the embedded runner): the
+configuration, no task code, so those commands never load the science; a worker's app adds its tasks
+to it (:func:`~.registry.create_app`).  This module imports no task module, so it loads on its own.
+Importing it builds nothing, creates no file and reads no environment; everything comes from the
+:class:`PhasecatSettings` passed in.  The task and queue names are constants in :mod:`.names`.
 
 Distributed: Redis broker and result backend.  Embedded: kombu's SQLAlchemy transport on a SQLite file
 and a ``db+sqlite`` result backend — no server.  Reliability settings (docs/pipeline.md):
@@ -15,63 +16,25 @@ and a ``db+sqlite`` result backend — no server.  Reliability settings (docs/pi
 * hard time limit < ``visibility_timeout``, set in the broker's *and* the result backend's options;
 * ``worker_prefetch_multiplier = 1``: a long extraction does not hold a second message hostage;
 * one queue per kind of work: ``extract``, ``photon``, ``render``.
-
-Nothing that forks badly (rawpy, PyOpenCL, Mitsuba) is initialised here; each worker process does it in
-``worker_process_init`` (:func:`install_process_hooks`).
 """
 
 from __future__ import annotations
 
-import importlib
-import logging
-import os
-from enum import StrEnum
 from typing import Any
 
-from celery import Celery, signals
+from celery import Celery
 from kombu import Exchange
 from kombu import Queue as KombuQueue
 
 from ..config import PhasecatSettings
-
-log = logging.getLogger(__name__)
-
-
-class Queue(StrEnum):
-    """The broker queues, one per kind of work."""
-
-    EXTRACT = "extract"
-    PHOTON = "photon"
-    RENDER = "render"
-
-
-EXTRACT = "phasecat.extract"
-FRAME_CAPTURED = "phasecat.frame_captured"
-FRAMES_CAPTURED = "phasecat.frames_captured"
-SIMULATE = "phasecat.simulate"
-RENDER = "phasecat.render"
-
-#: task name → queue
-ROUTES: dict[str, dict[str, str]] = {
-    EXTRACT: {"queue": Queue.EXTRACT},
-    FRAME_CAPTURED: {"queue": Queue.EXTRACT},
-    FRAMES_CAPTURED: {"queue": Queue.EXTRACT},
-    SIMULATE: {"queue": Queue.PHOTON},
-    RENDER: {"queue": Queue.RENDER},
-}
-#: the modules whose ``register(app)`` adds the built-in tasks
-TASK_MODULES: tuple[str, ...] = (
-    "phasecat.services.worker.extract",
-    "phasecat.services.worker.simulate",
-    "phasecat.services.worker.render",
-)
+from .names import ROUTES, Queue
 
 
 def _transport_options(settings: PhasecatSettings) -> dict[str, Any]:
     broker = settings.broker.url
     if broker.startswith("sqla+"):
         # kombu hands the SQLAlchemy transport's options straight to create_engine(): engine options only
-        # (its polling interval is set on the transport class in create_app)
+        # (its polling interval is set on the transport class in client_app)
         return {"connect_args": {"timeout": 30}}
     transport: dict[str, Any] = {"visibility_timeout": int(settings.broker.visibility_timeout_s)}
     if broker.startswith("filesystem"):
@@ -139,14 +102,6 @@ def client_app(settings: PhasecatSettings) -> Celery:
     return app
 
 
-def create_app(settings: PhasecatSettings) -> Celery:
-    """A worker's app: :func:`client_app` with every task registered (built-in and ``extra_task_modules``)."""
-    app = client_app(settings)
-    for name in (*TASK_MODULES, *settings.worker.extra_task_modules):
-        importlib.import_module(name).register(app)
-    return app
-
-
 def queue_lengths(app: Celery, queues: tuple[str, ...] = tuple(Queue)) -> dict[str, int]:
     """Messages waiting in each queue (not counting the ones a worker holds)."""
     out: dict[str, int] = {}
@@ -159,40 +114,3 @@ def queue_lengths(app: Celery, queues: tuple[str, ...] = tuple(Queue)) -> dict[s
                 out[str(q)] = 0
                 channel = conn.channel()
     return out
-
-
-def _init_process(settings: PhasecatSettings) -> None:
-    """Per-process initialisation, after the fork (rawpy#265, pyopencl#156)."""
-    from ..sql import dispose_after_fork
-
-    dispose_after_fork()  # never share a pooled DB connection with the parent
-    import rawpy  # noqa: F401  (LibRaw initialised in this process, not inherited)
-
-    if Queue.PHOTON in settings.worker.queues:
-        try:
-            # this process's own OpenCL context, created after the fork (the parent never makes one)
-            from phasecat.pipelines.photon.opencl import get_runtime
-
-            get_runtime()
-        except Exception:  # the task reports a missing device itself, with its reason
-            log.warning("photon engine initialisation failed", exc_info=True)
-    if Queue.RENDER in settings.worker.queues:
-        from .render import init_renderer
-
-        init_renderer()
-
-
-def install_process_hooks(app: Celery) -> None:
-    """Connect the pool-process start and shutdown hooks of a worker running ``app`` (``phasecat worker``)."""
-    settings: PhasecatSettings = app.conf.phasecat_settings
-
-    def init(**_: Any) -> None:
-        _init_process(settings)
-
-    def shutdown(pid: int | None = None, **_: Any) -> None:
-        from ..metrics import mark_process_dead
-
-        mark_process_dead(pid or os.getpid())
-
-    signals.worker_process_init.connect(init, weak=False)
-    signals.worker_process_shutdown.connect(shutdown, weak=False)

@@ -34,8 +34,8 @@ from ..jobs import JobStore, State
 from ..keys import render_task_id, request_object_key, result_object_key
 from ..provenance import complete_provenance
 from ..stores import NotFound, ObjectStore
-from .app import EXTRACT, FRAME_CAPTURED, FRAMES_CAPTURED, RENDER, Queue
 from .base import PermanentError, PipelineTask, reuse_or_compute
+from .names import EXTRACT, FRAME_CAPTURED, FRAMES_CAPTURED, RENDER, Queue
 
 logger = logging.getLogger("phasecat.services.worker")
 

@@ -39,8 +39,8 @@ from .. import metrics
 from ..catalogue.repository import Catalogue, CatalogueError
 from ..keys import preview_key
 from ..stores import ObjectStore, sha256_bytes
-from .app import RENDER
 from .base import PermanentError, PipelineTask, reuse_or_compute
+from .names import RENDER
 
 log = logging.getLogger("phasecat.services.worker")
 

@@ -15,8 +15,8 @@ from phasecat.schemas import SimulationRequest, SimulationResult
 
 from ..keys import result_object_key, simulation_key
 from ..stores import ObjectStore
-from .app import SIMULATE
 from .base import PipelineTask, reuse_or_compute
+from .names import SIMULATE
 
 
 def run_simulation(req: SimulationRequest, *, store: ObjectStore, engine_version: str = ENGINE_VERSION) -> dict[str, Any]:
