@@ -28,7 +28,7 @@ from typing import Any
 
 from ._argtypes import coefficients, size_type
 from ._output import check_output_path
-from .catalogue import require_existing_sqlite
+from .catalogue.common import require_existing_sqlite
 
 CHANNELS = ("R", "G", "B")
 
