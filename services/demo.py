@@ -108,7 +108,7 @@ def render_combined(settings: Any, report: Any, worker: Any, timeout_s: float = 
     return done
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m phasecat.services.demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="demo-output", help="output folder")
@@ -116,79 +116,88 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--concurrency", type=int, default=1, help="worker processes")
     parser.add_argument("--catalogue-site", action="store_true",
                         help="also write the catalogue as a static site (a plot per version: slower)")
-    args = parser.parse_args(argv)
-    out = Path(args.out).absolute()
-    out.mkdir(parents=True, exist_ok=True)
-    stages = Stages()
+    return parser.parse_args(argv)
 
-    from phasecat.schemas import EstimatorMethod
-    from phasecat.schemas.campaign import CampaignManifest
 
-    from .campaign import campaign_report, run_campaign
-    from .catalogue.snapshot import write_static_snapshot
-    from .commands.lineage import lineage
-    from .embedded import embedded_settings, start_worker
-    from .reextract import reextract
+def _run_campaign(manifest: Any, settings: Any, worker: Any) -> None:
+    """Stage 2: every capture through agent, store, queue and worker; each set extracted and published."""
+    # lazy: the pipeline (schemas, job tables, store): seconds to import, not needed for --help
+    from .campaign import run_campaign
+
+    run = run_campaign(manifest, settings, wait=True, progress=True, timeout_s=1800, check=worker.check,
+                       log_line=print)
+    failed = [i for i, st in run.states.items() if st != "done"]
+    if failed:
+        raise RuntimeError(f"frame sets failed: {failed} (worker log: {worker.log})")
+
+
+def _errors_against_truth(report: Any, truth: dict[str, Any],
+                          paper: dict[str, dict[str, float]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per medium and channel: the relative rms error of the combination, of each rig and of Eq. 8."""
+    errors: dict[str, dict[str, dict[str, float]]] = {}
+    for m in report.media:
+        assert m.combined is not None
+        errors[m.slug] = {}
+        for t in m.combined.channels:
+            ch = t.channel.value
+            row = {"combined (ours)": measured_error(t, truth[m.slug][ch])}
+            for r in m.rigs:
+                table = next(x for x in r.curves if x.channel == t.channel)
+                row[f"{r.rig}{' (flagged)' if r.flagged else ''}"] = measured_error(table, truth[m.slug][ch])
+            row["paper Eq. 8 (rig-a)"] = paper[m.slug][ch]
+            errors[m.slug][ch] = row
+    return errors
+
+
+def _report(manifest: Any, settings: Any, out: Path) -> tuple[Any, Path, Path, dict[str, dict[str, dict[str, float]]]]:
+    """Stage 3: the rigs checked against each other, combined and published; the report with the errors."""
+    # lazy: the report and its plots, not needed for --help
+    from phasecat.pipelines.campaign_report import write_report
+
+    from .campaign import campaign_report
+
+    truth = {m.slug: truth_models(m) for m in MEDIA}
+    report, _, _ = campaign_report(manifest, settings, out / "campaign-report", write=False)
+    errors = _errors_against_truth(report, truth, paper_errors(manifest))
+    index, data = write_report(report, out / "campaign-report", truth=truth, errors=errors)
+    return report, index, data, errors
+
+
+def _save_previews(settings: Any, report: Any, worker: Any, out: Path) -> None:
+    """Stage 4: previews of the combined versions by the render worker, copied to ``preview_<slug>.png``."""
+    # lazy: the store (the schemas behind its keys), not needed for --help
     from .stores import open_store
 
-    stages.start("synthesise", "1/6 synthesising the campaign: 3 media × 3 rigs, DNG brackets + darks…")
-    manifest_path = synthesise_campaign(out / "campaign", seed=args.seed)
-    manifest = CampaignManifest.from_file(manifest_path)
-    # The worker's own previews are off: the campaign's previews are of its combined versions (step 4).
-    settings = embedded_settings(out / "phasecat-data", publish="published", render_previews=False,
-                                 render_time_budget_s=120)
-    worker = start_worker(settings, queues="extract,photon,render", concurrency=args.concurrency)
-    try:
-        stages.start("extract", f"2/6 phasecat campaign run {manifest_path.relative_to(out)} --wait "
-                     "(capture-agent → store → queue → worker → catalogue)…")
-        run = run_campaign(manifest, settings, wait=True, progress=True, timeout_s=1800, check=worker.check,
-                           log_line=print)
-        failed = [i for i, st in run.states.items() if st != "done"]
-        if failed:
-            raise RuntimeError(f"frame sets failed: {failed} (worker log: {worker.log})")
+    previews = render_combined(settings, report, worker)
+    store = open_store(settings)
+    for slug, res in previews.items():
+        if hasattr(res, "image_key"):
+            (out / f"preview_{slug}.png").write_bytes(store.get_verified(res.image_key, res.image_sha256))
+            print(f"  preview_{slug}.png: {res.samples} spp in {res.wall_seconds:.1f} s")
+        else:
+            print(f"  preview of {slug} failed: {res}")
 
-        stages.start("report", "3/6 phasecat campaign report: consistency check, combination, publish…")
-        truth = {m.slug: truth_models(m) for m in MEDIA}
-        report, index, data = campaign_report(manifest, settings, out / "campaign-report", write=False)
-        paper = paper_errors(manifest)
-        errors: dict[str, dict[str, dict[str, float]]] = {}
-        for m in report.media:
-            assert m.combined is not None
-            errors[m.slug] = {}
-            for t in m.combined.channels:
-                ch = t.channel.value
-                row = {"combined (ours)": measured_error(t, truth[m.slug][ch])}
-                for r in m.rigs:
-                    table = next(x for x in r.curves if x.channel == t.channel)
-                    row[f"{r.rig}{' (flagged)' if r.flagged else ''}"] = measured_error(table, truth[m.slug][ch])
-                row["paper Eq. 8 (rig-a)"] = paper[m.slug][ch]
-                errors[m.slug][ch] = row
-        from phasecat.pipelines.campaign_report import write_report
 
-        index, data = write_report(report, out / "campaign-report", truth=truth, errors=errors)
+def _reextract_archive(settings: Any, worker: Any) -> tuple[Any, Any]:
+    """Stage 5: the whole archive again with method exact (drafts); and what a second run would submit."""
+    # lazy: the schemas and the re-extraction, not needed for --help
+    from phasecat.schemas import EstimatorMethod
 
-        stages.start("previews", "4/6 render worker: previews of the combined versions (Mitsuba 3)…")
-        previews = render_combined(settings, report, worker)
-        store = open_store(settings)
-        for slug, res in previews.items():
-            if hasattr(res, "image_key"):
-                (out / f"preview_{slug}.png").write_bytes(store.get_verified(res.image_key, res.image_sha256))
-                print(f"  preview_{slug}.png: {res.samples} spp in {res.wall_seconds:.1f} s")
-            else:
-                print(f"  preview of {slug} failed: {res}")
+    from .reextract import reextract
 
-        stages.start("reextract", "5/6 phasecat reextract --campaign demo-campaign --method exact --publish draft --wait…")
-        rx = reextract(settings, campaign=CAMPAIGN, method=EstimatorMethod.EXACT, publish_status="draft", wait=True,
-                       progress=True, timeout_s=1800, check=worker.check)
-        again = reextract(settings, campaign=CAMPAIGN, method=EstimatorMethod.EXACT, dry_run=True)
-        print(f"  {rx.submitted} submitted, {rx.skipped} skipped, {rx.failed} failed; "
-              f"a second run would submit {again.submitted} (skip {again.skipped})")
-    finally:
-        worker.stop()
-    stages.start("lineage", "6/6 the re-extracted rigs checked again, lineage, summary…")
-    # The re-extraction's versions are drafts: the latest published version stays the combination of the
-    # inverse extractions.  The re-extracted curves are checked against each other too (not published).
-    after, _, _ = campaign_report(manifest, settings, out / "campaign-report", write=False, publish=False)
+    rx = reextract(settings, campaign=CAMPAIGN, method=EstimatorMethod.EXACT, publish_status="draft", wait=True,
+                   progress=True, timeout_s=1800, check=worker.check)
+    again = reextract(settings, campaign=CAMPAIGN, method=EstimatorMethod.EXACT, dry_run=True)
+    print(f"  {rx.submitted} submitted, {rx.skipped} skipped, {rx.failed} failed; "
+          f"a second run would submit {again.submitted} (skip {again.skipped})")
+    return rx, again
+
+
+def _write_lineage(settings: Any, out: Path) -> tuple[Path, list[tuple[dict[str, Any], list[dict[str, Any]]]]]:
+    """Stage 6: channel G's lineage of each medium's latest version and of the drafts after it, as JSON."""
+    # lazy: the catalogue (SQLAlchemy), not needed for --help
+    from .commands.lineage import lineage
+
     lineage_dir = out / "lineage"
     lineage_dir.mkdir(exist_ok=True)
     shown = []
@@ -206,13 +215,11 @@ def main(argv: list[str] | None = None) -> int:
                                                                                  encoding="utf-8")
             drafts.append(lin)
         shown.append((latest, drafts))
-    comb = {m.slug: m.combined.catalogue_versions for m in report.media if m.combined}
-    catalogue_index = None
-    if args.catalogue_site:
-        catalogue_index = write_static_snapshot(settings.database.url, out / "catalogue",
-                                                store_url=settings.store.url)
-    stages.stop()
+    return lineage_dir, shown
 
+
+def _error_table(errors: dict[str, dict[str, dict[str, float]]]) -> str:
+    """The error table in Markdown: combined, Eq. 8 and each rig, per medium and channel."""
     lines = ["| medium | ch | combined (ours) | paper Eq. 8 | " + " | ".join(r.rig_id for r in RIGS) + " |",
              "|---|---|---|---|" + "---|" * len(RIGS)]
     for slug, chans in errors.items():
@@ -220,30 +227,27 @@ def main(argv: list[str] | None = None) -> int:
             rigs = [next(v for k, v in row.items() if k.startswith(r.rig_id)) for r in RIGS]
             lines.append(f"| {slug} | {ch} | {100 * row['combined (ours)']:.1f} % | {100 * row['paper Eq. 8 (rig-a)']:.1f} % | "
                          + " | ".join(f"{100 * e:.1f} %" for e in rigs) + " |")
-    error_table = "\n".join(lines)
+    return "\n".join(lines)
+
+
+def _consistency_flags(report: Any) -> list[str]:
+    """One line per medium and rig: its χ²/dof against the others, flagged or ok (and why)."""
     flags = []
     for m in report.media:
         for r in m.rigs:
             flags.append(f"{m.slug} {r.rig}: χ²/dof {r.chi2_per_dof:.2f} {'FLAGGED' if r.flagged else 'ok'}"
                          + (f" — {r.reason}" if r.flagged else ""))
-    total = time.perf_counter() - stages.t0
-    summary = {
-        "campaign": CAMPAIGN, "manifest": str(manifest_path), "report": str(index), "report_json": str(data),
-        "catalogue": str(catalogue_index) if catalogue_index else None, "errors": errors, "timings_s": {k: round(v, 1) for k, v in stages.times.items()},
-        "total_s": round(total, 1),
-        "rigs": {m.slug: [{"rig": r.rig, "chi2_per_dof": r.chi2_per_dof, "flagged": r.flagged} for r in m.rigs]
-                 for m in report.media},
-        "combined_versions": {s: {c.value: v for c, v in vs.items()} for s, vs in comb.items()},
-        "reextract": rx.as_dict() | {"detail": None}, "reextract_again": {"submitted": again.submitted,
-                                                                         "skipped": again.skipped},
-        "lineage": [{"latest": x["version"], "medium": x["medium"], "drafts": [d["version"] for d in ds]}
-                    for x, ds in shown],
-        "rigs_after_reextract": {m.slug: [{"rig": r.rig, "chi2_per_dof": r.chi2_per_dof, "flagged": r.flagged}
-                                          for r in m.rigs] for m in after.media},
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
-    (out / "errors.md").write_text(error_table + "\n", encoding="utf-8")
-    (out / "README.md").write_text(DEMO_README, encoding="utf-8")
+    return flags
+
+
+def _rigs(report: Any) -> dict[str, list[dict[str, Any]]]:
+    return {m.slug: [{"rig": r.rig, "chi2_per_dof": r.chi2_per_dof, "flagged": r.flagged} for r in m.rigs]
+            for m in report.media}
+
+
+def _print_results(error_table: str, flags: list[str], after: Any,
+                   shown: list[tuple[dict[str, Any], list[dict[str, Any]]]]) -> None:
+    """The error table, the consistency checks before and after the re-extraction, and the lineage."""
     print()
     print("Relative rms error against the truth over the measured range:")
     print(error_table)
@@ -266,6 +270,70 @@ def main(argv: list[str] | None = None) -> int:
                   f"calibration {str(d['calibration_sha256'])[:10]}…): {d['reason']}; parent "
                   + ", ".join(f"v{p['version']}" for p in d["parents"]))
     print()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse_args(argv)
+    out = Path(args.out).absolute()
+    out.mkdir(parents=True, exist_ok=True)
+    stages = Stages()
+
+    # lazy: the schemas, the catalogue and the embedded runner (Celery), not needed for --help
+    from phasecat.schemas.campaign import CampaignManifest
+
+    from .campaign import campaign_report
+    from .catalogue.snapshot import write_static_snapshot
+    from .embedded import embedded_settings, start_worker
+
+    stages.start("synthesise", "1/6 synthesising the campaign: 3 media × 3 rigs, DNG brackets + darks…")
+    manifest_path = synthesise_campaign(out / "campaign", seed=args.seed)
+    manifest = CampaignManifest.from_file(manifest_path)
+    # The worker's own previews are off: the campaign's previews are of its combined versions (step 4).
+    settings = embedded_settings(out / "phasecat-data", publish="published", render_previews=False,
+                                 render_time_budget_s=120)
+    worker = start_worker(settings, queues="extract,photon,render", concurrency=args.concurrency)
+    try:
+        stages.start("extract", f"2/6 phasecat campaign run {manifest_path.relative_to(out)} --wait "
+                     "(capture-agent → store → queue → worker → catalogue)…")
+        _run_campaign(manifest, settings, worker)
+        stages.start("report", "3/6 phasecat campaign report: consistency check, combination, publish…")
+        report, index, data, errors = _report(manifest, settings, out)
+        stages.start("previews", "4/6 render worker: previews of the combined versions (Mitsuba 3)…")
+        _save_previews(settings, report, worker, out)
+        stages.start("reextract", "5/6 phasecat reextract --campaign demo-campaign --method exact --publish draft --wait…")
+        rx, again = _reextract_archive(settings, worker)
+    finally:
+        worker.stop()
+    stages.start("lineage", "6/6 the re-extracted rigs checked again, lineage, summary…")
+    # The re-extraction's versions are drafts: the latest published version stays the combination of the
+    # inverse extractions.  The re-extracted curves are checked against each other too (not published).
+    after, _, _ = campaign_report(manifest, settings, out / "campaign-report", write=False, publish=False)
+    lineage_dir, shown = _write_lineage(settings, out)
+    comb = {m.slug: m.combined.catalogue_versions for m in report.media if m.combined}
+    catalogue_index = None
+    if args.catalogue_site:
+        catalogue_index = write_static_snapshot(settings.database.url, out / "catalogue",
+                                                store_url=settings.store.url)
+    stages.stop()
+
+    error_table = _error_table(errors)
+    total = time.perf_counter() - stages.t0
+    summary = {
+        "campaign": CAMPAIGN, "manifest": str(manifest_path), "report": str(index), "report_json": str(data),
+        "catalogue": str(catalogue_index) if catalogue_index else None, "errors": errors, "timings_s": {k: round(v, 1) for k, v in stages.times.items()},
+        "total_s": round(total, 1),
+        "rigs": _rigs(report),
+        "combined_versions": {s: {c.value: v for c, v in vs.items()} for s, vs in comb.items()},
+        "reextract": rx.as_dict() | {"detail": None}, "reextract_again": {"submitted": again.submitted,
+                                                                         "skipped": again.skipped},
+        "lineage": [{"latest": x["version"], "medium": x["medium"], "drafts": [d["version"] for d in ds]}
+                    for x, ds in shown],
+        "rigs_after_reextract": _rigs(after),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+    (out / "errors.md").write_text(error_table + "\n", encoding="utf-8")
+    (out / "README.md").write_text(DEMO_README, encoding="utf-8")
+    _print_results(error_table, _consistency_flags(report), after, shown)
     print("Time per stage: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.times.items())
           + f"; total {total:.0f} s")
     site = f", {catalogue_index} (catalogue)" if catalogue_index else ""
