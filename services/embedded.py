@@ -37,7 +37,7 @@ from phasecat.schemas import ExtractionOptions, ExtractionResult, RigCalibration
 
 from .agent import AgentConfig, CaptureAgent, Outbox
 from .config import PhasecatSettings, environment_for
-from .jobs import TERMINAL, FrameSetStatus, JobStore, State
+from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
 from .keys import render_task_id
 from .stores import ObjectStore, open_store
 from .worker.app import client_app
@@ -114,19 +114,6 @@ def start_worker(settings: PhasecatSettings, *, queues: str = "extract,photon,re
     return _Worker(settings, queues=queues, concurrency=concurrency)
 
 
-def _wait_terminal(jobs: JobStore, ids: list[str], worker: _Worker, deadline: float,
-                   timeout_s: float) -> dict[str, FrameSetStatus]:
-    while True:
-        states = {i: jobs.get(i) for i in ids}
-        if all(st is not None and st.state in TERMINAL for st in states.values()):
-            return {i: st for i, st in states.items() if st is not None}
-        worker.check()
-        if time.monotonic() > deadline:
-            waiting = [i for i, st in states.items() if st is None or st.state not in TERMINAL]
-            raise TimeoutError(f"{len(waiting)} frame set(s) unfinished after {timeout_s:.0f} s: {waiting[:5]}")
-        time.sleep(0.2)
-
-
 def _sets_of_folder(outbox: Outbox, frames_dir: str | os.PathLike[str]) -> list[str]:
     """Only the sets of this folder: the outbox may remember earlier campaigns of the same rig."""
     prefix = str(Path(frames_dir).absolute()) + os.sep
@@ -192,7 +179,9 @@ def run_embedded_campaign(
         ids = _sets_of_folder(outbox, frames_dir)
         outbox.close()
         deadline = time.monotonic() + timeout_s
-        states = _wait_terminal(jobs, ids, worker, deadline, timeout_s)
+        states: dict[str, FrameSetStatus] = {}
+        wait_for_sets(jobs, ids, timeout_s=timeout_s, check=worker.check,
+                      on_finished=lambda st: states.update({st.frame_set_id: st}))
         run = CampaignRun(data_dir=data, worker_log=worker.log, sets=_outcomes(states, store))
         if render_previews:
             _wait_for_previews(run, app, worker, deadline)

@@ -528,7 +528,8 @@ def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress:
             if check is not None:
                 check()
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{len(ids) - len(finished)} frame set(s) unfinished after {timeout_s:.0f} s")
+                waiting = [i for i in ids if i not in finished]
+                raise TimeoutError(f"{len(waiting)} frame set(s) unfinished after {timeout_s:.0f} s: {waiting[:5]}")
             time.sleep(0.2)
     finally:
         if bar is not None:

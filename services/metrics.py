@@ -3,7 +3,7 @@
 Celery's prefork pool runs tasks in child processes, so the workers use
 prometheus-client's **multiprocess mode**: ``PROMETHEUS_MULTIPROC_DIR`` must
 name a fresh, empty folder *before* any metric is created
-(:func:`prepare_multiprocess_dir`, called by ``phasecat worker`` before it
+(:func:`~.metrics_dir.prepare_multiprocess_dir`, called by ``phasecat worker`` before it
 imports this module); the parent serves the merged view.  Labels are small,
 closed sets (task name, queue, outcome, failure reason, state): never a
 frame, set or task id.
@@ -16,16 +16,14 @@ every pool process.
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from collections.abc import Callable, Iterable
-from pathlib import Path
 from typing import Any
 
 import prometheus_client
 from prometheus_client import CollectorRegistry, Counter, Histogram, values
 from prometheus_client.core import GaugeMetricFamily
+
+from .metrics_dir import multiprocess_enabled
 
 # A module imported before PROMETHEUS_MULTIPROC_DIR was set must not pin the
 # single-process value class: re-evaluate it now that this module is loading.
@@ -77,22 +75,6 @@ class CallbackCollector:
         except Exception:  # a broker that is down must not break the whole scrape
             pass
         yield family
-
-
-def prepare_multiprocess_dir(path: str | os.PathLike[str] | None = None) -> Path:
-    """Point ``PROMETHEUS_MULTIPROC_DIR`` at a fresh, empty folder (before creating any metric)."""
-    target = Path(path) if path else Path(tempfile.mkdtemp(prefix="phasecat-metrics-"))
-    if target.exists():
-        shutil.rmtree(target)
-    target.mkdir(parents=True)
-    # prometheus-client reads its mode from the process environment, in this process and every child
-    os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(target)
-    return target
-
-
-def multiprocess_enabled() -> bool:
-    """prometheus-client's multiprocess mode is on (its variable is how it is configured: process env)."""
-    return bool(os.environ.get("PROMETHEUS_MULTIPROC_DIR"))
 
 
 def mark_process_dead(pid: int) -> None:

@@ -183,11 +183,7 @@ def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], lis
         inputs = load_render_inputs(req, catalogue)
     except PermanentError as exc:
         raise ValueError(str(exc)) from None
-    media = {
-        ch.value: (inputs.tables[ch], inputs.coefficients[ch].sigma_t, inputs.coefficients[ch].sigma_s)
-        for ch in inputs.tables
-    }
-    return media, inputs.notes, {ch.value: v for ch, v in inputs.versions.items()}
+    return inputs.media(), inputs.notes, {ch.value: v for ch, v in inputs.versions.items()}
 
 
 def _submit(args: argparse.Namespace) -> int:

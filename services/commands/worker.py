@@ -12,15 +12,13 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import shutil
 import signal
 import socket
-import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
 from typing import Any
+
+from ..metrics_dir import prepare_multiprocess_dir
 
 log = logging.getLogger(__name__)
 
@@ -79,21 +77,6 @@ def _drain_monitor(app: Any, queues: list[str], idle_s: float) -> None:
             idle_since = None
 
 
-def _multiprocess_metrics(base: Path | None) -> None:
-    """A fresh PROMETHEUS_MULTIPROC_DIR, before any metric exists: every pool process writes its own files."""
-
-    if "phasecat.services.metrics" in sys.modules:
-        log.warning("phasecat.services.metrics was imported before the worker set up multiprocess mode")
-    if base is not None:
-        target = Path(base) / f"{socket.gethostname()}-{os.getpid()}"
-    else:
-        target = Path(tempfile.mkdtemp(prefix="phasecat-metrics-"))
-    shutil.rmtree(target, ignore_errors=True)
-    target.mkdir(parents=True)
-    # prometheus-client is configured through the process environment, inherited by the pool processes
-    os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(target)
-
-
 def run(args: argparse.Namespace) -> int:
     # lazy: the settings: slow to import, not needed for --help
     from ..config import get_settings
@@ -101,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     queues = parse_queues(args.queues)
     settings = get_settings().with_worker(queues=tuple(queues))
     if args.pool == "prefork":
-        _multiprocess_metrics(settings.paths.metrics_dir)
+        prepare_multiprocess_dir(settings.paths.metrics_dir)
 
     # after the multiprocess set-up: importing the tasks creates the metrics
     # lazy: Celery, prometheus_client (optional extras, not in the core install)

@@ -70,6 +70,11 @@ class RenderInputs:
     coefficients: dict[Channel, ChannelCoefficients]
     notes: list[str] = field(default_factory=list)
 
+    def media(self) -> dict[str, tuple[schemas.PhaseFunctionTable, float, float]]:
+        """The renderer's channel map: channel letter → (table, σt, σs), every channel."""
+        return {ch.value: (self.tables[ch], self.coefficients[ch].sigma_t, self.coefficients[ch].sigma_s)
+                for ch in Channel}
+
 
 def _find_versions(req: RenderRequest, catalogue: Catalogue, notes: list[str]) -> dict[Channel, PhaseFunctionVersionPublic]:
     found: dict[Channel, PhaseFunctionVersionPublic] = {}
@@ -186,12 +191,10 @@ def _attach(catalogue: Catalogue, slug: str, versions: dict[Channel, int], image
 def _render(req: RenderRequest, inputs: RenderInputs, key: str, store: ObjectStore,
             time_budget_s: float | None) -> RenderResult:
     """Render, store the PNG content-addressed; the result is not attached yet."""
-    media = {ch.value: (inputs.tables[ch], inputs.coefficients[ch].sigma_t, inputs.coefficients[ch].sigma_s)
-             for ch in Channel}
     t0 = time.perf_counter()
     try:
         out = render_image(
-            media, scene=req.scene, width=req.width, height=req.height, samples=req.samples, seed=req.seed,
+            inputs.media(), scene=req.scene, width=req.width, height=req.height, samples=req.samples, seed=req.seed,
             target_rel_noise=req.target_rel_noise, max_samples=req.max_samples, noise_metric=req.noise_metric,
             ior=req.ior, density_scale=req.density_scale, time_budget_s=time_budget_s,
             max_depth=DEFAULT_MAX_DEPTH if req.max_depth is None else req.max_depth,
