@@ -39,7 +39,7 @@ from .config import PhasecatSettings
 from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
 from .keys import request_object_key, result_object_key
 from .sql import get_engine
-from .storage import ObjectStore
+from .stores import ObjectStore
 
 log = logging.getLogger(__name__)
 
@@ -318,7 +318,7 @@ def wait_for_items(
 
 
 def celery_sender(celery_app: Any) -> Callable[[ExtractionRequest, str], None]:
-    from .worker.app import EXTRACT, Queue
+    from .worker.names import EXTRACT, Queue
 
     def send(request: ExtractionRequest, task_id: str) -> None:
         celery_app.send_task(EXTRACT, args=[request.model_dump(mode="json")], queue=Queue.EXTRACT, task_id=task_id)
@@ -348,7 +348,7 @@ def reextract(
 ) -> ReextractReport:
     """Plan (``plan``: as :func:`plan_and_submit`), submit and (``wait``) follow a re-extraction of the
     archive (see the module doc)."""
-    from .storage import open_store
+    from .stores import open_store
     from .worker.app import client_app
 
     store = open_store(settings)

@@ -28,7 +28,7 @@ from typing import Any
 
 from ._argtypes import CHANNELS, coefficients, size_type
 from ._output import check_output_path
-from .catalogue import require_existing_sqlite
+from .catalogue.common import require_existing_sqlite
 
 _size = size_type(minimum=16, maximum=4096, example="256x256")
 
@@ -180,17 +180,14 @@ def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], lis
         inputs = load_render_inputs(req, catalogue)
     except PermanentError as exc:
         raise ValueError(str(exc)) from None
-    media = {
-        ch.value: (inputs.tables[ch], inputs.coefficients[ch].sigma_t, inputs.coefficients[ch].sigma_s)
-        for ch in inputs.tables
-    }
-    return media, inputs.notes, {ch.value: v for ch, v in inputs.versions.items()}
+    return inputs.media(), inputs.notes, {ch.value: v for ch, v in inputs.versions.items()}
 
 
 def _submit(args: argparse.Namespace) -> int:
     # lazy: Celery (optional extras); the settings: slow to import, not needed for --help
     from phasecat.services.config import get_settings
-    from phasecat.services.worker.app import RENDER, Queue, client_app
+    from phasecat.services.worker.app import client_app
+    from phasecat.services.worker.names import RENDER, Queue
 
     req = _request(args)
     app = client_app(get_settings())

@@ -33,9 +33,9 @@ from ..config import PhasecatSettings
 from ..jobs import JobStore, State
 from ..keys import render_task_id, request_object_key, result_object_key
 from ..provenance import complete_provenance
-from ..storage import NotFound, ObjectStore
-from .app import EXTRACT, FRAME_CAPTURED, FRAMES_CAPTURED, RENDER, Queue
+from ..stores import NotFound, ObjectStore
 from .base import PermanentError, PipelineTask, reuse_or_compute
+from .names import EXTRACT, FRAME_CAPTURED, FRAMES_CAPTURED, RENDER, Queue
 
 logger = logging.getLogger("phasecat.services.worker")
 

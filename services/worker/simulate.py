@@ -14,9 +14,9 @@ from phasecat.pipelines.photon import ENGINE_VERSION, simulate_request
 from phasecat.schemas import SimulationRequest, SimulationResult
 
 from ..keys import result_object_key, simulation_key
-from ..storage import ObjectStore
-from .app import SIMULATE
+from ..stores import ObjectStore
 from .base import PipelineTask, reuse_or_compute
+from .names import SIMULATE
 
 
 def run_simulation(req: SimulationRequest, *, store: ObjectStore, engine_version: str = ENGINE_VERSION) -> dict[str, Any]:
