@@ -24,18 +24,18 @@ venv: $(STAMP) ## create .venv and install Phasecat with its test extras
 demo: $(STAMP) ## run a whole synthetic campaign in embedded mode (no servers) into demo-output/
 	$(PY) -m phasecat.services.demo --out demo-output
 
-test: $(STAMP) ## run the whole test suite (unit + integration; starts its own servers)
+test: $(STAMP) ## run every test: tests/unit, tests/integration, tests/system (starts its own servers)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test-fast: $(STAMP) ## unit tests only
-	$(PY) -m pytest -m "not slow and not integration and not browser" $(PYTEST_ARGS)
+test-fast: $(STAMP) ## the unit tier only: tests/unit (no servers), without the tests marked slow
+	$(PY) -m pytest tests/unit -m "not slow and not integration and not browser" $(PYTEST_ARGS)
 
 bench: $(STAMP) ## measure run time against error; writes docs/benchmarks.md
 	$(PY) -m bench --out docs/benchmarks.md
 
 # mypy cannot follow setuptools' editable import hook; a link named like the package gives it the namespace.
 lint: $(STAMP) ## ruff + mypy
-	$(VENV)/bin/ruff check __init__.py schemas pipelines services tests bench
+	$(VENV)/bin/ruff check __init__.py schemas pipelines services testing tests bench
 	@mkdir -p build/mypy-path && ln -sfn $(CURDIR) build/mypy-path/phasecat
 	MYPYPATH=build/mypy-path $(VENV)/bin/mypy -p phasecat.schemas -p phasecat.pipelines -p phasecat.services -m phasecat
 

@@ -39,7 +39,7 @@ from phasecat.pipelines.synth import (  # noqa: E402
     write_frame_set,
 )
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, RigCalibration  # noqa: E402
-from tests.calibration_helpers import BEAM, DEPTH, calibrate_synthetic_rig, shape_error  # noqa: E402
+from phasecat.testing.calibration import BEAM, DEPTH, calibrate_synthetic_rig, shape_error  # noqa: E402
 
 OUT_MD = ROOT / "docs" / "benchmarks" / "calibration.md"
 PLOTS = ROOT / "docs" / "calibration"

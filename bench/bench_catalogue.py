@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 
 from phasecat.schemas.catalogue import MediumCreate  # noqa: E402
 from phasecat.services.catalogue.repository import Catalogue  # noqa: E402
-from tests.catalogue.helpers import create_database, free_port, hg_table, postgres_server  # noqa: E402
+from phasecat.testing.catalogue import create_database, free_port, hg_table, postgres_server  # noqa: E402
 
 WORDS = ["milk", "juice", "wine", "coffee", "tea", "beer", "cola", "soup", "ink", "latex"]
 TARGET_THROUGHPUT = 0.8

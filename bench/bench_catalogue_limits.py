@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 from bench.bench_catalogue import start  # noqa: E402
 from phasecat.services.catalogue.http.app import MAX_BODY_BYTES  # noqa: E402
 from phasecat.services.catalogue.tables import MAX_TABLE_POINTS  # noqa: E402
-from tests.catalogue.helpers import create_database, free_port, hg_table, postgres_server  # noqa: E402
+from phasecat.testing.catalogue import create_database, free_port, hg_table, postgres_server  # noqa: E402
 
 TOKEN = "bench-writer-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}

@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from phasecat.pipelines.extract import ALGORITHM_VERSION, extract_frame_set  # noqa: E402
 from phasecat.schemas import ExtractionOptions  # noqa: E402
-from tests.dense_helpers import dense_capture, shape_errors  # noqa: E402
+from phasecat.testing.dense import dense_capture, shape_errors  # noqa: E402
 
 OUT_MD = ROOT / "docs" / "benchmarks" / "dense.md"
 OUT_PNG = ROOT / "docs" / "benchmarks" / "dense.png"

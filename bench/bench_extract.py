@@ -25,7 +25,7 @@ from bench._plots import figure, save  # noqa: E402
 from phasecat.pipelines.extract import ALGORITHM_VERSION, extract_frame_set  # noqa: E402
 from phasecat.pipelines.rawio import read_raw  # noqa: E402
 from phasecat.schemas import ExtractionOptions  # noqa: E402
-from tests.test_extract_helpers import all_orders_profile, errors, make_capture, rms  # noqa: E402
+from phasecat.testing.captures import all_orders_profile, errors, make_capture, rms  # noqa: E402
 
 #: The paper's small-angle approximation is judged on its own ground too: shape error below this angle.
 SMALL_ANGLE_DEG = 15.0

@@ -53,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
 
-    from tests.services.load import STAGES, run_load
-    from tests.services.synthetic import EXPOSURES, SIZE, FrameFactory
+    from phasecat.testing.frames import EXPOSURES, SIZE, FrameFactory
+    from phasecat.testing.load import STAGES, run_load
 
     factory = FrameFactory()
     with tempfile.TemporaryDirectory(prefix="phasecat-bench-pipeline-") as tmp:

@@ -28,7 +28,7 @@ OUT = ROOT / "docs" / "benchmarks" / "reextract.md"
 def build_archive(data: Path, frames: Path, n: int) -> None:
     """``n`` frame sets through agent → store → queue → one worker → catalogue (the archive to re-extract)."""
     from phasecat.services.embedded import run_embedded_campaign
-    from tests.services.synthetic import FrameFactory
+    from phasecat.testing.frames import FrameFactory
 
     factory = FrameFactory()
     for i in range(n):

@@ -13,7 +13,7 @@ from phasecat.pipelines import synth
 from phasecat.pipelines.photon import SlabScene, simulate
 from phasecat.pipelines.photon.paths import PathSample, trace_paths
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionResult, RigCalibration
-from tests.test_extract_helpers import Capture
+from phasecat.testing.captures import Capture
 
 #: Angles over which the shape error is judged (degrees).
 SHAPE_RANGE_DEG = (5.0, 60.0)

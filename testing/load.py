@@ -1,6 +1,6 @@
 """A bounded load run: N frame sets through the capture-agent and W worker processes (Redis + versitygw).
 
-Used by tests/services/test_pipeline_load.py (30 sets) and bench/bench_pipeline.py (200 sets).
+Used by tests/system/services/test_pipeline_load.py (30 sets) and bench/bench_pipeline.py (200 sets).
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from phasecat.services.agent.outbox import Outbox
 from phasecat.services.jobs import JobStore
 from phasecat.services.keys import frame_key
 from phasecat.services.storage import open_store
-from tests.services.servers import (
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import (
     Process,
     RedisServer,
     VersityGW,
@@ -27,7 +28,6 @@ from tests.services.servers import (
     worker,
     worker_ready,
 )
-from tests.services.synthetic import FrameFactory
 
 #: upload: first frame noticed → last frame stored (agent); publish: → messages sent (agent);
 #: dispatch: last frame stored → extraction started (publish + queue wait); extract: in the worker;

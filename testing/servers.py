@@ -1,4 +1,4 @@
-"""Real servers and processes for the pipeline's integration tests (and bench/bench_pipeline.py).
+"""Real servers and processes for the pipeline's integration and system tests (and bench/bench_pipeline.py).
 
 Everything listens on 127.0.0.1 on a free port and lives in a temporary folder.
 """
@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 ACCESS_KEY = "phasecat-test"
 SECRET_KEY = "phasecat-test-secret-0123456789"
 
@@ -174,8 +174,8 @@ def pipeline_env(*, data_dir: Path, broker_url: str = "", result_backend: str = 
         PHASECAT_TASK_TIME_LIMIT_S="120",
         PHASECAT_VISIBILITY_TIMEOUT_S="300",
         PHASECAT_MAX_DELIVERIES="3",
-        PHASECAT_EXTRA_TASK_MODULES="tests.services.fault_tasks",
-        # the tests package from this checkout, then whatever makes `import phasecat` load it (kept)
+        PHASECAT_EXTRA_TASK_MODULES="phasecat.testing.faults",
+        # this checkout (its tests package too), then whatever makes `import phasecat` load it (kept)
         PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p),
         PYTHONUNBUFFERED="1",
     )

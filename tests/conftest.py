@@ -1,68 +1,16 @@
-"""Shared test helpers.
+"""What every test tier shares: ``require(cond, reason)`` / ``require_binary(name)`` (skip locally,
+fail under ``CI=true``), the ``opencl_device`` fixture, and the fixtures of ``tests/support``.
 
-``require(...)`` replaces ``pytest.skip`` for missing services, devices and
-packages: under ``CI=true`` a missing dependency is a failure, never a skip,
-because ``.ci/run`` is responsible for installing it.
+Tiers by folder: ``tests/unit`` (no servers, fast: ``make test-fast``), ``tests/integration`` (real
+Redis, S3, PostgreSQL, Celery workers, the catalogue server), ``tests/system`` (end to end).
 """
 
 from __future__ import annotations
 
-import os
-import shutil
+from tests.support.opencl import opencl_device
+from tests.support.prereq import IN_CI, require, require_binary
 
-import pytest
+__all__ = ["IN_CI", "opencl_device", "require", "require_binary"]
 
-IN_CI = os.environ.get("CI", "").lower() in {"1", "true", "yes"}
-
-
-def require(condition: bool, reason: str) -> None:
-    """Skip locally, fail in CI, when a prerequisite is missing."""
-    if condition:
-        return
-    if IN_CI:
-        pytest.fail(f"missing prerequisite in CI: {reason}", pytrace=False)
-    pytest.skip(reason)
-
-
-def require_binary(name: str) -> str:
-    path = shutil.which(name) or (os.path.expanduser(f"~/go/bin/{name}") if name == "versitygw" else None)
-    if path and not os.path.exists(path):
-        path = None
-    require(path is not None, f"executable {name!r} not found on PATH")
-    assert path is not None
-    return path
-
-
-def _opencl_devices() -> list[tuple[str, str]]:
-    """(``PHASECAT_OPENCL_DEVICE`` value, test id) of every OpenCL device present, e.g. both PoCL builds
-    (Debian's pocl-opencl-icd and pip's pocl-binary-distribution) where both are installed."""
-    try:
-        from phasecat.pipelines.photon.opencl import list_devices
-
-        devices = list_devices()
-    except Exception:  # no ICD loader or no platform: the tests' require_opencl() reports it
-        return [("", "no-device")]
-    out = []
-    for p, d, text in devices:
-        words = text.partition(" | ")[0].replace("(", " ").replace(")", " ").split()
-        build = f"pocl-{words[words.index('PoCL') + 1]}" if "PoCL" in words[:-1] else words[0].lower()
-        out.append((f"{p}:{d}", f"{p}:{d}-{build}"))
-    return out or [("", "no-device")]
-
-
-_DEVICES = _opencl_devices()
-
-
-@pytest.fixture(scope="module", params=[d for d, _ in _DEVICES], ids=[i for _, i in _DEVICES])
-def opencl_device(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
-    """Run an OpenCL test module once per device: select it for this process (and CLI subprocesses)."""
-    from phasecat.pipelines.photon import opencl
-
-    with pytest.MonkeyPatch.context() as mp:
-        if request.param:
-            mp.setenv(opencl.DEVICE_ENV, request.param)
-        with opencl._lock:
-            opencl._runtime = None  # the next get_runtime() opens the selected device
-        yield request.param
-        with opencl._lock:
-            opencl._runtime = None
+# servers, databases and synthetic frame sets as fixtures (their heavy imports happen when one is used)
+pytest_plugins = ["tests.support.pipeline_fixtures", "tests.support.catalogue_fixtures"]

@@ -1,8 +1,8 @@
-"""Fixtures of the catalogue tests: SQLite files, a real PostgreSQL server, a live HTTP server.
+"""Fixtures of the catalogue tests (every tier): SQLite files, a real PostgreSQL server, a live HTTP server.
 
 PostgreSQL comes from Debian's binaries (``/usr/lib/postgresql/<v>/bin``) and is
-started by pytest-postgresql's executor (``helpers.postgres_server``).  PostgreSQL refuses to run as root
-(CI runs as root), so under root every ``pg_ctl`` call goes through a small
+started by pytest-postgresql's executor (``phasecat.testing.catalogue.postgres_server``).
+PostgreSQL refuses to run as root (CI runs as root), so under root every ``pg_ctl`` call goes through a small
 wrapper that runs it as the unprivileged ``postgres`` user, in a data
 directory that user owns.
 """
@@ -18,9 +18,16 @@ from pathlib import Path
 
 import pytest
 
-from phasecat.services.catalogue import db as catalogue_db
-from tests.catalogue.helpers import PG_BIN_GLOB, create_database, pg_ctl_path, postgres_server
-from tests.conftest import require
+from phasecat.testing.catalogue import PG_BIN_GLOB, create_database, pg_ctl_path, postgres_server
+from tests.support.prereq import require
+
+
+def _dispose_engines() -> None:
+    # SQLAlchemy and Alembic load with the catalogue's database module: only where a test uses a database
+    from phasecat.services.catalogue import db as catalogue_db
+
+    catalogue_db.dispose_engines()
+
 
 # ---------------------------------------------------------------- PostgreSQL
 
@@ -49,7 +56,7 @@ def pg_url(pg_server: tuple[str, int]) -> Iterator[str]:
     host, port = pg_server
     name = "t_" + uuid.uuid4().hex[:12]
     yield create_database(host, port, name)
-    catalogue_db.dispose_engines()
+    _dispose_engines()
     with psycopg.connect(host=host, port=port, user="postgres", dbname="postgres", autocommit=True) as conn:
         conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
@@ -57,7 +64,7 @@ def pg_url(pg_server: tuple[str, int]) -> Iterator[str]:
 @pytest.fixture
 def sqlite_url(tmp_path: Path) -> Iterator[str]:
     yield f"sqlite:///{tmp_path / 'catalogue.sqlite'}"
-    catalogue_db.dispose_engines()
+    _dispose_engines()
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.integration)])

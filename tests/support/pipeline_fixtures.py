@@ -1,19 +1,24 @@
-"""Fixtures for the pipeline tests: real redis-server, versitygw and Celery worker processes on 127.0.0.1."""
+"""Fixtures of the pipeline tests (every tier): real redis-server, versitygw and Celery worker processes on 127.0.0.1."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
-from tests.conftest import require_binary
-from tests.services.servers import RedisServer, VersityGW, pipeline_env
-from tests.services.synthetic import FrameFactory
+from phasecat.testing.servers import RedisServer, VersityGW, pipeline_env
+from tests.support.prereq import require_binary
+
+if TYPE_CHECKING:
+    from phasecat.testing.frames import FrameFactory
 
 
 @pytest.fixture(scope="session")
 def frame_factory() -> FrameFactory:
+    from phasecat.testing.frames import FrameFactory  # the science stack, only where a test uses it
+
     return FrameFactory()
 
 

@@ -27,7 +27,7 @@ from phasecat.pipelines.synth import (
     write_frame_set,
 )
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, RigCalibration
-from tests.calibration_helpers import BEAM, DEPTH, calibrate_synthetic_rig, shape_error
+from phasecat.testing.calibration import BEAM, DEPTH, calibrate_synthetic_rig, shape_error
 
 RESPONSE = "1-0.3sin2"
 

@@ -16,7 +16,7 @@ import pytest
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.extract.kernel import annulus_kernel
 from phasecat.schemas import EstimatorMethod, ExtractionOptions, ExtractionResult
-from tests.test_extract_helpers import Capture, errors, make_capture, rms
+from phasecat.testing.captures import Capture, errors, make_capture, rms
 
 #: The inverse estimate must lie within 3σ of the truth at ≥ 95 % of measured angles (σ is the stated 1σ).
 COVERAGE_K = 3.0

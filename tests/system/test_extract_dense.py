@@ -18,7 +18,7 @@ from phasecat.pipelines.phase import HenyeyGreenstein, TwoLobeHG
 from phasecat.pipelines.photon import Beam, Medium, SlabScene, simulate
 from phasecat.pipelines.photon.paths import trace_paths
 from phasecat.schemas import ExtractionOptions
-from tests.dense_helpers import dense_capture, paths_against_kernel, shape_errors
+from phasecat.testing.dense import dense_capture, paths_against_kernel, shape_errors
 
 #: Targets on the measured angles from 5° to 60°: shape error median and 90th percentile, 3σ coverage.
 SHAPE_MEDIAN_MAX = 0.03

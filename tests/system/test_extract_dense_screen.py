@@ -24,8 +24,8 @@ from phasecat.pipelines.photon import Beam, Medium, SlabScene
 from phasecat.pipelines.photon.paths import trace_paths
 from phasecat.pipelines.photon.reference import run_reference
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, RigCalibration
-from tests.dense_helpers import assert_within_mc_noise, paths_against_kernel, shape_errors
-from tests.test_extract_helpers import Capture
+from phasecat.testing.captures import Capture
+from phasecat.testing.dense import assert_within_mc_noise, paths_against_kernel, shape_errors
 
 RESPONSE = "1-0.3sin2"
 L = 50.0

@@ -14,7 +14,7 @@ import pytest
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.phase import HenyeyGreenstein
 from phasecat.schemas import ExtractionOptions
-from tests.test_extract_helpers import all_orders_profile, errors, make_capture, rms
+from phasecat.testing.captures import all_orders_profile, errors, make_capture, rms
 
 #: The correction must cut the rms error of the uncorrected inverse estimate at least this much.
 MS_IMPROVEMENT_MIN = 3.0

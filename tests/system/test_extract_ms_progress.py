@@ -12,8 +12,8 @@ import pytest
 
 from phasecat.pipelines.extract import MsRound, extract_frame_set
 from phasecat.schemas import ExtractionOptions
-from tests.dense_helpers import dense_capture
-from tests.test_extract_helpers import Capture
+from phasecat.testing.captures import Capture
+from phasecat.testing.dense import dense_capture
 
 #: A small dense frame: 60 mm × 45 mm of screen at L = 50 mm, σt·L = 1 (the correction runs).
 DEPTH_MM = 50.0

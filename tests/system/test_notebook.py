@@ -15,9 +15,9 @@ from nbclient import NotebookClient
 
 from phasecat.schemas import ExtractionResult, Provenance, RigCalibration
 from phasecat.services.catalogue.publish import publish_extraction_result
-from tests.catalogue.helpers import free_port, hg_table
+from phasecat.testing.catalogue import free_port, hg_table
 
-NOTEBOOK = Path(__file__).resolve().parents[1] / "docs" / "examples" / "catalogue.ipynb"
+NOTEBOOK = Path(__file__).resolve().parents[2] / "docs" / "examples" / "catalogue.ipynb"
 
 
 def _publish(db_url: str, g: float, key: str) -> None:

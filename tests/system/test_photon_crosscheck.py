@@ -26,7 +26,7 @@ from phasecat.pipelines.photon.crosscheck import (
     tracer_screen,
 )
 from tests.conftest import require
-from tests.photon_helpers import require_opencl
+from tests.support.photon import require_opencl
 
 CASES = {
     "tau1": CrossCase(depth_mm=50.0, sigma_t=0.02, albedo=0.95, annuli=12),

@@ -24,7 +24,7 @@ import pytest
 
 from tests.conftest import require
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 BLOCK = re.compile(r"(?:<!-- readme-test: (?P<mode>[a-z]+) -->\s*\n)?```bash\n(?P<body>.*?)```", re.S)
 

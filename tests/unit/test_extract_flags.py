@@ -8,7 +8,7 @@ import pytest
 
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.schemas import ExtractionOptions
-from tests.test_extract_helpers import errors, make_capture, rms
+from phasecat.testing.captures import errors, make_capture, rms
 
 BRACKET = (1 / 25 / 8192, 1 / 25 / 256, 1 / 25 / 8, 1 / 25)
 

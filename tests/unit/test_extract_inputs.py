@@ -15,7 +15,7 @@ from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.rawio import frame_from_array, read_raw, write_dng
 from phasecat.schemas import ExtractionOptions, ExtractionResult, RigCalibration
 from phasecat.services.cli import main
-from tests.test_extract_helpers import Capture, errors, make_capture, rms
+from phasecat.testing.captures import Capture, errors, make_capture, rms
 
 CAL = RigCalibration(rig_id="t", depth_mm=50.0, pixel_pitch_mm=0.1, beam_radius_mm=0.5)
 OPTS = ExtractionOptions(ms_correction="off", channels=["G"])

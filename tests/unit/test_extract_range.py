@@ -18,7 +18,7 @@ from phasecat.pipelines import synth
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.phase import TabulatedPhase
 from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions, ExtractionResult, RigCalibration
-from tests.test_extract_helpers import rms
+from phasecat.testing.captures import rms
 
 #: Within 3σ at ≥ 95 % of the measured angles; shape (rms of ln(p/truth) about its mean) ≤ 3 %;
 #: |g − g_true| ≤ 3·g_std + 0.01.

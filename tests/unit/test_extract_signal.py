@@ -12,7 +12,7 @@ from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.extract.frames import MIN_SIGNAL_SAMPLES, check_signal
 from phasecat.pipelines.rawio import read_raw, write_dng
 from phasecat.schemas import ExtractionOptions
-from tests.test_extract_helpers import make_capture
+from phasecat.testing.captures import make_capture
 
 
 def _noise_frame(rng: np.random.Generator, size: tuple[int, int] = (1200, 800)) -> np.ndarray:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_every_package_folder_is_installed() -> None:
@@ -19,7 +19,7 @@ def test_every_package_folder_is_installed() -> None:
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {"phasecat"} | {
         "phasecat." + ".".join(p.parent.relative_to(ROOT).parts)
-        for top in ("schemas", "pipelines", "services")
+        for top in ("schemas", "pipelines", "services", "testing")
         for p in (ROOT / top).rglob("__init__.py")
         if "migrations" not in p.parts
     }

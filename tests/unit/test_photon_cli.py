@@ -11,7 +11,7 @@ import pytest
 
 from phasecat.pipelines.photon import Medium, SlabScene, choose_engine, simulate, simulated_profiles
 from phasecat.services.cli import main
-from tests.photon_helpers import pull, require_opencl
+from tests.support.photon import pull, require_opencl
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -8,7 +8,7 @@ import pytest
 from phasecat.pipelines.photon import Beam, Medium, SlabScene, Tank
 from phasecat.pipelines.photon.opencl import run_opencl
 from phasecat.pipelines.photon.reference import run_reference, sample_one_minus_mu
-from tests.photon_helpers import chi2, pull, require_opencl
+from tests.support.photon import chi2, pull, require_opencl
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -12,7 +12,7 @@ import pytest
 from phasecat.pipelines.phase import HenyeyGreenstein, TabulatedPhase, phase_grid
 from phasecat.pipelines.photon import Medium, SlabScene, simulate
 from phasecat.pipelines.photon.opencl import KERNEL_PATH, get_runtime, run_opencl
-from tests.photon_helpers import energy_balance, pull, require_opencl
+from tests.support.photon import energy_balance, pull, require_opencl
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -12,7 +12,7 @@ import pytest
 from phasecat.pipelines.photon import Medium, SlabScene, simulate
 from phasecat.pipelines.photon.analytic import diffusion_slab
 from phasecat.services.cli import main
-from tests.photon_helpers import require_opencl
+from tests.support.photon import require_opencl
 
 _TALLY_SUM = ("diffuse_reflectance", "unscattered_transmittance", "diffuse_transmittance", "absorbed", "truncated")
 
@@ -90,7 +90,7 @@ def test_cli_asks_before_a_run_of_hours(capsys: pytest.CaptureFixture[str]) -> N
 def test_extract_flags_zero_coefficients(tmp_path: Path) -> None:
     from phasecat.pipelines.extract import extract_frame_set
     from phasecat.schemas import Channel, ChannelCoefficients, ExtractionOptions
-    from tests.test_extract_helpers import make_capture
+    from phasecat.testing.captures import make_capture
 
     cap = make_capture(tmp_path, phase="hg:0.9", tau=0.05, size=(400, 300), center=(200.5, 150.5), seed=3)
     zero = {Channel(c): ChannelCoefficients(sigma_t=0.0, sigma_s=0.0) for c in "RGB"}

@@ -10,7 +10,7 @@ import pytest
 from phasecat.pipelines.photon import Beam, Medium, SlabScene, simulate
 from phasecat.pipelines.photon.analytic import order1_profile, single_scattering
 from tests.conftest import require
-from tests.photon_helpers import chi2, pull, require_opencl
+from tests.support.photon import chi2, pull, require_opencl
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from phasecat.schemas import ExtractionResult, RigCalibration
 from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.settings import CatalogueSettings, parse_tokens
-from tests.catalogue.helpers import READ, TOKENS, WRITE, LiveServer, hg_table
+from phasecat.testing.catalogue import READ, TOKENS, WRITE, LiveServer, hg_table
 
 PF = "/api/v1/media/milk/phase-functions"
 

@@ -15,10 +15,10 @@ from phasecat.schemas import Channel
 from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.http.etags import BodyCache
 from phasecat.services.catalogue.settings import CatalogueSettings
-from tests.catalogue.helpers import READ, TOKENS, WRITE, hg_table
+from phasecat.testing.catalogue import READ, TOKENS, WRITE, hg_table
 
 PF = "/api/v1/media/milk/phase-functions"
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture
@@ -87,7 +87,7 @@ def _publish_elsewhere(db_url: str, g: float) -> None:
     """Publish a new G version from another process (its own engine and remembered states)."""
     code = (
         "import sys; from phasecat.services.catalogue.repository import Catalogue; "
-        "from tests.catalogue.helpers import hg_table; "
+        "from phasecat.testing.catalogue import hg_table; "
         "Catalogue.from_url(sys.argv[1]).publish('milk', [hg_table(float(sys.argv[2]), 'G')])"
     )
     subprocess.run([sys.executable, "-c", code, db_url, str(g)], check=True, cwd=ROOT, timeout=120)

@@ -20,7 +20,7 @@ from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.catalogue.snapshot import write_static_snapshot
 from phasecat.services.cli import main
-from tests.catalogue.helpers import TOKENS, LiveServer, hg_table
+from phasecat.testing.catalogue import TOKENS, LiveServer, hg_table
 
 
 def _result(g: float = 0.8, **over: object) -> ExtractionResult:

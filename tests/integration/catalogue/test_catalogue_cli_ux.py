@@ -15,7 +15,7 @@ from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.cli import main
-from tests.catalogue.helpers import TOKENS, LiveServer, free_port, hg_table
+from phasecat.testing.catalogue import TOKENS, LiveServer, free_port, hg_table
 
 WRITER = "writer-token-7f3a"
 

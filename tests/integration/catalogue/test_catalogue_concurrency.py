@@ -8,7 +8,7 @@ from typing import Any
 
 from phasecat.schemas import Channel
 from phasecat.services.catalogue.repository import Catalogue
-from tests.catalogue.helpers import hg_table
+from phasecat.testing.catalogue import hg_table
 
 
 def _race_threads(cat: Catalogue, rounds: int, publishers: int, *, identical: bool = False) -> list[list[Any]]:

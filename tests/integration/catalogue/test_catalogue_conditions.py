@@ -17,7 +17,7 @@ from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.cli import main
-from tests.catalogue.helpers import TOKENS, WRITE
+from phasecat.testing.catalogue import TOKENS, WRITE
 
 
 def test_conditions_are_set_merged_and_removed_from_the_command_line(

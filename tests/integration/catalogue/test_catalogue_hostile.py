@@ -31,7 +31,7 @@ from phasecat.services.catalogue.environment import SettingsError, load_settings
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.catalogue.tables import MAX_TABLE_POINTS
-from tests.catalogue.helpers import TOKENS, WRITE, LiveServer, free_port, hg_table
+from phasecat.testing.catalogue import TOKENS, WRITE, LiveServer, free_port, hg_table
 
 PF = "/api/v1/media/milk/phase-functions"
 ERROR_FLAG = {"code": "low_snr", "channel": "R", "severity": "error", "message": "signal below the noise"}

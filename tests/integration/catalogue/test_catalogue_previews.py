@@ -17,7 +17,7 @@ from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.catalogue.snapshot import write_static_snapshot
 from phasecat.services.storage import LocalStore, sha256_bytes
-from tests.catalogue.helpers import hg_table
+from phasecat.testing.catalogue import hg_table
 
 PF = "/api/v1/media/milk/phase-functions"
 

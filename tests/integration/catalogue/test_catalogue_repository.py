@@ -24,7 +24,7 @@ from phasecat.services.catalogue.repository import (
     alias_etag,
     content_hash,
 )
-from tests.catalogue.helpers import hg_table
+from phasecat.testing.catalogue import hg_table
 
 CATALOGUE_TABLES = {
     "catalogue_media",

@@ -33,7 +33,7 @@ from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.storage import LocalStore, sha256_bytes
-from tests.catalogue.helpers import TOKENS, WRITE, hg_table
+from phasecat.testing.catalogue import TOKENS, WRITE, hg_table
 
 MAX_EXAMPLES = 8
 #: a 1×1 grey PNG

@@ -20,9 +20,9 @@ from phasecat.services.config import (
     environment_for,
     unknown_variables,
 )
-from tests.services.servers import http_get, pipeline_env, wait_for
-from tests.services.synthetic import FrameFactory
-from tests.services.test_render_task import make_catalogue
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import http_get, pipeline_env, wait_for
+from tests.integration.services.test_render_task import make_catalogue
 
 SECRET = "Zq8v-Lw3n-Pp0x-Rt7y-Kd2m-hidden"
 

@@ -7,9 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from tests.services.servers import VersityGW, wait_for, worker_ready
-from tests.services.synthetic import FrameFactory
-from tests.services.test_pipeline_outages import _agent, _check_exactly_once, _outbox, _setup, _wait_done
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import VersityGW, wait_for, worker_ready
+from tests.integration.services.test_pipeline_outages import (
+    _agent,
+    _check_exactly_once,
+    _outbox,
+    _setup,
+    _wait_done,
+)
 
 pytestmark = [pytest.mark.integration]
 
@@ -40,7 +46,7 @@ def test_agent_killed_with_frames_in_outbox(tmp_path: Path, distributed_env: dic
 def test_full_disk_stops_the_agent_loudly(tmp_path: Path, distributed_env: dict[str, str],
                                           frame_factory: FrameFactory) -> None:
     """The outbox cannot grow (a file-size limit, as a full disk): the agent stops, names the file, deletes nothing."""
-    from tests.services.servers import Process, agent_argv
+    from phasecat.testing.servers import Process, agent_argv
 
     files = [f for i in range(30) for f in frame_factory.write_set(tmp_path / "in", f"f{i:02d}", seed=200 + i).frames]
     cal = frame_factory.write_calibration(tmp_path / "rig.json")

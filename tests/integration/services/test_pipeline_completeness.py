@@ -20,9 +20,9 @@ from phasecat.services.agent.watcher import CompletenessTracker, list_candidates
 from phasecat.services.config import PhasecatSettings
 from phasecat.services.jobs import JobStore
 from phasecat.services.storage import LocalStore
-from tests.services.servers import settings_for, wait_for, worker_ready
-from tests.services.synthetic import FrameFactory
-from tests.services.test_pipeline_outages import _agent, _outbox, _setup
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import settings_for, wait_for, worker_ready
+from tests.integration.services.test_pipeline_outages import _agent, _outbox, _setup
 
 T0 = 1_000_000_000_000  # ns: files get old mtimes, the tracker's clock is explicit
 

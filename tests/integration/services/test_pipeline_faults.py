@@ -12,8 +12,8 @@ from sqlalchemy import select
 from phasecat.services.jobs import DeliveryRow, JobStore
 from phasecat.services.storage import open_store
 from phasecat.services.worker.app import client_app, queue_lengths
-from tests.services.servers import Process, agent_argv, settings_for, wait_for, worker, worker_ready
-from tests.services.synthetic import FrameFactory
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import Process, agent_argv, settings_for, wait_for, worker, worker_ready
 
 pytestmark = [pytest.mark.integration]
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from phasecat.services.jobs import JobStore
-from tests.services.servers import Process, agent_argv, settings_for, wait_for, worker, worker_ready
-from tests.services.synthetic import FrameFactory
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import Process, agent_argv, settings_for, wait_for, worker, worker_ready
 
 pytestmark = [pytest.mark.integration]
 

@@ -17,7 +17,8 @@ from phasecat.services.agent.outbox import Outbox
 from phasecat.services.jobs import JobStore
 from phasecat.services.keys import frame_key
 from phasecat.services.storage import open_store
-from tests.services.servers import (
+from phasecat.testing.frames import FrameFactory, WrittenSet
+from phasecat.testing.servers import (
     Process,
     RedisServer,
     VersityGW,
@@ -27,7 +28,6 @@ from tests.services.servers import (
     worker,
     worker_ready,
 )
-from tests.services.synthetic import FrameFactory, WrittenSet
 
 pytestmark = [pytest.mark.integration]
 

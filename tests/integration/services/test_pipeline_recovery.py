@@ -11,9 +11,9 @@ import pytest
 
 from phasecat.services.config import PhasecatSettings
 from phasecat.services.jobs import FrameSetStatus, JobStore
-from tests.services.servers import settings_for, wait_for, worker, worker_ready
-from tests.services.synthetic import FrameFactory
-from tests.services.test_pipeline_faults import _upload
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import settings_for, wait_for, worker, worker_ready
+from tests.integration.services.test_pipeline_faults import _upload
 
 pytestmark = [pytest.mark.integration]
 

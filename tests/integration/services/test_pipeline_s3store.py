@@ -12,7 +12,7 @@ import pytest
 from phasecat.services.keys import frame_key
 from phasecat.services.s3store import S3Store
 from phasecat.services.storage import ChecksumMismatch, NotFound, StoreUnavailable
-from tests.services.servers import VersityGW
+from phasecat.testing.servers import VersityGW
 
 pytestmark = [pytest.mark.integration]
 

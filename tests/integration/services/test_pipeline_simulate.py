@@ -9,7 +9,7 @@ import pytest
 from phasecat.schemas import ChannelScene, SimulationRequest, SimulationResult
 from phasecat.services.storage import open_store
 from phasecat.services.worker.app import client_app
-from tests.services.servers import settings_for, wait_for, worker, worker_ready
+from phasecat.testing.servers import settings_for, wait_for, worker, worker_ready
 
 pytestmark = [pytest.mark.integration]
 

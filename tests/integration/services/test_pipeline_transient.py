@@ -19,10 +19,10 @@ import pytest
 
 from phasecat.services.jobs import JobStore
 from phasecat.services.requeue import requeue
-from tests.services import servers
-from tests.services.servers import VersityGW, wait_for
-from tests.services.synthetic import FrameFactory
-from tests.services.test_pipeline_faults import _upload
+from phasecat.testing import servers
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import VersityGW, wait_for
+from tests.integration.services.test_pipeline_faults import _upload
 
 #: retries a fixed budget allowed before giving up (the outage below outlasts them)
 OLD_RETRY_BUDGET = 5

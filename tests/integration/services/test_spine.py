@@ -16,9 +16,9 @@ from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.keys import frame_key, parse_key, preview_key, result_object_key, simulation_key
 from phasecat.services.storage import LocalStore, sha256_file
 from phasecat.services.worker.simulate import run_simulation
-from tests.services.synthetic import FrameFactory
+from phasecat.testing.frames import FrameFactory
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SERVICES = ROOT / "services"
 
 #: the photon kernel's content at each ENGINE_VERSION: a kernel change must come with a new version

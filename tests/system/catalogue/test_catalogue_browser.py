@@ -23,7 +23,7 @@ from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.repository import Catalogue, MeasurementInput
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.catalogue.snapshot import write_static_snapshot
-from tests.catalogue.helpers import TOKENS, LiveServer, hg_table
+from phasecat.testing.catalogue import TOKENS, LiveServer, hg_table
 from tests.conftest import require
 
 pytestmark = pytest.mark.browser
@@ -38,7 +38,7 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-SCREENSHOT = Path(__file__).resolve().parents[2] / "docs" / "catalogue.png"
+SCREENSHOT = Path(__file__).resolve().parents[3] / "docs" / "catalogue.png"
 
 
 def _chromium() -> str:

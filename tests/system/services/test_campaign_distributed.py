@@ -21,10 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.catalogue.helpers import PG_BIN_GLOB, create_database, pg_ctl_path, postgres_server
-from tests.conftest import require, require_binary
-from tests.services.campaign_data import write_campaign
-from tests.services.servers import (
+from phasecat.testing.catalogue import PG_BIN_GLOB, create_database, pg_ctl_path, postgres_server
+from phasecat.testing.servers import (
     Process,
     RedisServer,
     VersityGW,
@@ -37,6 +35,8 @@ from tests.services.servers import (
     worker,
     worker_ready,
 )
+from tests.conftest import require, require_binary
+from tests.support.campaign_data import write_campaign
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

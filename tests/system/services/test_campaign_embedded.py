@@ -20,7 +20,7 @@ from phasecat.services.commands.lineage import lineage
 from phasecat.services.embedded import embedded_settings, start_worker
 from phasecat.services.jobs import DeliveryRow, JobStore
 from phasecat.services.reextract import ItemStore, reextract
-from tests.services.campaign_data import write_campaign
+from tests.support.campaign_data import write_campaign
 
 pytestmark = pytest.mark.integration
 

@@ -13,10 +13,10 @@ import pytest
 
 from phasecat.services.config import PhasecatSettings
 from phasecat.services.jobs import JobStore
+from phasecat.testing.frames import FrameFactory
 from tests.conftest import require_binary
-from tests.services.synthetic import FrameFactory
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 DEPLOY = ROOT / "deploy"
 
 
@@ -101,7 +101,7 @@ def test_make_up_runs_the_topology_and_make_down_stops_it(tmp_path: Path, frame_
         assert settings.database.url.startswith("postgresql://") and settings.store.url.startswith("s3://")
         frame_factory.write_set(state / "incoming", "s0", seed=3)
         jobs = JobStore(settings.database.url)
-        from tests.services.servers import wait_for
+        from phasecat.testing.servers import wait_for
 
         wait_for(lambda: jobs.counts(campaign="local").get("done", 0) == 1, timeout=240,
                  what="the frame set to be extracted\n" + (state / "logs" / "worker-extract.log").read_text()[-2000:])

@@ -15,7 +15,8 @@ import pytest
 from phasecat.schemas import ExtractionResult
 from phasecat.services.jobs import JobStore
 from phasecat.services.storage import open_store
-from tests.services.servers import (
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.servers import (
     Process,
     agent_argv,
     free_port,
@@ -25,7 +26,6 @@ from tests.services.servers import (
     worker,
     worker_ready,
 )
-from tests.services.synthetic import FrameFactory
 
 pytestmark = [pytest.mark.integration]
 
@@ -127,7 +127,7 @@ def test_status_command_lists_states(tmp_path: Path, embedded_env: dict[str, str
     import subprocess
     import sys
 
-    from tests.services.servers import ROOT
+    from phasecat.testing.servers import ROOT
 
     s = settings_for(embedded_env)
     jobs = JobStore(s.database.url)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from phasecat.testing.frames import FrameFactory
+from phasecat.testing.load import run_load
 from tests.conftest import require_binary
-from tests.services.load import run_load
-from tests.services.synthetic import FrameFactory
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -20,7 +20,7 @@ from phasecat.services.keys import render_task_id
 from phasecat.services.storage import open_store, sha256_bytes
 from phasecat.services.worker.app import client_app, queue_lengths
 from phasecat.services.worker.extract import render_enqueuer
-from tests.services.synthetic import FrameFactory
+from phasecat.testing.frames import FrameFactory
 
 pytestmark = [pytest.mark.integration]
 

@@ -8,7 +8,7 @@ import pytest
 
 from phasecat.schemas import ExtractionOptions
 from phasecat.services.embedded import run_embedded_campaign, summarise
-from tests.services.synthetic import FrameFactory
+from phasecat.testing.frames import FrameFactory
 
 pytestmark = [pytest.mark.integration]
 

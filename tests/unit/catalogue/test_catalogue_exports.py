@@ -16,7 +16,7 @@ from phasecat.services.catalogue import exports
 from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.catalogue.settings import CatalogueSettings
-from tests.catalogue.helpers import TOKENS, hg_table
+from phasecat.testing.catalogue import TOKENS, hg_table
 from tests.conftest import require
 
 G = 0.8

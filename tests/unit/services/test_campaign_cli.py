@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from phasecat.services.cli import main
-from tests.services.campaign_data import write_campaign
+from tests.support.campaign_data import write_campaign
 
 
 def test_validate_accepts_and_refuses_naming_the_field(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
