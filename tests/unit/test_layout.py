@@ -11,6 +11,7 @@ file:line and length of each long function).
 from __future__ import annotations
 
 import ast
+import functools
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ def _is_migration(path: Path) -> bool:
     return "migrations" in path.relative_to(ROOT).parts
 
 
+@functools.cache
 def module_files() -> dict[str, Path]:
     """Every module of the package: dotted name → file (migrations are loaded by path, not imported)."""
     out = {PACKAGE: ROOT / "__init__.py"}
@@ -75,7 +77,7 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> list[Import]:
     is_package = path.name == "__init__.py"
     package = name if is_package else name.rpartition(".")[0]
     out: list[Import] = []
-    for node, type_only in _import_nodes(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+    for node, type_only in _import_nodes(_tree(path)):
         targets: list[str] = []
         if isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]
@@ -101,6 +103,12 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> list[Import]:
     return out
 
 
+@functools.cache
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
+@functools.cache
 def import_graph() -> tuple[dict[str, Path], dict[str, list[Import]]]:
     modules = module_files()
     return modules, {name: imports_of(name, path, modules) for name, path in modules.items()}
@@ -226,8 +234,7 @@ def _functions(tree: ast.AST, prefix: str = "") -> Iterator[tuple[str, ast.Funct
 def test_no_function_over_120_lines() -> None:
     long = []
     for path in module_files().values():
-        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
-        for qualname, node in _functions(tree):
+        for qualname, node in _functions(_tree(path)):
             n = (node.end_lineno or node.lineno) - node.lineno + 1
             if n > MAX_FUNCTION_LINES:
                 long.append(f"  {_rel(path)}:{node.lineno} {qualname}: {n} lines")
