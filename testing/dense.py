@@ -44,13 +44,14 @@ def dense_capture(
     size: tuple[int, int] = (800, 600), seed: int = 5, ms_photons: int = 4_000_000, name: str = "frame",
     exposures: tuple[float, ...] = (1 / 25,), ms_seed: int = 99,
 ) -> Capture:
-    """A capture whose halo holds every scattering order (exact E1 + the tracer's E_ms, seed 99); with
-    the defaults a 200 mm × 150 mm screen at L = 50 mm (corners at θ ≈ 68°).
+    """A capture whose halo holds every scattering order (exact E1 + the tracer's E_ms, ``ms_photons``
+    photons with seed ``ms_seed``); with the defaults a 200 mm × 150 mm screen at L = 50 mm (corners at
+    θ ≈ 68°).
 
     The frame's E_ms is one Monte Carlo realisation, a noise a real frame does not have and the
     extraction cannot see.  With 4 M photons (Mie 1 µm, σt·L = 2, albedo 1, 6.85 mm annuli) its standard
-    error is 6 % of E1 at 32°, 16 % at 42° and 39 % at 49°: enough to decide a fit's success by the
-    realisation (it differed between AVX2 and AVX-512 float rounding).  16 M photons halve it."""
+    error is 6 % of E1 at 32°, 16 % at 42° and 39 % at 49°, so a fit's outcome at large σt·L depends on
+    the realisation (and with it on the CPU: AVX2 and AVX-512 round the tracer's float32 differently)."""
     st = tau / depth_mm
     ss = albedo * st
     w, h = size

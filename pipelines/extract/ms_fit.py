@@ -511,7 +511,8 @@ def fit_multiple_scattering(
             m = np.asarray(t.measured, bool)
             v = t.values_array()
             bad = np.nonzero(m & ~(np.isfinite(v) & (v > 0)))[0]
-            if not bad.size:
+            if not bad.size or _after_inner_ringing(v, m, bad) is not None:
+                # positive, or dips only where the inner edge rings: the range's start moves below
                 current = cand
                 final_sub = sub
                 break
