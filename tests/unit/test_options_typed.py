@@ -242,7 +242,7 @@ def test_catalogue_medium_conditions_name_the_nearest_key(tmp_path: Path, capsys
 def test_the_api_answers_an_unknown_key_with_a_problem_naming_the_nearest(tmp_path: Path) -> None:
     from phasecat.services.catalogue.api import create_app
     from phasecat.services.catalogue.settings import CatalogueSettings
-    from tests.catalogue.helpers import TOKENS, WRITE, hg_table
+    from phasecat.testing.catalogue import TOKENS, WRITE, hg_table
 
     settings = CatalogueSettings(database_url=f"sqlite:///{tmp_path / 'catalogue.sqlite'}", api_tokens=TOKENS)
     with TestClient(create_app(settings)) as client:
