@@ -35,7 +35,6 @@ from .common import (
     Channel,
     PhasecatModel,
     PhaseNormalization,
-    Provenance,
     is_slug,
 )
 from .lineage import VersionLineage
@@ -44,6 +43,7 @@ from .phase import PhaseFit, PhaseFunctionTable, sphere_integral
 from .records import (
     FrameRef,
     Medium,
+    Provenance,
     RigCalibration,
     ScreenMapping,
     ScreenResponse,

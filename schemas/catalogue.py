@@ -14,10 +14,10 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import Field
 
-from .common import SCHEMA_VERSION, Channel, FiniteFloat, PhasecatModel, Provenance, Sha256, Slug
+from .common import SCHEMA_VERSION, Channel, FiniteFloat, PhasecatModel, Sha256, Slug
 from .messages import QualityFlag
 from .phase import PhaseFunctionTable
-from .records import ChannelCoefficients, MeasurementConditions
+from .records import ChannelCoefficients, MeasurementConditions, Provenance
 
 #: Lower-case tag: letters, digits, '.', '_' and '-' (no spaces, never a path).
 TAG_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,39}$"

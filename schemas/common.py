@@ -22,7 +22,6 @@ from pydantic import (
     Field,
     ModelWrapValidatorHandler,
     ValidationError,
-    field_validator,
     model_validator,
 )
 from pydantic_core import InitErrorDetails, PydanticCustomError
@@ -188,43 +187,3 @@ def check_finite_sequence(name: str, values: list[float]) -> list[float]:
 
 def is_slug(text: str) -> bool:
     return bool(_SLUG_RE.match(text))
-
-
-class Provenance(PhasecatModel):
-    """Where a result came from: enough to reproduce it."""
-
-    schema_version: str = SCHEMA_VERSION
-    source: str = Field(
-        description="what produced it: 'extraction', 'simulation', 'synthetic-truth', 'import', 'model'"
-    )
-    algorithm_version: str | None = Field(default=None, description="version of the producing algorithm")
-    method: str | None = Field(default=None, description="estimator or engine, e.g. 'inverse'")
-    frame_sha256: list[Sha256] = Field(default_factory=list, description="input frames, content hashes")
-    calibration_sha256: Sha256 | None = None
-    parameters: dict[str, Any] = Field(default_factory=dict, description="options that change the result")
-    campaign: str | None = None
-    rig_id: str | None = None
-    created_at: datetime = Field(default_factory=utc_now)
-    notes: str | None = None
-    reason: str | None = Field(default=None, description="why this result (or catalogue version) exists")
-    conditions: dict[str, Any] | None = Field(
-        default=None, description="measurement conditions, the fields of MeasurementConditions that are set: "
-        "temperature_c (°C), dilution (factor ≥ 1), base, notes, camera")
-    frames: list[dict[str, Any]] = Field(
-        default_factory=list,
-        description="each input frame: sha256, object_key, filename, rig_id, campaign, captured_at, exposure_time_s, role")
-    parents: list[dict[str, Any]] = Field(
-        default_factory=list,
-        description="versions this one derives from: {channel, version, rig_id?, result_key?, role?}")
-
-    @field_validator("conditions", mode="before")
-    @classmethod
-    def _typed_conditions(cls, value: Any) -> Any:
-        """Checked as :class:`~phasecat.schemas.records.MeasurementConditions` (an unknown key is refused
-        with the nearest name), kept as the mapping of the fields that are set."""
-        # lazy: records imports this module
-        from .records import MeasurementConditions
-
-        if value is None or isinstance(value, MeasurementConditions):
-            return None if value is None else value.compact() or None
-        return MeasurementConditions.model_validate(value).compact() or None

@@ -21,14 +21,20 @@ from .common import (
     NonNegativeFloat,
     PhasecatModel,
     PositiveFloat,
-    Provenance,
     Sha256,
     Slug,
     SuggestUnknownKeys,
     utc_now,
 )
 from .phase import PhaseFit, PhaseFunctionTable
-from .records import ChannelCoefficients, CompactConditions, FrameRef, MeasurementConditions, RigCalibration
+from .records import (
+    ChannelCoefficients,
+    CompactConditions,
+    FrameRef,
+    MeasurementConditions,
+    Provenance,
+    RigCalibration,
+)
 
 
 def canonical_sha256(payload: Any) -> str:

@@ -14,9 +14,9 @@ from .common import (
     FiniteFloat,
     PhasecatModel,
     PhaseNormalization,
-    Provenance,
     check_finite_sequence,
 )
+from .records import Provenance
 
 #: Relative tolerance on ∫p dω when a table claims to be normalised.  Tables are
 #: stored as sampled values; the trapezoid rule in cosθ on a grid refined near the

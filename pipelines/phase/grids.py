@@ -15,8 +15,6 @@ import numpy as np
 
 from .._validation import finite_number
 from ._base import DEFAULT_GRID_N, FloatArray, _angles_xy, _check_g, _check_n
-from .mie import MiePhase
-from .models import HenyeyGreenstein, TabulatedPhase, TwoLobeHG
 
 
 def _peak_width_c(g: float) -> float:
@@ -95,19 +93,11 @@ def phase_grid(
 
 
 def grid_for(model: Any, n: int = DEFAULT_GRID_N) -> FloatArray:
-    """A :func:`phase_grid` suited to ``model``: its lobes (HG, 2HG), its diffraction peak (Mie)."""
-    if isinstance(model, HenyeyGreenstein):
-        return phase_grid(model.g, n)
-    if isinstance(model, TwoLobeHG):
-        lobes = [(gv, w) for gv, w in ((model.g1, model.weight), (model.g2, 1.0 - model.weight)) if w > 0]
-        return phase_grid([gv for gv, _ in lobes], n, lobe_weights=[w for _, w in lobes])
-    if isinstance(model, MiePhase):
-        # diffraction lobe of the largest relevant size: width ~1/x in θ, 1/(2x²) in x
-        xmax = model.size_parameter * (math.exp(2.0 * model.sigma_ln) if model.sigma_ln else 1.0)
-        c = min(0.5 / xmax**2, _peak_width_c(max(min(model.mean_cosine(), 0.9999), 1e-3)))
-        # the g whose HG peak width is c: (1−g)²/(2g) = c
-        g_eq = 1.0 + c - math.sqrt(c * c + 2.0 * c)
-        return phase_grid(min(max(g_eq, 0.0), 0.9999), n)
-    if isinstance(model, TabulatedPhase):
-        return np.asarray(model.theta)
+    """A :func:`phase_grid` suited to ``model``: its own ``theta_grid(n)`` where it has one (HG and 2HG
+    refine at their lobes, Mie at its diffraction peak, a table keeps its nodes), else a grid refined for
+    an HG lobe of the model's mean cosine.  Dispatching on the model's method keeps this module free of
+    the model classes (they use it)."""
+    own = getattr(model, "theta_grid", None)
+    if callable(own):
+        return np.asarray(own(n), dtype=np.float64)
     return phase_grid(_check_g("mean_cosine", model.mean_cosine()), n)

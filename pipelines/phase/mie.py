@@ -16,7 +16,8 @@ from numpy.polynomial import legendre as _leg
 from numpy.typing import ArrayLike
 
 from .._validation import finite_number
-from ._base import FOUR_PI, TWO_PI, FloatArray, _angles_xy, _check_n, _fmt, _Frozen, _mu_xy
+from ._base import DEFAULT_GRID_N, FOUR_PI, TWO_PI, FloatArray, _angles_xy, _check_n, _fmt, _Frozen, _mu_xy
+from .grids import _peak_width_c, phase_grid
 from .models import _ModelMethods
 
 #: Representative vacuum wavelengths of the camera channels, nm (used for per-channel Mie models).
@@ -171,6 +172,15 @@ class MiePhase(_ModelMethods, _Frozen):
     def cap_mass(self, x: ArrayLike) -> FloatArray:
         xa = np.clip(np.asarray(x, dtype=np.float64), 0.0, 2.0)
         return np.asarray(np.clip(1.0 - _leg.legval(1.0 - xa, self._cdf_coef), 0.0, 1.0))
+
+    def theta_grid(self, n: int = DEFAULT_GRID_N) -> FloatArray:
+        """θ grid (rad) refined at the diffraction peak of the largest relevant size."""
+        # diffraction lobe of the largest relevant size: width ~1/x in θ, 1/(2x²) in x
+        xmax = self.size_parameter * (math.exp(2.0 * self.sigma_ln) if self.sigma_ln else 1.0)
+        c = min(0.5 / xmax**2, _peak_width_c(max(min(self.mean_cosine(), 0.9999), 1e-3)))
+        # the g whose HG peak width is c: (1−g)²/(2g) = c
+        g_eq = 1.0 + c - math.sqrt(c * c + 2.0 * c)
+        return phase_grid(min(max(g_eq, 0.0), 0.9999), n)
 
     def spec(self) -> str:
         m = self.m_rel

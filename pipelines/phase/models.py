@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 
 from .._validation import finite_number
 from ._base import (
+    DEFAULT_GRID_N,
     DEFAULT_SAMPLING_N,
     FOUR_PI,
     TWO_PI,
@@ -35,6 +36,7 @@ from ._base import (
     _monotone_mu,
     _mu_xy,
 )
+from .grids import grid_for, phase_grid
 
 # --------------------------------------------------------------------------------------------
 # protocol
@@ -66,8 +68,6 @@ class _ModelMethods:
     (the exact distribution P(1 − μ < x)), and a model with a closed form overrides them."""
 
     def to_table(self, theta: ArrayLike | None = None) -> TabulatedPhase:
-        from .grids import grid_for  # lazy: grids imports these models to tell them apart
-
         th = grid_for(self) if theta is None else np.asarray(theta, dtype=np.float64)  # type: ignore[arg-type]
         return TabulatedPhase(th, self.pdf(th))  # type: ignore[attr-defined]
 
@@ -131,6 +131,10 @@ class HenyeyGreenstein(_ModelMethods):
         mu[0], mu[-1] = -1.0, 1.0
         return _monotone_mu(mu)
 
+    def theta_grid(self, n: int = DEFAULT_GRID_N) -> FloatArray:
+        """θ grid (rad) refined at this lobe's forward peak (:func:`phase_grid`)."""
+        return phase_grid(self.g, n)
+
     def spec(self) -> str:
         return f"hg:{_fmt(self.g)}"
 
@@ -169,6 +173,11 @@ class TwoLobeHG(_ModelMethods):
         xa = np.asarray(x, dtype=np.float64)
         w = self.weight
         return w * _hg_cap_mass(self.g1, xa) + (1.0 - w) * _hg_cap_mass(self.g2, xa)
+
+    def theta_grid(self, n: int = DEFAULT_GRID_N) -> FloatArray:
+        """θ grid (rad) refined at both lobes, each by its weight (a lobe of weight 0 is left out)."""
+        lobes = [(gv, w) for gv, w in ((self.g1, self.weight), (self.g2, 1.0 - self.weight)) if w > 0]
+        return phase_grid([gv for gv, _ in lobes], n, lobe_weights=[w for _, w in lobes])
 
     def spec(self) -> str:
         return f"2hg:{_fmt(self.weight)},{_fmt(self.g1)},{_fmt(self.g2)}"
@@ -356,6 +365,10 @@ class TabulatedPhase(_Frozen):
             return self
         th = np.asarray(theta, dtype=np.float64)
         return TabulatedPhase(th, self.pdf(th))
+
+    def theta_grid(self, n: int = DEFAULT_GRID_N) -> FloatArray:
+        """The table's own nodes (rad); ``n`` is ignored."""
+        return np.asarray(self.theta)
 
     def spec(self) -> str:
         if self.source is not None:
