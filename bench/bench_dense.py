@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
 def _started_from(g0: float) -> Iterator[None]:
     """The fit started from HG(``g0``) instead of the best all-orders HG (instrumentation: the
     start's influence on the paper setting, where the data determine only the forward angles)."""
-    from phasecat.pipelines.extract import ms_fit
+    from phasecat.pipelines.extract.ms import fit as ms_fit
 
     orig = ms_fit.fit_multiple_scattering
 
@@ -161,7 +161,7 @@ def _range_budget(cap: Any, *, perturbed: dict[str, Any]) -> list[str]:
     error MS_MODEL_REL·E_ms (correlated over the window) added — the criterion itself."""
     import numpy as np
 
-    from phasecat.pipelines.extract import ms_fit
+    from phasecat.pipelines.extract.ms import fit as ms_fit
 
     rec: dict[str, Any] = {}
     orig = ms_fit.determined_bins

@@ -111,8 +111,8 @@ def _profiles(
     Returns (selection per channel, bin width, r_max, beam radius in mm)."""
     from phasecat.pipelines.extract.binning import radial_profiles
     from phasecat.pipelines.extract.center import find_beam_center
-    from phasecat.pipelines.extract.core import _spot_extent_mm, select_bins
     from phasecat.pipelines.extract.frames import check_signal, decode, merge
+    from phasecat.pipelines.extract.frontend import select_bins, spot_extent_mm
     from phasecat.pipelines.extract.geometry import screen_geometry
     from phasecat.pipelines.extract.spot import correct_lattice_sampling, measure_spot
 
@@ -152,12 +152,12 @@ def _profiles(
     profs = radial_profiles(mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, bin_mm=bin_mm, r_max_mm=r_max,
                             channels=ch_idx, radius_mm=radius)
     spot = measure_spot(mosaic, profs, center_xy=(cx, cy), pixel_pitch_mm=pitch,
-                        max_mm=min(max(5.0, 3.0 * _spot_extent_mm(calibration, pitch)), 0.25 * r_max))
+                        max_mm=min(max(5.0, 3.0 * spot_extent_mm(calibration, pitch)), 0.25 * r_max))
     beam_r = float(calibration.beam_radius_mm)
     if spot.radius_mm is not None and abs(spot.radius_mm - beam_r) > max(0.15 * beam_r, pitch):
         beam_r = float(spot.radius_mm)
     cal = calibration.model_copy(update={"beam_radius_mm": beam_r})
-    spot_mm = max(_spot_extent_mm(cal, pitch), spot.edge_mm)
+    spot_mm = max(spot_extent_mm(cal, pitch), spot.edge_mm)
     correct_lattice_sampling(profs, mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, from_mm=spot_mm)
     r_core = max(spot_mm, 2.0 * bin_mm)
     sels = {c: select_bins(profs[_CH_INDEX[c]], r_core_min=r_core, r_max=r_max, spot_mm=spot_mm) for c in chans}

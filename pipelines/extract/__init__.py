@@ -11,6 +11,10 @@ Pipeline (modules):
   mosaic: Σ DN / Σ t over unsaturated exposures, then t²/(σ_read² + x̂·t/gain) weights from that pilot
   when the rig's read noise and gain are known; samples above 90 % of full scale are left to shorter
   exposures, samples saturated in every exposure are masked.
+* ``frontend``  — the front end that the screen-response calibration shares: beam centre (the rig's,
+  or ``center``), region of interest and bin width, merge, radial profiles, the spot and the beam
+  radius used, the lattice correction, the choice of bins; the extraction's own noise terms (spot
+  shot/read noise, the centre's error) and the clear-water reference frame's profiles.
 * ``center``    — beam centre: peak of a strided preview (no-beam check against the pixel noise), spot
   centroid, then a mean-shift centroid of the halo (green samples) that uses the radial symmetry.
 * ``binning``   — radial profiles per channel from the CFA samples with ``np.bincount`` (count, Σv, Σv²
@@ -31,12 +35,19 @@ Pipeline (modules):
   log space, Akaike-weighted fill of the unmeasured range matched to the data at each boundary;
   ∫p dω = 1 with the fill; the scale's 1σ (statistics, model spread, boundary mismatch, ≥ 3 % of the
   filled mass) is part of every sample's σ.
-* ``core``      — per channel: estimate, normalise, beam normalisation when a bracket recorded the spot
+* ``estimate``  — one channel's estimate as an outcome: an estimator on the selected bins, mapped to
+  the output grid, filled and normalised, with its table and diagnostics (``linalg``: interpolation
+  matrix).
+* ``normalisation`` — the absolute scale: beam normalisation when a bracket recorded the spot
   unsaturated (spot power minus the modelled halo under it, from the spot shape of all CFA samples
   times each channel's level, so that a sparse channel's lattice does not decide it; with caller-given
   coefficients it replaces the sphere scale, ``extra['normalisation']`` = 'auto' | 'beam' | 'sphere'),
-  coefficients from a clear-water reference frame, quality flags.
-* ``ms``, ``ms_fit`` — multiple-scattering correction with the photon tracer.  Default (``ms_method``
+  coefficients from a clear-water reference frame, the last guard of ∫p dω = 1.
+* ``channel``   — one channel in order: bins, estimate, reference coefficients, the multiple-scattering
+  decision and correction.
+* ``core``      — :func:`extract_frame_set`: decode, front end, every channel, normalisation, result.
+* ``ms``        — multiple-scattering correction with the photon tracer (a subpackage: ``decision``,
+  ``correct``, ``fit``, ``fixed_point``, ``start``, ``tracer``, ``rounds``).  Default (``ms_method``
   'fit', inverse estimator): a Gauss–Newton fit of the whole model Ē = K x + M(x), each step the
   inverse solve of Ē − M(x_k) + J x_k = (K + J) x under the same prior, M and its Jacobian J from
   photon paths recorded by the float64 reference tracer and reweighted to the current curve (common
@@ -58,7 +69,7 @@ multiple of E1).
 from __future__ import annotations
 
 from .core import ALGORITHM_VERSION, extract_frame_set
-from .ms_fit import MsRound
+from .ms import MsRound
 from .plot import plot_extraction
 
 __all__ = ["ALGORITHM_VERSION", "MsRound", "extract_frame_set", "plot_extraction"]
