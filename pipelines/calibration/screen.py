@@ -48,10 +48,14 @@ _CH_INDEX = {"R": 0, "G": 1, "B": 2}
 
 @dataclass
 class ScreenCalibration:
+    """A measured T(θ) with what it rests on: the degrees' fits, the selected bins of every channel
+    (``r_mm`` in mm, ``y`` and ``se`` in DN/s), the seconds per step and the beam centre (px) found."""
+
     response: ScreenResponse
     degrees: list[dict[str, float]] = field(default_factory=list)
     profiles: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
+    beam_center_px: tuple[float, float] | None = None
 
 
 def _per_channel(value: float | Sequence[float] | Mapping[str, float], name: str, chans: Sequence[str]) -> dict[str, float]:
@@ -105,63 +109,25 @@ def _phase_model(phase: Any, channel: str) -> tuple[Any, str]:
 def _profiles(
     frames: Sequence[Any], calibration: RigCalibration, chans: list[str], *, dark: Any, flat: Any,
     exposure_times_s: Sequence[float] | None, radial_bin_mm: float | None, roi_radius_mm: float | None,
-) -> tuple[dict[str, Any], float, float, float]:
-    """The extraction's front end: decode, merge, bin on the calibrated screen positions, select.
+) -> tuple[dict[str, Any], float, float, float, tuple[float, float]]:
+    """The extraction's own front end (:func:`phasecat.pipelines.extract.frontend.front_end`): decode,
+    centre, merge, bin on the calibrated screen positions, the spot, select.
 
-    Returns (selection per channel, bin width, r_max, beam radius in mm)."""
-    from phasecat.pipelines.extract.binning import radial_profiles
-    from phasecat.pipelines.extract.center import find_beam_center
-    from phasecat.pipelines.extract.frames import check_signal, decode, merge
-    from phasecat.pipelines.extract.frontend import select_bins, spot_extent_mm
-    from phasecat.pipelines.extract.geometry import screen_geometry
-    from phasecat.pipelines.extract.spot import correct_lattice_sampling, measure_spot
+    No saturation margin; the bins keep their own noise (the extraction's centre-error and spot-noise
+    terms are not part of this fit).  Returns (selection per channel, bin width in mm, r_max in mm,
+    beam radius used in mm, beam centre in px)."""
+    from phasecat.pipelines.extract.frames import decode
+    from phasecat.pipelines.extract.frontend import CH_INDEX, core_radius, front_end, select_bins
 
     decoded = decode(frames, channels=chans, exposure_times_s=exposure_times_s, role="reference frame")
     dark_f = decode([dark], channels=chans, role="dark frame")[0] if dark is not None else None
     flat_f = decode([flat], channels=chans, role="flat field")[0] if flat is not None else None
-    check_signal(decoded, margin=0.0)
-    h, w = decoded[0].shape
-    geom = screen_geometry(calibration, (w, h))
-    if calibration.beam_center_px is not None:
-        cx, cy = (float(v) for v in calibration.beam_center_px)
-    else:
-        bc = find_beam_center(decoded)
-        cx, cy = bc.x, bc.y
-    pitch = float(calibration.pixel_pitch_mm) if geom is None else geom.pitch_at(cx, cy)
-    if geom is None:
-        far = max(math.hypot(x - cx, y - cy) for x, y in ((0, 0), (w - 1, 0), (0, h - 1), (w - 1, h - 1))) * pitch
-    else:
-        far = geom.far_mm((cx, cy))
-    r_max = far
-    for lim in (calibration.screen_radius_mm, roi_radius_mm):
-        if lim is not None:
-            r_max = min(r_max, float(lim))
-    bin_mm = float(radial_bin_mm) if radial_bin_mm else max(2.0 * pitch, r_max / 300.0)
-    if r_max < 10 * bin_mm:
-        raise ValueError(f"region of interest radius {r_max:.3g} mm is under 10 radial bins of {bin_mm:.3g} mm")
-    if geom is None:
-        rp = r_max / pitch + 1
-        box = (max(0, int(math.floor(cy - rp))), min(h, int(math.ceil(cy + rp)) + 1),
-               max(0, int(math.floor(cx - rp))), min(w, int(math.ceil(cx + rp)) + 1))
-    else:
-        box = geom.box((cx, cy), r_max)
-    mosaic = merge(decoded, box, channels=chans, dark=dark_f, flat=flat_f,
-                   read_noise_dn=calibration.read_noise_dn, gain_e_per_dn=calibration.gain_e_per_dn)
-    ch_idx = tuple(_CH_INDEX[c] for c in chans)
-    radius = None if geom is None else geom.radius_mm(box, (cx, cy))
-    profs = radial_profiles(mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, bin_mm=bin_mm, r_max_mm=r_max,
-                            channels=ch_idx, radius_mm=radius)
-    spot = measure_spot(mosaic, profs, center_xy=(cx, cy), pixel_pitch_mm=pitch,
-                        max_mm=min(max(5.0, 3.0 * spot_extent_mm(calibration, pitch)), 0.25 * r_max))
-    beam_r = float(calibration.beam_radius_mm)
-    if spot.radius_mm is not None and abs(spot.radius_mm - beam_r) > max(0.15 * beam_r, pitch):
-        beam_r = float(spot.radius_mm)
-    cal = calibration.model_copy(update={"beam_radius_mm": beam_r})
-    spot_mm = max(spot_extent_mm(cal, pitch), spot.edge_mm)
-    correct_lattice_sampling(profs, mosaic, center_xy=(cx, cy), pixel_pitch_mm=pitch, from_mm=spot_mm)
-    r_core = max(spot_mm, 2.0 * bin_mm)
-    sels = {c: select_bins(profs[_CH_INDEX[c]], r_core_min=r_core, r_max=r_max, spot_mm=spot_mm) for c in chans}
-    return sels, bin_mm, r_max, beam_r
+    fe = front_end(decoded, calibration, channels=chans, margin=0.0, dark=dark_f, flat=flat_f,
+                   roi_radius_mm=roi_radius_mm, radial_bin_mm=radial_bin_mm)
+    r_core = core_radius(fe)
+    sels = {c: select_bins(fe.profiles[CH_INDEX[c]], r_core_min=r_core, r_max=fe.r_max_mm, spot_mm=fe.spot_mm)
+            for c in chans}
+    return sels, fe.bin_mm, fe.r_max_mm, float(fe.calibration.beam_radius_mm), fe.center
 
 
 def _design(
@@ -243,6 +209,129 @@ def _evaluate(fit: _DegreeFit, theta: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return t, np.sqrt(np.maximum(var, 0.0))
 
 
+def _inputs(
+    channels: Sequence[str], calibration: RigCalibration, depth_mm: float | None, phase: Any,
+    sigma_t: float | Sequence[float] | Mapping[str, float], sigma_s: float | Sequence[float] | Mapping[str, float],
+) -> tuple[list[str], float, dict[str, tuple[Any, str]], dict[str, float], dict[str, float]]:
+    """Checked arguments: (channels, depth L in mm, phase model and spec per channel, σt, σs in mm⁻¹)."""
+    chans = [str(getattr(c, "value", c)) for c in channels]
+    if not chans or any(c not in _CH_INDEX for c in chans):
+        raise ValueError(f"channels must be among R, G, B, got {list(channels)!r}")
+    L = float(calibration.depth_mm if depth_mm is None else depth_mm)
+    if not (math.isfinite(L) and L > 0):
+        raise ValueError(f"depth_mm must be positive, got {depth_mm!r}")
+    models = {c: _phase_model(phase, c) for c in chans}
+    st = _per_channel(sigma_t, "sigma_t", chans)
+    ss = _per_channel(sigma_s, "sigma_s", chans)
+    for c in chans:
+        if ss[c] <= 0:
+            raise ValueError(f"sigma_s[{c}] must be > 0 mm⁻¹: a reference that does not scatter shows no halo")
+        if ss[c] > st[c] * (1 + 1e-12):
+            raise ValueError(f"sigma_s[{c}] = {ss[c]!r} exceeds sigma_t = {st[c]!r} mm⁻¹ (albedo > 1)")
+    return chans, L, models, st, ss
+
+
+def _measured_range(sels: Mapping[str, Any], L: float, min_range_deg: float) -> tuple[float, float]:
+    """(θ_lo, θ_hi) in rad that every channel's bins cover; refuses too narrow a range or too few bins."""
+    for c, sel in sels.items():
+        if sel.y.size == 0:
+            raise ValueError(f"channel {c}: no usable radial bins (saturated halo or too small a region)")
+    th_lo = max(math.atan2(float(s.lo[0]), L) for s in sels.values())
+    th_hi = min(math.atan2(float(s.hi[-1]), L) for s in sels.values())
+    span = math.degrees(th_hi - th_lo)
+    if span < min_range_deg:
+        raise ValueError(
+            f"the reference frames cover only {span:.1f}° of measured angles ({math.degrees(th_lo):.1f}°–"
+            f"{math.degrees(th_hi):.1f}°); a screen-response calibration needs at least {min_range_deg:g}°: "
+            "use a larger field of view or a deeper reference"
+        )
+    for c, sel in sels.items():
+        if sel.y.size < 10:
+            raise ValueError(f"channel {c}: only {sel.y.size} usable radial bins (saturated halo or too small a region)")
+    return th_lo, th_hi
+
+
+def _fit_all(
+    blocks_full: Mapping[str, tuple[np.ndarray, np.ndarray]], sels: Mapping[str, Any], chans: list[str],
+    offsets: Mapping[str, np.ndarray], extra_se: Mapping[str, np.ndarray], scales: list[float], max_degree: int,
+) -> list[_DegreeFit]:
+    """Every degree 1…``max_degree`` fitted to all channels, with the traced E_ms/σs ``offsets`` and
+    their noise ``extra_se`` (× each channel's scale) in the model."""
+    blocks = []
+    for i, c in enumerate(chans):
+        scale = scales[i] if scales else 0.0
+        blocks.append((blocks_full[c][0], offsets[c], sels[c].y, np.hypot(sels[c].se, scale * extra_se[c])))
+    return [_fit_degree(blocks, d) for d in range(1, int(max_degree) + 1)]
+
+
+def _fit_with_ms(
+    blocks_full: Mapping[str, tuple[np.ndarray, np.ndarray]], sels: Mapping[str, Any], chans: list[str], *,
+    models: Mapping[str, tuple[Any, str]], st: Mapping[str, float], ss: Mapping[str, float], cal: RigCalibration,
+    beam_r: float, bin_mm: float, th_lo: float, th_hi: float, max_degree: int, ms_photons: int, ms_seed: int,
+) -> list[_DegreeFit]:
+    """The fits with the reference's multiple scattering traced by the photon engine, weighted by T.
+
+    E_ms depends on T only weakly: traced with T = 1 first, then twice with the fitted T."""
+    from phasecat.pipelines.extract.ms import simulate_ms_profile
+    from phasecat.schemas import ChannelCoefficients
+
+    offsets = {c: np.zeros(sels[c].y.size) for c in chans}
+    extra_se = {c: np.zeros(sels[c].y.size) for c in chans}  # the tracer's own noise, in units of y / s
+    scales: list[float] = []
+    grid90 = np.linspace(0.0, math.pi / 2, 91)
+    tab = np.ones(grid90.size)
+    fits: list[_DegreeFit] = []
+    for _round in range(3):
+        resp = ScreenResponse(theta=grid90.tolist(), values=np.clip(tab, 0.0, None).tolist(), sigma=[0.0] * 91,
+                              theta_min=th_lo, theta_max=th_hi)
+        for c in chans:
+            sel = sels[c]
+            n_edges = int(round(float(sel.hi[-1]) / bin_mm))
+            edges = np.arange(n_edges + 1) * bin_mm
+            th = np.linspace(0.0, math.pi, 4001)
+            e_ms, e_err = simulate_ms_profile(
+                th, np.asarray(models[c][0].pdf(th), float), channel=c,
+                coef=ChannelCoefficients(sigma_t=st[c], sigma_s=ss[c]),
+                calibration=cal.model_copy(update={"beam_radius_mm": beam_r, "screen_response": resp}),
+                edges_mm=edges, photons=int(ms_photons), seed=int(ms_seed),
+            )
+            idx = np.clip(np.rint(sel.lo / bin_mm).astype(int), 0, e_ms.size - 1)
+            offsets[c] = e_ms[idx] / ss[c]
+            extra_se[c] = e_err[idx] / ss[c]
+        if not scales:
+            scales = [float(v) for v in _fit_degree(
+                [(blocks_full[c][0], offsets[c], sels[c].y, sels[c].se) for c in chans], 2).scales]
+        fits = _fit_all(blocks_full, sels, chans, offsets, extra_se, scales, max_degree)
+        tab = np.clip(_averaged(fits, grid90)[0], 0.0, None)
+    return fits
+
+
+def _reported_to(
+    blocks_full: Mapping[str, tuple[np.ndarray, np.ndarray]], sels: Mapping[str, Any], chans: list[str], *,
+    models: Mapping[str, tuple[Any, str]], st: Mapping[str, float], L: float, beam_r: float, th_lo: float,
+    th_hi: float, min_range_deg: float,
+) -> float:
+    """The largest angle (rad) T is reported to.
+
+    A bin at θ0 = atan(r/L) collects light from θ0 to 90°: near the end of the measured range much of
+    it comes from angles beyond, where T is only extrapolated.  T is reported up to the last bin that
+    gets at most REPORT_BEYOND_FRACTION of its (single-scattering) signal from beyond the range."""
+    th_rep = th_hi
+    for c in chans:
+        _, nodes = blocks_full[c]
+        th0 = np.arctan2(sels[c].lo, L)
+        beyond = _fraction_beyond(sels[c], models[c][0], nodes, th_hi, depth_mm=L, sigma_t=st[c], beam_radius_mm=beam_r)
+        ok = th0[beyond <= REPORT_BEYOND_FRACTION]
+        th_rep = min(th_rep, float(ok.max()) if ok.size else th_lo)
+    if math.degrees(th_rep - th_lo) < min_range_deg:
+        raise ValueError(
+            f"the reference frames determine T(θ) only over {math.degrees(th_rep - th_lo):.1f}° "
+            f"({math.degrees(th_lo):.1f}°–{math.degrees(th_rep):.1f}°); a screen-response calibration needs at "
+            f"least {min_range_deg:g}° of measured angles"
+        )
+    return th_rep
+
+
 def calibrate_screen_response(
     frames: Sequence[Any],
     *,
@@ -283,108 +372,33 @@ def calibrate_screen_response(
             cover fewer than ``min_range_deg`` of angles, or frames the extraction would refuse.
     """
     t0 = time.perf_counter()
-    chans = [str(getattr(c, "value", c)) for c in channels]
-    if not chans or any(c not in _CH_INDEX for c in chans):
-        raise ValueError(f"channels must be among R, G, B, got {list(channels)!r}")
-    L = float(calibration.depth_mm if depth_mm is None else depth_mm)
-    if not (math.isfinite(L) and L > 0):
-        raise ValueError(f"depth_mm must be positive, got {depth_mm!r}")
-    models = {c: _phase_model(phase, c) for c in chans}
-    st = _per_channel(sigma_t, "sigma_t", chans)
-    ss = _per_channel(sigma_s, "sigma_s", chans)
-    for c in chans:
-        if ss[c] <= 0:
-            raise ValueError(f"sigma_s[{c}] must be > 0 mm⁻¹: a reference that does not scatter shows no halo")
-        if ss[c] > st[c] * (1 + 1e-12):
-            raise ValueError(f"sigma_s[{c}] = {ss[c]!r} exceeds sigma_t = {st[c]!r} mm⁻¹ (albedo > 1)")
+    chans, L, models, st, ss = _inputs(channels, calibration, depth_mm, phase, sigma_t, sigma_s)
     mode = MsCorrection(ms_correction)
     if not (1 <= int(max_degree) <= 10):
         raise ValueError(f"max_degree must be 1–10, got {max_degree!r}")
     cal = calibration.model_copy(update={"depth_mm": L, "screen_response": None})
-    sels, bin_mm, r_max, beam_r = _profiles(frames, cal, chans, dark=dark, flat=flat,
-                                            exposure_times_s=exposure_times_s, radial_bin_mm=radial_bin_mm,
-                                            roi_radius_mm=roi_radius_mm)
+    sels, bin_mm, r_max, beam_r, center = _profiles(frames, cal, chans, dark=dark, flat=flat,
+                                                    exposure_times_s=exposure_times_s, radial_bin_mm=radial_bin_mm,
+                                                    roi_radius_mm=roi_radius_mm)
     t1 = time.perf_counter()
-    for c, sel in sels.items():
-        if sel.y.size == 0:
-            raise ValueError(f"channel {c}: no usable radial bins (saturated halo or too small a region)")
-    th_lo = max(math.atan2(float(s.lo[0]), L) for s in sels.values())
-    th_hi = min(math.atan2(float(s.hi[-1]), L) for s in sels.values())
-    span = math.degrees(th_hi - th_lo)
-    if span < min_range_deg:
-        raise ValueError(
-            f"the reference frames cover only {span:.1f}° of measured angles ({math.degrees(th_lo):.1f}°–"
-            f"{math.degrees(th_hi):.1f}°); a screen-response calibration needs at least {min_range_deg:g}°: "
-            "use a larger field of view or a deeper reference"
-        )
-    for c, sel in sels.items():
-        if sel.y.size < 10:
-            raise ValueError(f"channel {c}: only {sel.y.size} usable radial bins (saturated halo or too small a region)")
+    th_lo, th_hi = _measured_range(sels, L, min_range_deg)
     blocks_full: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for c in chans:
         blocks_full[c] = _design(sels[c], models[c][0], depth_mm=L, sigma_t=st[c], beam_radius_mm=beam_r,
                                  degree=int(max_degree))
     use_ms = mode == MsCorrection.ON or (mode == MsCorrection.AUTO and max(0.5 * ss[c] * L for c in chans) > 0.005)
-    offsets = {c: np.zeros(sels[c].y.size) for c in chans}
-    extra_se = {c: np.zeros(sels[c].y.size) for c in chans}  # the tracer's own noise, in units of y / s
-
-    def fit_all() -> tuple[list[_DegreeFit], list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
-        blocks = []
-        for i, c in enumerate(chans):
-            scale = scales[i] if scales else 0.0
-            blocks.append((blocks_full[c][0], offsets[c], sels[c].y, np.hypot(sels[c].se, scale * extra_se[c])))
-        return [_fit_degree(blocks, d) for d in range(1, int(max_degree) + 1)], blocks
-
-    scales: list[float] = []
-    fits, _ = fit_all()
     t_ms = 0.0
     if use_ms:
-        from phasecat.pipelines.extract.ms import simulate_ms_profile
-        from phasecat.schemas import ChannelCoefficients
-
-        # E_ms depends on T only weakly: trace it with T = 1 first, then twice with the fitted T
-        grid90 = np.linspace(0.0, math.pi / 2, 91)
-        tab = np.ones(grid90.size)
-        for _round in range(3):
-            t2 = time.perf_counter()
-            resp = ScreenResponse(theta=grid90.tolist(), values=np.clip(tab, 0.0, None).tolist(), sigma=[0.0] * 91,
-                                  theta_min=th_lo, theta_max=th_hi)
-            for c in chans:
-                sel = sels[c]
-                n_edges = int(round(float(sel.hi[-1]) / bin_mm))
-                edges = np.arange(n_edges + 1) * bin_mm
-                th = np.linspace(0.0, math.pi, 4001)
-                e_ms, e_err = simulate_ms_profile(
-                    th, np.asarray(models[c][0].pdf(th), float), channel=c,
-                    coef=ChannelCoefficients(sigma_t=st[c], sigma_s=ss[c]),
-                    calibration=cal.model_copy(update={"beam_radius_mm": beam_r, "screen_response": resp}),
-                    edges_mm=edges, photons=int(ms_photons), seed=int(ms_seed),
-                )
-                idx = np.clip(np.rint(sel.lo / bin_mm).astype(int), 0, e_ms.size - 1)
-                offsets[c] = e_ms[idx] / ss[c]
-                extra_se[c] = e_err[idx] / ss[c]
-            if not scales:
-                scales = [float(v) for v in _fit_degree(
-                    [(blocks_full[c][0], offsets[c], sels[c].y, sels[c].se) for c in chans], 2).scales]
-            fits, _ = fit_all()
-            tab = np.clip(_averaged(fits, grid90)[0], 0.0, None)
-            t_ms += time.perf_counter() - t2
-    # A bin at θ0 = atan(r/L) collects light from θ0 to 90°: near the end of the measured range much of
-    # it comes from angles beyond, where T is only extrapolated.  T is reported up to the last bin that
-    # gets at most REPORT_BEYOND_FRACTION of its (single-scattering) signal from beyond the range.
-    th_rep = th_hi
-    for c in chans:
-        M, nodes = blocks_full[c]
-        th0 = np.arctan2(sels[c].lo, L)
-        beyond = _fraction_beyond(sels[c], models[c][0], nodes, th_hi, depth_mm=L, sigma_t=st[c], beam_radius_mm=beam_r)
-        ok = th0[beyond <= REPORT_BEYOND_FRACTION]
-        th_rep = min(th_rep, float(ok.max()) if ok.size else th_lo)
-    if math.degrees(th_rep - th_lo) < min_range_deg:
-        raise ValueError(
-            f"the reference frames determine T(θ) only over {math.degrees(th_rep - th_lo):.1f}° "
-            f"({math.degrees(th_lo):.1f}°–{math.degrees(th_rep):.1f}°); a screen-response calibration needs at "
-            f"least {min_range_deg:g}° of measured angles"
-        )
+        t2 = time.perf_counter()
+        fits = _fit_with_ms(blocks_full, sels, chans, models=models, st=st, ss=ss, cal=cal, beam_r=beam_r,
+                            bin_mm=bin_mm, th_lo=th_lo, th_hi=th_hi, max_degree=max_degree, ms_photons=ms_photons,
+                            ms_seed=ms_seed)
+        t_ms = time.perf_counter() - t2
+    else:
+        zeros = {c: np.zeros(sels[c].y.size) for c in chans}
+        fits = _fit_all(blocks_full, sels, chans, zeros, zeros, [], max_degree)
+    th_rep = _reported_to(blocks_full, sels, chans, models=models, st=st, L=L, beam_r=beam_r, th_lo=th_lo,
+                          th_hi=th_hi, min_range_deg=min_range_deg)
     # the table runs on to the largest measured angle (the fit's continuation, which the forward model
     # of an extraction needs there); theta_max marks where the calibration itself ends
     theta_out = np.linspace(0.0, th_hi, int(n_theta))
@@ -409,7 +423,8 @@ def calibrate_screen_response(
     timings = {"profiles": t1 - t0, "fit": t_end - t1 - t_ms, "total": t_end - t0}
     if t_ms:
         timings["ms_correction"] = t_ms
-    return ScreenCalibration(response=response, degrees=degrees, profiles=profiles, timings_s=timings)
+    return ScreenCalibration(response=response, degrees=degrees, profiles=profiles, timings_s=timings,
+                             beam_center_px=(float(center[0]), float(center[1])))
 
 
 def _averaged(fits: list[_DegreeFit], theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
