@@ -47,7 +47,7 @@ Pipeline (modules):
   decision and correction.
 * ``core``      — :func:`extract_frame_set`: decode, front end, every channel, normalisation, result.
 * ``ms``        — multiple-scattering correction with the photon tracer (a subpackage: ``decision``,
-  ``correct``, ``fit``, ``fixed_point``, ``start``, ``tracer``, ``rounds``).  Default (``ms_method``
+  ``correct``, ``fit``, ``linearise``, ``fixed_point``, ``start``, ``tracer``, ``rounds``).  Default (``ms_method``
   'fit', inverse estimator): a Gauss–Newton fit of the whole model Ē = K x + M(x), each step the
   inverse solve of Ē − M(x_k) + J x_k = (K + J) x under the same prior, M and its Jacobian J from
   photon paths recorded by the float64 reference tracer and reweighted to the current curve (common

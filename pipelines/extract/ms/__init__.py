@@ -11,6 +11,7 @@ Modules:
   ``ms_method`` 'fixed_point').
 * ``start``       — steps both share: the parametric start, the estimate with E_ms subtracted.
 * ``tracer``      — the scenes traced, E_ms on the profile's annuli, the kernel with the screen response.
+* ``linearise``   — M(x) and its Jacobian J from recorded photon paths (for ``fit``).
 * ``rounds``      — :class:`MsRound` progress reports and their tqdm bar.
 
 Nothing here imports the extraction's orchestration (``..core``): the estimate is re-run through the

@@ -39,7 +39,7 @@ from phasecat.schemas import ChannelCoefficients, MsCorrectionReport, RigCalibra
 
 from ..binning import RadialProfile
 from ..coverage import sphere_weights
-from ..linalg import interp_matrix
+from .linearise import Model, linearise, phase_of, smoothing_matrix
 from .rounds import MsRound, RoundCallback
 from .tracer import path_scene, single_scattering_kernel
 
@@ -87,54 +87,6 @@ class FitState:
     rejected: int = 0
 
 
-def _smoothing_matrix(n: int, rel_width: float = 0.04) -> np.ndarray:
-    """S with S @ v = the running mean of :func:`phasecat.pipelines.photon.tally.smooth_radial`."""
-    i = np.arange(n)
-    half = np.maximum(1, (rel_width * i).astype(int))
-    lo = np.clip(i - half, 0, n)
-    hi = np.clip(i + half + 1, 0, n)
-    S = np.zeros((n, n))
-    for k in range(n):
-        S[k, lo[k]:hi[k]] = 1.0 / (hi[k] - lo[k])
-    return S
-
-
-#: Floor of the traced table relative to its largest value: a zero would make the path ratios and
-#: the Jacobian (1/p at each event) singular.
-TABLE_FLOOR = 1e-7
-
-
-def _phase_of(outcome: Any) -> Any:
-    from phasecat.pipelines.phase import TabulatedPhase
-
-    t = outcome.table
-    v = np.nan_to_num(t.values_array(), nan=0.0, posinf=0.0)
-    return TabulatedPhase(t.theta_array(), np.maximum(v, TABLE_FLOOR * float(np.max(v))))
-
-
-def _measured_nodes(outcome: Any, nodes: np.ndarray) -> tuple[float, float]:
-    t = outcome.table
-    th = t.theta_array()[np.asarray(t.measured, bool)]
-    return float(max(th[0], nodes[0])), float(th[-1])
-
-
-def _node_sphere_weights(outcome: Any, nodes: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """ω_j = ∂N/∂x_j: the table samples in the measured range interpolate the nodes linearly; the
-    fill below and above it counts for the first and last node it is matched to."""
-    t = outcome.table
-    th = t.theta_array()
-    p = t.values_array()
-    m = np.asarray(t.measured, bool)
-    w = sphere_weights(th)
-    omega = w[m] @ interp_matrix(nodes, th[m])
-    for side, t_end in ((th < th[m][0], lo), (th > th[m][-1], hi)):
-        k = int(np.argmin(np.abs(nodes - t_end)))
-        p_end = float(np.interp(t_end, th, p))
-        if p_end > 0:
-            omega[k] += float(np.sum(w[side] * p[side])) / p_end
-    return omega
-
-
 def _change(new: Any, old: Any) -> tuple[float, float]:
     """(max |Δ|/σ, rms relative change) over the measured range, in the data's scale."""
     m = np.asarray(new.table.measured, bool) & np.asarray(old.table.measured, bool)
@@ -150,8 +102,22 @@ def _change(new: Any, old: Any) -> tuple[float, float]:
 
 
 def parametric_outcome(template: Any, *, g: float, scale: float) -> Any:
-    """``template`` (an estimate's outcome: nodes, measured range) with its curve replaced by HG(g)
-    and its data scale N_x by ``scale`` (profile units × sr⁻¹ per unit ∫p dω)."""
+    """An outcome whose curve is a Henyey–Greenstein phase function, on another outcome's nodes.
+
+    Parameters
+    ----------
+    template : ChannelOutcome
+        An estimate's outcome: its nodes, output grid and measured range are kept.
+    g : float
+        Asymmetry of the HG curve.
+    scale : float
+        The data scale N_x (profile units × sr⁻¹ per unit ∫p dω).
+
+    Returns
+    -------
+    ChannelOutcome
+        ``template`` with its table's values and its estimate's values (and prior reference) replaced.
+    """
     from ..coverage import hg_pdf
 
     t = template.table
@@ -165,45 +131,32 @@ def parametric_outcome(template: Any, *, g: float, scale: float) -> Any:
     return replace(template, table=table, estimate=new_est, raw_scale_norm=float(scale))
 
 
-@dataclass
-class _Model:
-    """M(x_k), its standard error and J on the selected bins (profile units)."""
+def determined_bins(sel: Any, K: np.ndarray, x: np.ndarray, model: Model, *, window_rel: float = 0.08) -> int:
+    """How many bins (from the inside out) the data determine.
 
-    M: np.ndarray
-    M_se: np.ndarray
-    J: np.ndarray
-    ess: float
+    The single scattering K x of a window of neighbouring bins (±``window_rel``·r) stays above
+    :data:`MIN_SS_SNR` times the noise of that window (data, Monte Carlo noise of M and the model
+    error :data:`MS_MODEL_REL`·M, the latter correlated across the window).  Isolated failing bins are
+    tolerated: the cut is at the first of three consecutive ones.
 
+    Parameters
+    ----------
+    sel : Selection
+        The selected bins (``r`` in mm, ``se`` in profile units).
+    K : numpy.ndarray
+        Single-scattering kernel of the bins on the estimate's nodes.
+    x : numpy.ndarray
+        The curve on those nodes, in the data's units.
+    model : Model
+        M, its standard error and J on the bins (profile units).
+    window_rel : float
+        Half-width of the window, relative to the bin's radius.
 
-def _linearise(paths: Any, outcome: Any, *, sel: Any, coef: ChannelCoefficients, S: np.ndarray) -> _Model:
-    est = outcome.estimate
-    nodes = np.asarray(est.theta, float)
-    phase = _phase_of(outcome)
-    r = paths.ratios(phase)
-    ess = paths.effective_fraction(r)
-    E, E_se = paths.irradiance(ratios=r)
-    lo, hi = _measured_nodes(outcome, nodes)
-    H, C = paths.jacobian(nodes, phase, ratios=r, theta_range=(lo, hi), extend_ends=True)
-    omega = _node_sphere_weights(outcome, nodes, lo, hi)
-    free = (nodes >= lo - 1e-12) & (nodes <= hi + 1e-12)
-    ss = float(coef.sigma_s)
-    N = float(outcome.raw_scale_norm)
-    Es = S @ E
-    Es_se = np.sqrt((S * S) @ (E_se * E_se))
-    Hs = S @ H
-    Cs = S @ C
-    J = (Hs + Cs[:, None] * (omega * free)[None, :]) / ss
-    J[:, ~free] = 0.0
-    idx = sel.index
-    return _Model(M=N / ss * Es[idx], M_se=N / ss * Es_se[idx], J=J[idx], ess=ess)
-
-
-def determined_bins(sel: Any, K: np.ndarray, x: np.ndarray, model: _Model, *, window_rel: float = 0.08) -> int:
-    """How many bins (from the inside out) the data determine: the single scattering K x of a window
-    of neighbouring bins (±``window_rel``·r) stays above :data:`MIN_SS_SNR` times the noise of that
-    window (data, Monte Carlo noise of M and the model error :data:`MS_MODEL_REL`·M, the latter
-    correlated across the window).  Isolated failing bins are tolerated: the cut is at the first of
-    three consecutive ones."""
+    Returns
+    -------
+    int
+        The number of bins kept (at least :data:`MIN_BINS`, or all when fewer).
+    """
     e1 = K @ x
     var_stat = sel.se**2 + model.M_se**2
     n = e1.size
@@ -251,7 +204,7 @@ class _Problem:
     max_iterations: int
     edges: np.ndarray
 
-    def gn_step(self, sub: Any, model: _Model, K: np.ndarray, x: np.ndarray, previous: Any) -> Any:
+    def gn_step(self, sub: Any, model: Model, K: np.ndarray, x: np.ndarray, previous: Any) -> Any:
         """One Gauss–Newton step on the first ``sub.y.size`` bins: the regularised solve of
         Ē − M(x) + J x = (K + J) x, the Monte Carlo and model error of M in every bin's noise."""
         k = slice(0, sub.y.size)
@@ -289,7 +242,7 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
     :data:`MIN_EFFECTIVE_FRACTION` of the sample size, else a new trace.  Returns whether it traced."""
     from phasecat.pipelines.photon.paths import trace_paths
 
-    phase = _phase_of(run.current)
+    phase = phase_of(run.current)
     need_trace = run.paths is None
     if run.paths is not None:
         ess = run.paths.effective_fraction(run.paths.ratios(phase))
@@ -300,11 +253,11 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
         run.state.photons += run.n_cur
         run.state.traces += 1
         if run.S is None or run.S.shape[0] != run.paths.bins:
-            run.S = _smoothing_matrix(run.paths.bins)
+            run.S = smoothing_matrix(run.paths.bins)
     return need_trace
 
 
-def _final_photon_count(sel: Any, model: _Model, n_cur: int, n_paths: int, n_final: int) -> int:
+def _final_photon_count(sel: Any, model: Model, n_cur: int, n_paths: int, n_final: int) -> int:
     """The final traces need only the precision the data can see (see :data:`MS_NOISE_RATIO`)."""
     ratio = float(np.median(model.M_se / np.maximum(sel.se, 1e-300)))
     for_noise = n_cur * (ratio / MS_NOISE_RATIO) ** 2
@@ -343,7 +296,7 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
     for _it in range(pb.max_iterations):
         need_trace = _paths_for(pb, run)
         assert run.S is not None and run.paths is not None
-        model = _linearise(run.paths, run.current, sel=sel, coef=pb.coef, S=run.S)
+        model = linearise(run.paths, run.current, sel=sel, coef=pb.coef, S=run.S)
         if need_trace and state.traces == 1 and run.paths.path_weight.size > 0:
             run.n_final = _final_photon_count(sel, model, run.n_cur, run.paths.path_weight.size, run.n_final)
         est = run.current.estimate
@@ -420,7 +373,7 @@ def _final_range(pb: _Problem, run: _Run) -> tuple[Any, float | None]:
             and current.estimate.theta.size == run.x_size):
         return None, None
     L = float(pb.calibration.depth_mm)
-    model = _linearise(run.paths, current, sel=sel, coef=pb.coef, S=run.S)
+    model = linearise(run.paths, current, sel=sel, coef=pb.coef, S=run.S)
     est = current.estimate
     x = np.asarray(est.values, float)
     K = single_scattering_kernel(sel, est.theta, coef=pb.coef, calibration=pb.calibration)

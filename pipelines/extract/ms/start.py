@@ -73,7 +73,14 @@ def parametric_start_scaled(
     photons: int,
     seed: int,
 ) -> tuple[float, int, np.ndarray, np.ndarray, float]:
-    """:func:`parametric_start`, plus the fitted scale s (profile units per unit beam power)."""
+    """:func:`parametric_start`, plus the fitted scale.
+
+    Returns
+    -------
+    tuple
+        (g, tracer runs, s·E_ms on the selected bins, its standard error, s), s in profile units
+        per unit beam power.
+    """
     from scipy.optimize import minimize_scalar
 
     from ..coverage import hg_pdf
