@@ -92,7 +92,8 @@ def _coefficients(args: argparse.Namespace, fallback: dict[str, tuple[float, flo
 
 def _media_from_extraction(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     # lazy: the schemas (pydantic models): slow to import, not needed for --help
-    from phasecat.schemas import ExtractionResult
+    from phasecat.schemas import Channel, ExtractionResult
+    from phasecat.services.usecases.channels import stand_in
 
     path: Path = args.extraction
     if not path.is_file():
@@ -121,10 +122,9 @@ def _media_from_extraction(args: argparse.Namespace) -> tuple[dict[str, Any], li
             args.concentration = concentration_from_conditions(conditions)
             if args.concentration is not None:
                 notes.append(f"concentration {args.concentration:g} from the dilution in {path.name}'s conditions")
-    order = {"R": ("G", "B"), "G": ("R", "B"), "B": ("G", "R")}
     media = {}
     for c in CHANNELS:
-        src = c if c in tables else next(o for o in order[c] if o in tables)
+        src = stand_in(Channel(c), tables).value
         if src != c:
             notes.append(f"channel {c} is not in {path.name}: rendered with {src}'s table")
         media[c] = (tables[src], *coeffs[c])
@@ -167,11 +167,11 @@ def _request(args: argparse.Namespace) -> Any:
 
 
 def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], list[str], dict[str, int]]:
-    # lazy: the catalogue and Celery (optional extras), the settings
+    # lazy: the catalogue (an optional extra), the settings
     from phasecat.services.catalogue.repository import Catalogue
     from phasecat.services.config import get_settings
-    from phasecat.services.worker.base import PermanentError
-    from phasecat.services.worker.render import load_render_inputs
+    from phasecat.services.usecases.errors import PermanentError
+    from phasecat.services.usecases.render import load_render_inputs
 
     req = _request(args)
     require_existing_sqlite(get_settings().database.url)  # reading a catalogue never creates one

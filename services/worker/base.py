@@ -1,8 +1,7 @@
 """What every Phasecat task shares: :class:`PipelineTask` (retries, delivery cap, time limits, metrics,
-log context), the error classes, and :func:`reuse_or_compute` (the idempotent "find the stored result or
-compute it, store it, count it" step of every task).
-
-Error classes decide what happens to a failure:
+log context) and what each error means for a task.  The use cases (:mod:`..usecases`) do the work and
+raise :class:`~..usecases.errors.PermanentError` / :class:`~..usecases.errors.TransientError`; this
+module decides what happens to a failure:
 
 * :class:`PermanentError` (and invalid input: ``ValidationError``, ``ValueError``, a missing or corrupt
   frame): fail now with a readable reason, never retry;
@@ -22,33 +21,24 @@ import json
 import logging
 import os
 import time
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from typing import Any, cast
 
 from celery import Task
 from celery.exceptions import Retry, SoftTimeLimitExceeded
 from kombu.exceptions import OperationalError as KombuOperationalError
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 from sqlalchemy.exc import OperationalError as SQLOperationalError
 
 from .. import metrics
 from ..config import PhasecatSettings
 from ..jobs import JobStore
-from ..keys import ResultKind, result_object_key
 from ..stores import ChecksumMismatch, NotFound, ObjectStore, StoreUnavailable, open_store
+from ..usecases.errors import PermanentError, TransientError
 
 logger = logging.getLogger("phasecat.services.worker")
 
 #: the frame set a task works on, added to every log line of that task
 current_frame_set: contextvars.ContextVar[str] = contextvars.ContextVar("current_frame_set", default="-")
-
-
-class PermanentError(Exception):
-    """The input can never succeed (corrupt RAW, missing frame…): fail now, never retry."""
-
-
-class TransientError(Exception):
-    """Worth retrying later (store or database briefly unreachable)."""
 
 
 #: the keyword argument a retried task carries: when its first transient failure happened (epoch s).
@@ -260,33 +250,3 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
             self.jobs.note(frame_set_id, reason=reason)
         except Exception:  # informational only
             logger.warning("could not update the status of %s", frame_set_id, exc_info=True)
-
-
-M = TypeVar("M", bound=BaseModel)
-
-
-def reuse_or_compute(
-    store: ObjectStore,
-    kind: ResultKind,
-    key: str,
-    model: type[M],
-    compute: Callable[[], M],
-    *,
-    metadata: dict[str, str] | None = None,
-) -> tuple[M, bool]:
-    """The stored result of ``kind`` under ``key``, or ``compute()`` stored create-only; counted.
-
-    Returns ``(result, created)``.  When a concurrent twin stored its result first, that one stands
-    (``created`` is False) — every task is idempotent through this one step.
-    """
-    obj = result_object_key(kind, key)
-    if store.exists(obj):
-        metrics.RESULTS_REUSED.labels(kind).inc()
-        return model.model_validate_json(store.get_bytes(obj)), False
-    result = compute()
-    put = store.put_json(obj, result, metadata={"kind": f"{kind}_result", **(metadata or {})})
-    if put.created:
-        metrics.RESULTS_WRITTEN.labels(kind).inc()
-        return result, True
-    metrics.RESULTS_REUSED.labels(kind).inc()
-    return model.model_validate_json(store.get_bytes(obj)), False

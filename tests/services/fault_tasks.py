@@ -17,8 +17,9 @@ from typing import Any
 
 from celery import Celery
 
-from phasecat.services.worker import extract
-from phasecat.services.worker.base import PipelineTask, TransientError
+from phasecat.services.usecases import extract
+from phasecat.services.usecases.errors import TransientError
+from phasecat.services.worker.base import PipelineTask
 
 
 def poison(self: PipelineTask, payload: dict[str, Any]) -> None:

@@ -22,8 +22,8 @@ from phasecat.services.catalogue.models import PhaseVersionRow
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.keys import preview_key, result_object_key
 from phasecat.services.stores import LocalStore, open_store, sha256_bytes
-from phasecat.services.worker.base import PermanentError
-from phasecat.services.worker.render import run_render
+from phasecat.services.usecases.errors import PermanentError
+from phasecat.services.usecases.render import run_render
 from tests.services.servers import settings_for, wait_for, worker, worker_ready
 
 SMALL = {"width": 16, "height": 16, "samples": 4, "scene": "sphere"}

@@ -15,7 +15,7 @@ from phasecat.schemas import ChannelScene, ExtractionOptions, SimulationRequest,
 from phasecat.services.catalogue.repository import Catalogue
 from phasecat.services.keys import frame_key, parse_key, preview_key, result_object_key, simulation_key
 from phasecat.services.stores import LocalStore, sha256_file
-from phasecat.services.worker.simulate import run_simulation
+from phasecat.services.usecases.simulate import run_simulation
 from tests.services.synthetic import FrameFactory
 
 ROOT = Path(__file__).resolve().parents[2]
