@@ -62,6 +62,8 @@ def database_publisher(database_url: str) -> Publisher:
 
 @dataclass(frozen=True)
 class ExtractionOutcome:
+    """Where an extraction's result is, whether this run created it, and what the catalogue said."""
+
     frame_set_id: str
     result_key: str
     object_key: str
