@@ -38,7 +38,7 @@ from .common import (
     Provenance,
     is_slug,
 )
-from .lineage import VersionLineage
+from .lineage import LineageEdge, ReextractedSet, ResultVersions, VersionLineage, VersionRef
 from .messages import *  # noqa: F403 (the package exports every name of messages.__all__)
 from .phase import PhaseFit, PhaseFunctionTable, sphere_integral
 from .records import (
@@ -77,6 +77,8 @@ EXPORTED_MODELS: tuple[type[BaseModel], ...] = (
     CampaignManifest,
     CampaignReport,
     VersionLineage,
+    LineageEdge,
+    ResultVersions,
 )
 
 JSON_DIR = Path(__file__).with_name("json")
@@ -118,7 +120,11 @@ __all__ = [
     "ScreenMapping",
     "ScreenResponse",
     "ScreenResponseReference",
+    "LineageEdge",
+    "ReextractedSet",
+    "ResultVersions",
     "VersionLineage",
+    "VersionRef",
     "export_json_schemas",
     "is_slug",
     "json_schemas",

@@ -158,6 +158,9 @@ class PublishRequest(PhasecatModel):
     parent_version: dict[Channel, int] | None = Field(
         default=None, description="version each new one derives from; the current newest if absent"
     )
+    parameters: dict[str, Any] | None = Field(
+        default=None, description="the measurement's parameters when they are not the provenance's"
+    )
 
 
 class PublishedVersion(ChannelVersion):

@@ -11,6 +11,11 @@
   ``DIR/index.html`` and ``DIR/report.json``; with ``publish`` the combination of each medium becomes a
   catalogue version whose provenance lists its per-rig parent versions — the catalogue's latest is then
   the campaign's best estimate.
+
+The catalogue is reached through its service interface
+(:class:`~phasecat.services.catalogue.service.CatalogueService`; the local database unless a caller passes
+another, e.g. an HTTP client), never through its tables.  A re-extraction's frame set is recognised as a
+:class:`~phasecat.schemas.lineage.ReextractedSet`.
 """
 
 from __future__ import annotations
@@ -20,15 +25,19 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from phasecat.schemas import Channel, ExtractionResult, PhaseFunctionTable, Provenance
 from phasecat.schemas.campaign import CampaignManifest, CampaignReport, MediumReport
+from phasecat.schemas.lineage import ReextractedSet, source_frame_set
 
 from .config import PhasecatSettings
 from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
-from .reextract import RX_MARK, parent_versions_of
+from .reextract import parent_versions_of
 from .stores import ObjectStore, open_store
+
+if TYPE_CHECKING:
+    from .catalogue.service import CatalogueService
 
 log = logging.getLogger(__name__)
 
@@ -51,18 +60,23 @@ def conditions_text(manifest: CampaignManifest, slug: str) -> str:
     return "; ".join(parts)
 
 
-def register_media(manifest: CampaignManifest, database_url: str) -> None:
-    """Create or update each medium in the catalogue: name, description with its conditions, tags, σt/σs,
-    and its measurement conditions as the medium's own field."""
+def _service(catalogue: CatalogueService | str) -> CatalogueService:
+    """The catalogue service given, or the local catalogue of a database URL."""
+    from .catalogue.service import local_catalogue
+
+    return local_catalogue(catalogue) if isinstance(catalogue, str) else catalogue
+
+
+def register_media(manifest: CampaignManifest, catalogue: CatalogueService | str) -> None:
+    """Create or update each medium in the catalogue (a service, or a database URL): name, description with
+    its conditions, tags, σt/σs, and its measurement conditions as the medium's own field."""
     from phasecat.schemas.catalogue import MediumCreate
 
-    from .catalogue.repository import Catalogue
-
-    catalogue = Catalogue.from_url(database_url)
+    service = _service(catalogue)
     for m in manifest.media:
         cond = conditions_text(manifest, m.slug)
         description = "\n\n".join(x for x in (m.description, f"Measurement conditions: {cond}." if cond else "") if x)
-        catalogue.upsert_medium(m.slug, MediumCreate(
+        service.put_medium(m.slug, MediumCreate(
             name=m.name, description=description or None, tags=sorted({*m.tags, manifest.campaign})[:50],
             coefficients=manifest.coefficients(m.slug) or {}, conditions=m.conditions,
         ))
@@ -144,7 +158,7 @@ def campaign_status(manifest: CampaignManifest, settings: PhasecatSettings) -> d
     pairs: dict[tuple[str, str], dict[str, int]] = {(c.medium, c.rig): {} for c in manifest.captures}
     rx: dict[tuple[str, str], dict[str, int]] = {}
     for s in sets:
-        target = rx if RX_MARK in s.frame_set_id else pairs
+        target = rx if ReextractedSet.parse(s.frame_set_id) is not None else pairs
         counts = target.setdefault((s.medium, s.rig_id or "?"), {})
         counts[str(s.state)] = counts.get(str(s.state), 0) + 1
     rows: list[dict[str, Any]] = [{"medium": m, "rig": r, "states": pairs[(m, r)], "total": sum(pairs[(m, r)].values()),
@@ -171,7 +185,7 @@ def _newest_results(manifest: CampaignManifest, settings: PhasecatSettings, stor
     sets = [s for s in jobs.list_sets(campaign=manifest.campaign, states=[State.DONE]) if s.result_object_key]
     by_source: dict[str, FrameSetStatus] = {}
     for s in sets:
-        source = s.frame_set_id.split(RX_MARK)[0]
+        source = source_frame_set(s.frame_set_id)
         best = by_source.get(source)
         if best is None or (s.finished_at or s.updated_at) >= (best.finished_at or best.updated_at):
             by_source[source] = s
@@ -204,11 +218,14 @@ def campaign_report(
     truth: dict[str, dict[str, Any]] | None = None,
     errors: dict[str, dict[str, dict[str, float]]] | None = None,
     write: bool = True,
+    catalogue: CatalogueService | None = None,
 ) -> tuple[CampaignReport, Path, Path]:
     """Combine, check and write the report (unless ``write`` is False: then only the paths are returned);
-    with ``publish`` each medium's combination goes to the catalogue."""
+    with ``publish`` each medium's combination goes to the catalogue (``catalogue``: its service, the
+    local database of ``settings`` by default)."""
     from phasecat.pipelines.campaign_report import medium_report, rig_summary, write_report
 
+    service = _service(catalogue or settings.database.url)
     store = open_store(settings)
     results = _newest_results(manifest, settings, store)
     sections: list[MediumReport] = []
@@ -219,14 +236,15 @@ def campaign_report(
             notes.append(f"{m.slug}: no finished extraction yet")
             continue
         curves = {rig: _rig_curve(res) for rig, res in rigs.items()}
-        versions = {rig: _versions(settings, m.slug, res) for rig, res in rigs.items()}
+        versions = {rig: _versions(service, m.slug, res) for rig, res in rigs.items()}
         frame_sets = {rig: [r.status.frame_set_id for r in res] for rig, res in rigs.items()}
         section, check = medium_report(
             m.slug, curves, name=m.name, conditions=m.conditions, threshold=manifest.consistency.chi2_threshold,
             min_rigs=manifest.consistency.min_rigs, frame_sets=frame_sets, versions=versions,
         )
         if publish and section.combined is not None and section.combined.channels:
-            section.combined.catalogue_versions = publish_combination(manifest, settings, section, versions)
+            section.combined.catalogue_versions = publish_combination(manifest, settings, section, versions,
+                                                                      catalogue=service)
         sections.append(section)
     report = CampaignReport(campaign=manifest.campaign, channels=manifest.channels,
                             chi2_threshold=manifest.consistency.chi2_threshold, media=sections, notes=notes,
@@ -237,19 +255,21 @@ def campaign_report(
     return report, index, data
 
 
-def _versions(settings: PhasecatSettings, slug: str, results: list[_SetResult]) -> dict[Channel, int]:
+def _versions(catalogue: CatalogueService, slug: str, results: list[_SetResult]) -> dict[Channel, int]:
     out: dict[Channel, int] = {}
     for r in results:
         if r.result.result_key:
-            for ch, v in parent_versions_of(settings.database.url, slug, r.result.result_key).items():
+            for ch, v in parent_versions_of(catalogue, slug, r.result.result_key).items():
                 out[ch] = max(v, out.get(ch, 0))
     return out
 
 
 def publish_combination(manifest: CampaignManifest, settings: PhasecatSettings, section: MediumReport,
-                        versions: dict[str, dict[Channel, int]]) -> dict[Channel, int]:
-    """Publish the medium's combination: one version per channel, its per-rig versions as parents."""
-    from .catalogue.repository import Catalogue, MeasurementInput
+                        versions: dict[str, dict[Channel, int]], *,
+                        catalogue: CatalogueService | None = None) -> dict[Channel, int]:
+    """Publish the medium's combination: one version per channel, its per-rig versions as parents (named in
+    each table's provenance: ``role`` combined or excluded; lineage reads them as typed edges)."""
+    from phasecat.schemas.catalogue import PublishRequest
 
     assert section.combined is not None
     flagged = {r.rig: r.reason for r in section.rigs if r.flagged}
@@ -271,13 +291,13 @@ def publish_combination(manifest: CampaignManifest, settings: PhasecatSettings, 
                            "chi2_per_dof": {r.rig: r.chi2_per_dof for r in section.rigs}},
         })
         tables.append(t.model_copy(update={"provenance": prov}))
-    catalogue = Catalogue.from_url(settings.database.url)
-    measurement = MeasurementInput(
-        campaign=manifest.campaign, algorithm_version=COMBINATION_VERSION, method="inverse-variance",
+    # The measurement row: the campaign, the combination's algorithm and method (its provenance's), and
+    # the combination's own parameters (not the provenance's).
+    body = PublishRequest(
+        tables=tables, provenance=tables[0].provenance, campaign=manifest.campaign,
         parameters={"rigs": used, "flagged": sorted(flagged), "chi2_threshold": manifest.consistency.chi2_threshold},
-        provenance=tables[0].provenance.model_dump(mode="json") if tables[0].provenance else None,
     )
-    out = catalogue.publish(section.slug, tables, status="published", measurement=measurement)
+    out = _service(catalogue or settings.database.url).publish(section.slug, body, status="published")
     return {v.channel: v.version for v in out}
 
 

@@ -16,6 +16,12 @@ frame SHA-256s, the calibration's hash, the algorithm version and the extraction
   keeps its reason and never blocks the others.
 * The new result is published as a new catalogue version whose parent is the version it supersedes, with
   the reason (``algorithm extract-1.2.0 replaced extract-1.1.0``, ``method exact instead of inverse``).
+  The superseded versions come from the catalogue service
+  (:class:`~phasecat.services.catalogue.service.CatalogueService`: the database, or a server), never from
+  its tables; the catalogue's lineage shows the link as a typed edge of kind ``reextracted``.
+
+The frame set id of a re-extraction (``<source>~rx-<key[:12]>``, the job tables' format) is built and
+parsed as a :class:`~phasecat.schemas.lineage.ReextractedSet`.
 """
 
 from __future__ import annotations
@@ -27,12 +33,13 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any, TypedDict, Unpack
+from typing import TYPE_CHECKING, Any, TypedDict, Unpack
 
 from sqlalchemy import DateTime, Integer, String, Text, func, select
 from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from phasecat.schemas import Channel, EstimatorMethod, ExtractionOptions, ExtractionRequest, MsCorrection
+from phasecat.schemas.lineage import RX_MARK, ReextractedSet
 
 from . import metrics
 from .config import PhasecatSettings
@@ -41,11 +48,12 @@ from .keys import request_object_key, result_object_key
 from .sql import get_engine
 from .stores import ObjectStore
 
+if TYPE_CHECKING:
+    from .catalogue.service import CatalogueService
+
 log = logging.getLogger(__name__)
 
 ITEM_STATES = ("planned", "submitted", "done", "skipped", "failed")
-#: the marker of a re-extraction's frame set id; such sets are never sources themselves
-RX_MARK = "~rx-"
 
 
 class ReextractItemRow(SetColumns, PipelineBase):
@@ -162,20 +170,13 @@ def _source_algorithm(store: ObjectStore, result_key: str) -> str | None:
     return data.get("algorithm_version") if isinstance(data, dict) else None
 
 
-def parent_versions_of(database_url: str, medium: str, result_key: str) -> dict[Channel, int]:
-    """The catalogue versions published from the result ``result_key`` (per channel)."""
-    from .catalogue.models import MeasurementRow, MediumRow, PhaseVersionRow
+def parent_versions_of(catalogue: CatalogueService | str, medium: str, result_key: str) -> dict[Channel, int]:
+    """The catalogue versions published from the result ``result_key`` (per channel, the newest), asked of
+    the catalogue service (a database URL: the local catalogue of that database)."""
+    from .catalogue.service import local_catalogue, versions_by_channel
 
-    engine = get_engine(database_url)
-    with Session(engine) as s:
-        rows = s.execute(
-            select(PhaseVersionRow.channel, func.max(PhaseVersionRow.version))
-            .join(MeasurementRow, PhaseVersionRow.measurement_id == MeasurementRow.id)
-            .join(MediumRow, PhaseVersionRow.medium_id == MediumRow.id)
-            .where(MediumRow.slug == medium, MeasurementRow.result_key == result_key)
-            .group_by(PhaseVersionRow.channel)
-        ).all()
-    return {Channel(c): int(v) for c, v in rows}
+    service = local_catalogue(catalogue) if isinstance(catalogue, str) else catalogue
+    return versions_by_channel(service.result_versions(medium, result_key))
 
 
 def plan_and_submit(
@@ -190,14 +191,22 @@ def plan_and_submit(
     ms_correction: MsCorrection | None = None,
     dry_run: bool = False,
     publish_status: str | None = None,
+    catalogue: CatalogueService | None = None,
 ) -> ReextractReport:
-    """Plan every item and submit what needs a task (``send(request, task_id)``); nothing when ``dry_run``."""
+    """Plan every item and submit what needs a task (``send(request, task_id)``); nothing when ``dry_run``.
+
+    ``catalogue`` answers which versions each new one supersedes (default: the local catalogue of
+    ``settings.database.url``, opened when the first item is submitted)."""
     from phasecat.pipelines.extract import ALGORITHM_VERSION
+
+    from .catalogue.service import local_catalogue
 
     t0 = time.perf_counter()
     items_db = None if dry_run else ItemStore(settings.database.url)
     report = ReextractReport(dry_run=dry_run)
-    sources = [s for s in jobs.list_sets(campaign=campaign, states=[State.DONE]) if RX_MARK not in s.frame_set_id]
+    # a re-extraction's own set is never a source
+    sources = [s for s in jobs.list_sets(campaign=campaign, states=[State.DONE])
+               if ReextractedSet.parse(s.frame_set_id) is None]
     if since is not None:
         sources = [s for s in sources if s.finished_at is not None and _aware(s.finished_at) >= since]
     for src in sources:
@@ -226,7 +235,7 @@ def plan_and_submit(
         options = ExtractionOptions.model_validate(options.model_dump())
         new = old.model_copy(update={"options": options, "publish": True})
         key = new.result_key(ALGORITHM_VERSION)
-        fsid = f"{src.frame_set_id}{RX_MARK}{key[:12]}"
+        fsid = ReextractedSet.of(src.frame_set_id, key).frame_set_id
         item.content_key, item.frame_set_id = key, fsid
         job = jobs.get(fsid)
         # A stored result is finished unless a task of ours stored it and died before publishing it: then
@@ -259,7 +268,9 @@ def plan_and_submit(
         if dry_run or send is None:
             report.submitted += 1
             continue
-        parents = parent_versions_of(settings.database.url, src.medium, source_key)
+        if catalogue is None:
+            catalogue = local_catalogue(settings.database.url)
+        parents = parent_versions_of(catalogue, src.medium, source_key)
         request = new.model_copy(update={"frame_set_id": fsid, "reason": why, "parent_versions": parents or None,
                                          "publish_status": publish_status})
         task_id = f"reextract-{key}"
@@ -335,6 +346,7 @@ class PlanOptions(TypedDict, total=False):
     ms_correction: MsCorrection | None
     dry_run: bool
     publish_status: str | None
+    catalogue: CatalogueService | None
 
 
 def reextract(

@@ -4,6 +4,9 @@
         v = c.get_phase_function("milk", "R", version="latest")
         c.export("milk", "R", "mitsuba", version=v.version)
 
+It implements :class:`~phasecat.services.catalogue.service.CatalogueService`, as the local catalogue
+does: code written against that interface runs against a server or a database alike.
+
 Errors come back as :class:`CatalogueClientError` carrying the problem
 document (``status``, ``title``, ``detail``).  The token is sent only in the
 ``Authorization`` header and never included in error messages.
@@ -16,7 +19,7 @@ from typing import Any
 
 import httpx
 
-from phasecat.schemas import Channel, ExtractionResult
+from phasecat.schemas import Channel, ExtractionResult, VersionLineage
 from phasecat.schemas.catalogue import (
     AliasPublic,
     MediumCreate,
@@ -29,7 +32,10 @@ from phasecat.schemas.catalogue import (
     PublishResponse,
     VersionDiff,
 )
+from phasecat.schemas.lineage import ResultVersions
 from phasecat.services.config import PhasecatSettings
+
+from .service import CatalogueService
 
 API = "/api/v1"
 
@@ -41,7 +47,7 @@ class CatalogueClientError(RuntimeError):
         super().__init__(f"{status} {problem.get('title', '')}: {problem.get('detail', '')}".strip())
 
 
-class CatalogueClient:
+class CatalogueClient(CatalogueService):
     """Client of one catalogue server; ``token`` defaults to ``PHASECAT_API_TOKEN``."""
 
     def __init__(
@@ -109,8 +115,16 @@ class CatalogueClient:
                 return
             params["cursor"] = page["next_cursor"]
 
-    def list_media(self, **kw: Any) -> list[MediumPublic]:
-        return list(self.iter_media(**kw))
+    def list_media(
+        self,
+        *,
+        q: str | None = None,
+        tag: str | None = None,
+        campaign: str | None = None,
+        rig: str | None = None,
+        page_size: int = 100,
+    ) -> list[MediumPublic]:
+        return list(self.iter_media(q=q, tag=tag, campaign=campaign, rig=rig, page_size=page_size))
 
     def get_medium(self, slug: str) -> MediumPublic:
         return MediumPublic.model_validate(self._request("GET", f"{API}/media/{slug}").json())
@@ -186,8 +200,12 @@ class CatalogueClient:
         *,
         status: str = "published",
         force: bool = False,
+        medium_name: str | None = None,
     ) -> list[PublishedVersion]:
-        """Publish; a result with an error-severity flag stays a draft unless ``force``."""
+        """Publish; a result with an error-severity flag stays a draft unless ``force``; ``medium_name``
+        creates the medium under that name first when it does not exist yet."""
+        if medium_name:
+            self._ensure_medium(slug, medium_name)
         params: dict[str, Any] = {"status": status}
         if force:
             params["force"] = "true"
@@ -199,6 +217,14 @@ class CatalogueClient:
             headers={"Content-Type": "application/json"},
         )
         return PublishResponse.model_validate(r.json()).items
+
+    def _ensure_medium(self, slug: str, name: str) -> None:
+        try:
+            self.get_medium(slug)
+        except CatalogueClientError as exc:
+            if exc.status != 404:
+                raise
+            self.put_medium(slug, MediumCreate(name=name))
 
     def publish_draft(self, slug: str, channel: Channel | str, version: int) -> PhaseFunctionVersionSummary:
         r = self._request(
@@ -236,6 +262,20 @@ class CatalogueClient:
             headers=headers,
         )
         return AliasPublic.model_validate(r.json())
+
+    # ------------------------------------------------------------ lineage
+
+    def lineage(self, slug: str, channel: Channel | str, version: str | int = "latest") -> VersionLineage:
+        """Everything behind a version (an alias is resolved first: the endpoint takes a number)."""
+        ch = Channel(channel).value
+        number = int(version) if isinstance(version, int) or str(version).isdigit() else \
+            self.get_alias(slug, ch, str(version))[0].version
+        r = self._request("GET", f"{API}/media/{slug}/phase-functions/{ch}/versions/{number}/lineage")
+        return VersionLineage.model_validate(r.json())
+
+    def result_versions(self, slug: str, result_key: str) -> ResultVersions:
+        r = self._request("GET", f"{API}/media/{slug}/results/{result_key}/versions")
+        return ResultVersions.model_validate(r.json())
 
     def healthy(self) -> bool:
         try:

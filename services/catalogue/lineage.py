@@ -5,6 +5,10 @@ version, and the complete provenance the worker recorded: each frame's object ke
 exposure, the measurement conditions, the coefficients, the reason for the version) and its measurement
 row (campaign, rig, frame set, calibration and its hash, algorithm, method and options, quality flags).  Parents are followed to the first version: each with its own
 reason, rig and algorithm; a combined version lists its per-rig parents (``role`` combined / excluded).
+
+The stored links — the ``parent_version`` column and the provenance's ``parents`` mappings — are parsed
+here, at the boundary, into typed :class:`~phasecat.schemas.lineage.LineageEdge` records (``edges``);
+the untyped ``parents`` and ``ancestry`` lists stay as they were.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from phasecat.schemas import Channel, VersionLineage
+from phasecat.schemas.lineage import LineageEdge, LineageKind, ReextractedSet, VersionRef
 
 from .models import PhaseVersionRow
 from .queries import locate, medium_or_404
@@ -44,6 +49,50 @@ def _summary(row: PhaseVersionRow) -> dict[str, Any]:
     }
 
 
+def _kind(role: Any) -> LineageKind:
+    """The edge kind of a named parent's stored ``role`` (none: a re-extraction's superseded version)."""
+    if role is None:
+        return "reextracted"
+    return role if role in ("combined", "excluded") else "derived"
+
+
+def _named(row: PhaseVersionRow, channel: Channel) -> list[dict[str, Any]]:
+    """The parents the version's provenance names for this channel (stored mappings, as they are)."""
+    return [p for p in list((row.provenance or {}).get("parents") or [])
+            if isinstance(p, dict) and p.get("channel") in (None, channel.value)]
+
+
+def _number(value: Any) -> int | None:
+    try:
+        n = int(value)
+    except (TypeError, ValueError):
+        return None
+    return n if n >= 1 else None
+
+
+def edges_into(slug: str, channel: Channel, row: PhaseVersionRow,
+               by_number: dict[int, PhaseVersionRow]) -> list[LineageEdge]:
+    """The typed links into ``row``: its named parents, and its ``parent_version`` unless one of them."""
+    child = VersionRef(medium=slug, channel=channel, version=row.version)
+    reason = (row.provenance or {}).get("reason")
+
+    def edge(number: int, kind: LineageKind, rig_id: Any) -> LineageEdge:
+        target = by_number.get(number)
+        if rig_id is None and target is not None:
+            rig_id = _summary(target)["rig_id"]
+        return LineageEdge(parent=VersionRef(medium=slug, channel=channel, version=number), child=child, kind=kind,
+                           reason=reason, rig_id=None if rig_id is None else str(rig_id))
+
+    out = []
+    for p in _named(row, channel):
+        number = _number(p.get("version"))
+        if number is not None:
+            out.append(edge(number, _kind(p.get("role")), p.get("rig_id")))
+    if row.parent_version is not None and row.parent_version not in {e.parent.version for e in out}:
+        out.append(edge(row.parent_version, "previous", None))
+    return out
+
+
 def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | None = None) -> VersionLineage:
     """The lineage of (slug, channel, version or alias; latest when None)."""
     row = locate(s, slug, channel, parse_version_ref(ref))
@@ -56,7 +105,7 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
     parameters = dict((m.parameters if m is not None else None) or table_prov.get("parameters") or {})
     coefficients = (dict(parameters.get("coefficients") or {}).get(channel.value)
                     or dict(medium.coefficients or {}).get(channel.value))
-    explicit = list(table_prov.get("parents") or prov.get("parents") or [])
+    explicit = _named(row, channel)
     by_number = {
         r.version: r for r in s.scalars(select(PhaseVersionRow).where(
             PhaseVersionRow.medium_id == row.medium_id, PhaseVersionRow.channel == channel.value))
@@ -64,12 +113,11 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
     parents: list[dict[str, Any]] = []
     if explicit:  # a combination or a re-extraction names its parents
         for p in explicit:
-            if p.get("channel") not in (None, channel.value):
-                continue
             target = by_number.get(int(p["version"]))
             entry = {**(_summary(target) if target is not None else {"version": p["version"]}), **p}
             parents.append(entry)
     chain: list[dict[str, Any]] = []
+    edges = edges_into(slug, channel, row, by_number)
     seen = {row.version}
     cursor = row.parent_version
     while cursor is not None and cursor not in seen and len(chain) < MAX_DEPTH:
@@ -78,6 +126,7 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
         if target is None:
             break
         chain.append(_summary(target))
+        edges += edges_into(slug, channel, target, by_number)
         cursor = target.parent_version
     return VersionLineage.model_validate({
         "medium": slug,
@@ -95,6 +144,7 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
         "campaign": (m.campaign if m is not None else None) or prov.get("campaign"),
         "rig_id": (m.rig_id if m is not None else None) or prov.get("rig_id"),
         "frame_set_id": m.frame_set_id if m is not None else None,
+        "source_frame_set_id": rx.source if (rx := ReextractedSet.parse(m.frame_set_id if m else None)) else None,
         "result_key": m.result_key if m is not None else None,
         "frames": frames,
         "calibration": m.calibration if m is not None else None,
@@ -109,8 +159,9 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
         "parent_version": row.parent_version,
         "parents": parents,
         "ancestry": chain,
+        "edges": edges,
         "medium_name": medium.name,
     })
 
 
-__all__ = ["version_lineage"]
+__all__ = ["edges_into", "version_lineage"]

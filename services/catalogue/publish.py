@@ -47,7 +47,7 @@ def measurement_from_request(req: PublishRequest) -> MeasurementInput:
         calibration_sha256=prov.calibration_sha256 if prov else None,
         algorithm_version=prov.algorithm_version if prov else None,
         method=prov.method if prov else None,
-        parameters=dict(prov.parameters) if prov else {},
+        parameters=dict(req.parameters) if req.parameters is not None else dict(prov.parameters) if prov else {},
         quality_flags=[q.model_dump(mode="json") for q in req.quality_flags],
         provenance=prov.model_dump(mode="json") if prov else None,
     )

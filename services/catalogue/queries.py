@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, aliased
 
 from phasecat.schemas import Channel
 from phasecat.schemas.catalogue import MediumPublic
+from phasecat.schemas.lineage import ResultVersions, VersionRef
 
 from . import mapping
 from .errors import NotFound
@@ -209,3 +210,19 @@ def media_public(s: Session, rows: list[MediumRow]) -> list[MediumPublic]:
         )
         for r in rows
     ]
+
+
+def result_versions(s: Session, slug: str, result_key: str) -> ResultVersions:
+    """The newest version per channel published from the extraction result ``result_key`` (none for a medium
+    the catalogue does not hold)."""
+    check_slug(slug)
+    rows = s.execute(
+        select(PhaseVersionRow.channel, func.max(PhaseVersionRow.version))
+        .join(MeasurementRow, PhaseVersionRow.measurement_id == MeasurementRow.id)
+        .join(MediumRow, PhaseVersionRow.medium_id == MediumRow.id)
+        .where(MediumRow.slug == slug, MeasurementRow.result_key == result_key)
+        .group_by(PhaseVersionRow.channel)
+    ).all()
+    found = {Channel(c): int(v) for c, v in rows}
+    return ResultVersions(medium=slug, result_key=result_key, versions=[
+        VersionRef(medium=slug, channel=ch, version=found[ch]) for ch in Channel if ch in found])

@@ -29,7 +29,7 @@ from sqlalchemy import Engine, func, or_, select
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, selectinload
 
-from phasecat.schemas import Channel, PhaseFunctionTable
+from phasecat.schemas import Channel, PhaseFunctionTable, VersionLineage
 from phasecat.schemas.catalogue import (
     AliasPublic,
     MediumCreate,
@@ -42,6 +42,7 @@ from phasecat.schemas.catalogue import (
     VersionDiff,
     VersionStatus,
 )
+from phasecat.schemas.lineage import ResultVersions
 
 from . import mapping
 from .db import REVISION_QUERY, ensure_migrated, make_sessionmaker, write_transaction
@@ -53,6 +54,7 @@ from .errors import (
     PreconditionFailed,
     PreconditionRequired,
 )
+from .lineage import version_lineage
 from .mapping import pick_featured
 from .models import AliasRow, MeasurementRow, MediumRow, MediumTagRow, PhaseVersionRow, utc_now
 from .publishing import MeasurementInput, check_measurement, follow_latest, has_error_flag, publish_once
@@ -62,6 +64,7 @@ from .queries import (
     locate,
     media_public,
     medium_or_404,
+    result_versions,
     version_row,
     version_state,
 )
@@ -470,6 +473,16 @@ class Catalogue:
     def diff(self, slug: str, channel: Channel, a: str | int, b: str | int) -> VersionDiff:
         """Per-angle difference b − a on b's grid, with combined uncertainty (:func:`.diff.version_diff`)."""
         return version_diff(self.get_version(slug, channel, a), self.get_version(slug, channel, b))
+
+    def lineage(self, slug: str, channel: Channel, ref: str | int | None = None) -> VersionLineage:
+        """Everything behind a version, its typed parent edges included (:func:`.lineage.version_lineage`)."""
+        with self.sessions() as s:
+            return version_lineage(s, slug, channel, ref)
+
+    def result_versions(self, slug: str, result_key: str) -> ResultVersions:
+        """The newest version per channel published from one extraction result (:func:`.queries.result_versions`)."""
+        with self.sessions() as s:
+            return result_versions(s, slug, result_key)
 
     def stats(self) -> dict[str, int]:
         with self.sessions() as s:

@@ -1,6 +1,8 @@
-"""``phasecat lineage SLUG --channel G [--version N] [--json]``: everything behind a catalogue version —
-frames (sha256, object key, rig, campaign, capture time, exposure), calibration and its hash, algorithm
-and options, coefficients, quality flags, parents and the reason for each version."""
+"""``phasecat lineage SLUG --channel G [--version N] [--url URL] [--json]``: everything behind a catalogue
+version — frames (sha256, object key, rig, campaign, capture time, exposure), calibration and its hash,
+algorithm and options, coefficients, quality flags, parents and the reason for each version.
+
+Read through the catalogue service: the database itself, or a catalogue server with ``--url``."""
 
 from __future__ import annotations
 
@@ -17,30 +19,39 @@ def register(subparsers: Any) -> None:
     p.add_argument("--channel", required=True, choices=list(CHANNELS), help="colour channel")
     p.add_argument("--version", default="latest", help="version number or alias (default latest)")
     p.add_argument("--json", action="store_true", help="print the lineage as JSON")
+    p.add_argument("--url", help="a catalogue server to ask (default: the database, PHASECAT_DATABASE_URL)")
+    p.add_argument("--token", help="API token for --url (default: PHASECAT_API_TOKEN)")
     p.set_defaults(func=run)
 
 
-def lineage(database_url: str, slug: str, channel: str, version: str) -> dict[str, Any]:
-    # lazy: the catalogue (SQLAlchemy: optional extra) and the schemas
-    from phasecat.schemas import Channel
-
+def lineage(database_url: str | None, slug: str, channel: str, version: str, *, url: str | None = None,
+            token: str | None = None) -> dict[str, Any]:
+    """The lineage of a version as JSON data, from the catalogue server at ``url`` or the database."""
+    # lazy: the catalogue (SQLAlchemy, httpx: optional extras) and the schemas
+    from ..catalogue.client import CatalogueClientError
     from ..catalogue.errors import CatalogueError
-    from ..catalogue.lineage import version_lineage
-    from ..catalogue.repository import Catalogue
+    from ..catalogue.service import open_catalogue
 
-    catalogue = Catalogue.from_url(database_url)
+    catalogue = open_catalogue(url, database_url=database_url, token=token)
     try:
-        with catalogue.sessions() as s:
-            return version_lineage(s, slug, Channel(channel), version).model_dump(mode="json")
+        return catalogue.lineage(slug, channel, version).model_dump(mode="json")
     except CatalogueError as exc:
         raise ValueError(exc.detail) from None
+    except CatalogueClientError as exc:
+        raise ValueError(str(exc)) from None
+    finally:
+        catalogue.close()
 
 
 def run(args: argparse.Namespace) -> int:
     # lazy: the settings: slow to import, not needed for --help
     from ..config import get_settings
 
-    data = lineage(get_settings().database.url, args.slug, args.channel, args.version)
+    settings = get_settings()
+    token = args.token
+    if args.url and token is None and settings.catalogue.api_token is not None:
+        token = settings.catalogue.api_token.get_secret_value()
+    data = lineage(settings.database.url, args.slug, args.channel, args.version, url=args.url, token=token)
     if args.json:
         print(json.dumps(data, indent=1, default=str))
         return 0

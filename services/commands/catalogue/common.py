@@ -1,5 +1,5 @@
 """What every ``phasecat catalogue`` action shares: where its answers come from (a server with
-``--url``, else the database itself, behind the same methods), catalogue errors turned into the CLI's
+``--url``, else the database itself, behind the one catalogue service interface), catalogue errors turned into the CLI's
 one-line error, the ``--channel`` argument and the ``--json`` output."""
 
 from __future__ import annotations
@@ -7,15 +7,19 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 from pydantic import BaseModel
 
 from .._argtypes import CHANNELS
 
+if TYPE_CHECKING:
+    from phasecat.services.catalogue.service import CatalogueService
 
-def open_backend(args: argparse.Namespace) -> Any:
-    """An HTTP client (``--url``) or the database itself, behind the same methods."""
+
+def open_backend(args: argparse.Namespace) -> CatalogueService:
+    """An HTTP client (``--url``) or the database itself, behind the same interface
+    (:class:`~phasecat.services.catalogue.service.CatalogueService`)."""
     # lazy: the settings (pydantic-settings) are read only when a command runs
     from phasecat.services.config import get_settings
 
@@ -31,7 +35,18 @@ def open_backend(args: argparse.Namespace) -> Any:
         client = CatalogueClient(url, token=token)
         vars(args).setdefault("open_clients", []).append(client)  # closed by one_line_errors once the command ends
         return client
-    return LocalBackend(args.database_url or settings.database.url, create=bool(vars(args).get("creates_database")))
+    return local_backend(args.database_url or settings.database.url, create=bool(vars(args).get("creates_database")))
+
+
+def local_backend(database_url: str, *, create: bool = False) -> CatalogueService:
+    """The catalogue database itself (``create``: a SQLite file that does not exist yet is created, else
+    refused)."""
+    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
+    from phasecat.services.catalogue.local import LocalCatalogue
+
+    if not create:
+        require_existing_sqlite(database_url)
+    return LocalCatalogue(database_url)
 
 
 #: Where the demo (``python -m phasecat.services.demo --out demo-output``) leaves its catalogue.
@@ -58,98 +73,6 @@ def require_existing_sqlite(database_url: str) -> None:
             f"--database-url (the demo's: --database-url {DEMO_DATABASE_URL}, "
             "or PHASECAT_DATA_DIR=demo-output/phasecat-data) or at a server with --url"
         )
-
-
-class LocalBackend:
-    """The client's methods, answered from the database directly."""
-
-    def __init__(self, database_url: str, *, create: bool = False) -> None:
-        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
-        from phasecat.services.catalogue.repository import Catalogue
-
-        if not create:
-            require_existing_sqlite(database_url)
-        self.cat = Catalogue.from_url(database_url)
-
-    def list_media(self, **kw: Any) -> list[Any]:
-        out, cursor = [], None
-        while True:
-            page = self.cat.list_media(cursor=cursor, limit=200, **kw)
-            out += page.items
-            cursor = page.next_cursor
-            if cursor is None:
-                return out
-
-    def get_phase_function(self, slug: str, channel: str, *, version: str = "latest") -> Any:
-        # lazy: the schemas (pydantic models): slow to import, not needed for --help
-        from phasecat.schemas import Channel
-
-        return self.cat.get_version(slug, Channel(channel), version)
-
-    def get_all_channels(self, slug: str, *, version: str = "latest") -> Any:
-        return self.cat.get_all_channels(slug, version)
-
-    def history(self, slug: str, channel: str) -> list[Any]:
-        # lazy: the schemas (pydantic models): slow to import, not needed for --help
-        from phasecat.schemas import Channel
-
-        out, cursor = [], None
-        while True:
-            page = self.cat.list_versions(slug, Channel(channel), cursor=cursor, limit=200)
-            out += page.items
-            cursor = page.next_cursor
-            if cursor is None:
-                return out
-
-    def diff(self, slug: str, channel: str, a: str, b: str) -> Any:
-        # lazy: the schemas (pydantic models): slow to import, not needed for --help
-        from phasecat.schemas import Channel
-
-        return self.cat.diff(slug, Channel(channel), a, b)
-
-    def export(
-        self, slug: str, channel: str, fmt: str, *, version: str = "latest", n: int | None = None
-    ) -> bytes:
-        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
-        from phasecat.services.catalogue import exports
-
-        return exports.render(self.get_phase_function(slug, channel, version=version), fmt, n=n)
-
-    def publish(
-        self,
-        slug: str,
-        body: Any,
-        *,
-        status: str = "published",
-        medium_name: str | None = None,
-        force: bool = False,
-    ) -> list[Any]:
-        # lazy: the schemas (pydantic models): slow to import, not needed for --help
-        from phasecat.schemas.catalogue import VersionStatus
-        from phasecat.services.catalogue.publish import publish_body
-
-        return publish_body(self.cat, slug, body, status=VersionStatus(status), force=force, medium_name=medium_name)
-
-    def get_medium(self, slug: str) -> Any:
-        return self.cat.get_medium(slug)
-
-    def put_medium(self, slug: str, medium: Any) -> Any:
-        return self.cat.upsert_medium(slug, medium)[0]
-
-    def retract(self, slug: str, channel: str, version: int, reason: str) -> Any:
-        # lazy: the schemas (pydantic models): slow to import, not needed for --help
-        from phasecat.schemas import Channel
-
-        return self.cat.retract(slug, Channel(channel), version, reason)
-
-    def move_alias(self, slug: str, channel: str, name: str, version: int) -> Any:
-        # lazy: the schemas (pydantic models): slow to import, not needed for --help
-        from phasecat.schemas import Channel
-
-        return self.cat.move_alias(slug, Channel(channel), name, version, if_match=None)
-
-    def close(self) -> None:
-        pass
 
 
 def answer(args: argparse.Namespace, obj: Any, text: Any) -> int:
@@ -190,6 +113,14 @@ def one_line_errors(func: Any) -> Any:
                 client.close()
 
     return run
+
+
+@overload
+def channel_arg(args: argparse.Namespace, *, required: Literal[True] = True) -> str: ...
+
+
+@overload
+def channel_arg(args: argparse.Namespace, *, required: bool) -> str | None: ...
 
 
 def channel_arg(args: argparse.Namespace, *, required: bool = True) -> str | None:

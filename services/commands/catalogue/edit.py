@@ -10,7 +10,7 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from .._argtypes import CHANNELS
-from .common import LocalBackend, answer, channel_arg, one_line_errors, open_backend, print_model
+from .common import answer, channel_arg, one_line_errors, open_backend, print_model
 
 
 @one_line_errors
@@ -41,12 +41,8 @@ def run_publish(args: argparse.Namespace) -> int:
             "Publish it anyway with --force, or as a draft with --status draft"
         )
     b = open_backend(args)
-    if isinstance(b, LocalBackend):
-        items = b.publish(slug, body, status=args.status, medium_name=args.name, force=args.force)
-    else:
-        if args.name:
-            _ensure_medium_named(b, slug, args.name)
-        items = b.publish(slug, body, status=args.status, force=args.force)
+    # --name: a medium that does not exist yet is created under that name (through a server too)
+    items = b.publish(slug, body, status=args.status, medium_name=args.name, force=args.force)
     if isinstance(body, ExtractionResult) and body.coefficients:
         _adopt_coefficients(b, slug, body.coefficients)
     if args.json:
@@ -76,20 +72,6 @@ def _adopt_coefficients(backend: Any, slug: str, coefficients: Any) -> None:
     m = backend.get_medium(slug)
     if not m.coefficients:
         backend.put_medium(slug, _medium_create(m, coefficients=dict(coefficients)))
-
-
-def _ensure_medium_named(client: Any, slug: str, name: str) -> None:
-    """``--name`` through a server: create the medium with that name when it does not exist yet."""
-    # lazy: the schemas (pydantic models): slow to import, not needed for --help
-    from phasecat.schemas.catalogue import MediumCreate
-    from phasecat.services.catalogue.client import CatalogueClientError
-
-    try:
-        client.get_medium(slug)
-    except CatalogueClientError as exc:
-        if exc.status != 404:
-            raise
-        client.put_medium(slug, MediumCreate(name=name))
 
 
 def _parse_tags(text: str | None) -> list[str] | None:
