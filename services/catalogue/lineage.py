@@ -113,8 +113,9 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
     parents: list[dict[str, Any]] = []
     if explicit:  # a combination or a re-extraction names its parents
         for p in explicit:
-            target = by_number.get(int(p["version"]))
-            entry = {**(_summary(target) if target is not None else {"version": p["version"]}), **p}
+            number = _number(p.get("version"))
+            target = by_number.get(number) if number is not None else None
+            entry = {**(_summary(target) if target is not None else {"version": p.get("version")}), **p}
             parents.append(entry)
     chain: list[dict[str, Any]] = []
     edges = edges_into(slug, channel, row, by_number)
