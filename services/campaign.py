@@ -25,19 +25,17 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from phasecat.schemas import Channel, ExtractionResult, PhaseFunctionTable, Provenance
 from phasecat.schemas.campaign import CampaignManifest, CampaignReport, MediumReport
 from phasecat.schemas.lineage import ReextractedSet, source_frame_set
 
+from .catalogue.service import CatalogueService, local_catalogue
 from .config import PhasecatSettings
 from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
 from .reextract import parent_versions_of
 from .stores import ObjectStore, open_store
-
-if TYPE_CHECKING:
-    from .catalogue.service import CatalogueService
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +60,6 @@ def conditions_text(manifest: CampaignManifest, slug: str) -> str:
 
 def _service(catalogue: CatalogueService | str) -> CatalogueService:
     """The catalogue service given, or the local catalogue of a database URL."""
-    from .catalogue.service import local_catalogue
-
     return local_catalogue(catalogue) if isinstance(catalogue, str) else catalogue
 
 

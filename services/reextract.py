@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any, TypedDict, Unpack
+from typing import Any, TypedDict, Unpack
 
 from sqlalchemy import DateTime, Integer, String, Text, func, select
 from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
@@ -42,14 +42,12 @@ from phasecat.schemas import Channel, EstimatorMethod, ExtractionOptions, Extrac
 from phasecat.schemas.lineage import RX_MARK, ReextractedSet
 
 from . import metrics
+from .catalogue.service import CatalogueService, local_catalogue, versions_by_channel
 from .config import PhasecatSettings
 from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
 from .keys import request_object_key, result_object_key
 from .sql import get_engine
 from .stores import ObjectStore
-
-if TYPE_CHECKING:
-    from .catalogue.service import CatalogueService
 
 log = logging.getLogger(__name__)
 
@@ -173,8 +171,6 @@ def _source_algorithm(store: ObjectStore, result_key: str) -> str | None:
 def parent_versions_of(catalogue: CatalogueService | str, medium: str, result_key: str) -> dict[Channel, int]:
     """The catalogue versions published from the result ``result_key`` (per channel, the newest), asked of
     the catalogue service (a database URL: the local catalogue of that database)."""
-    from .catalogue.service import local_catalogue, versions_by_channel
-
     service = local_catalogue(catalogue) if isinstance(catalogue, str) else catalogue
     return versions_by_channel(service.result_versions(medium, result_key))
 
@@ -198,8 +194,6 @@ def plan_and_submit(
     ``catalogue`` answers which versions each new one supersedes (default: the local catalogue of
     ``settings.database.url``, opened when the first item is submitted)."""
     from phasecat.pipelines.extract import ALGORITHM_VERSION
-
-    from .catalogue.service import local_catalogue
 
     t0 = time.perf_counter()
     items_db = None if dry_run else ItemStore(settings.database.url)
