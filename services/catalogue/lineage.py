@@ -74,7 +74,8 @@ def edges_into(slug: str, channel: Channel, row: PhaseVersionRow,
                by_number: dict[int, PhaseVersionRow]) -> list[LineageEdge]:
     """The typed links into ``row``: its named parents, and its ``parent_version`` unless one of them."""
     child = VersionRef(medium=slug, channel=channel, version=row.version)
-    reason = (row.provenance or {}).get("reason")
+    stored = (row.provenance or {}).get("reason")
+    reason = None if stored is None else str(stored)
 
     def edge(number: int, kind: LineageKind, rig_id: Any) -> LineageEdge:
         target = by_number.get(number)

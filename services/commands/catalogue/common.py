@@ -100,7 +100,7 @@ def one_line_errors(func: Any) -> Any:
     def run(args: argparse.Namespace) -> int:
         # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
         from phasecat.services.catalogue.client import CatalogueClientError
-        from phasecat.services.catalogue.repository import CatalogueError
+        from phasecat.services.catalogue.errors import CatalogueError
 
         try:
             return int(func(args) or 0)
