@@ -31,7 +31,8 @@ from phasecat.schemas import Channel, ExtractionResult, PhaseFunctionTable, Prov
 from phasecat.schemas.campaign import CampaignManifest, CampaignReport, MediumReport
 from phasecat.schemas.lineage import ReextractedSet, source_frame_set
 
-from .catalogue.service import CatalogueService, local_catalogue
+from .catalogue.factory import local_catalogue
+from .catalogue.service import CatalogueService
 from .config import PhasecatSettings
 from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
 from .reextract import parent_versions_of

@@ -42,7 +42,8 @@ from phasecat.schemas import Channel, EstimatorMethod, ExtractionOptions, Extrac
 from phasecat.schemas.lineage import RX_MARK, ReextractedSet
 
 from . import metrics
-from .catalogue.service import CatalogueService, local_catalogue, versions_by_channel
+from .catalogue.factory import local_catalogue
+from .catalogue.service import CatalogueService, versions_by_channel
 from .config import PhasecatSettings
 from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
 from .keys import request_object_key, result_object_key

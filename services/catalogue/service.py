@@ -124,27 +124,4 @@ def versions_by_channel(found: ResultVersions) -> dict[Channel, int]:
     return {v.channel: v.version for v in found.versions}
 
 
-def open_catalogue(
-    url: str | None = None, *, database_url: str | None = None, token: str | None = None
-) -> CatalogueService:
-    """The catalogue server at ``url`` (HTTP client, ``token`` as its bearer token), else the catalogue
-    database at ``database_url`` (migrated on first use)."""
-    if url:
-        # lazy: httpx is only needed against a server
-        from .client import CatalogueClient
-
-        return CatalogueClient(url, token=token)
-    if not database_url:
-        raise ValueError("open_catalogue needs a server url or a database_url")
-    return local_catalogue(database_url)
-
-
-def local_catalogue(database_url: str) -> CatalogueService:
-    """The catalogue database at ``database_url`` (:class:`~phasecat.services.catalogue.local.LocalCatalogue`)."""
-    # lazy: SQLAlchemy and the migrations load only for the database
-    from .local import LocalCatalogue
-
-    return LocalCatalogue(database_url)
-
-
-__all__ = ["CatalogueService", "local_catalogue", "open_catalogue", "versions_by_channel"]
+__all__ = ["CatalogueService", "versions_by_channel"]

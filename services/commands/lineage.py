@@ -30,7 +30,7 @@ def lineage(database_url: str | None, slug: str, channel: str, version: str, *, 
     # lazy: the catalogue (SQLAlchemy, httpx: optional extras) and the schemas
     from ..catalogue.client import CatalogueClientError
     from ..catalogue.errors import CatalogueError
-    from ..catalogue.service import open_catalogue
+    from ..catalogue.factory import open_catalogue
 
     catalogue = open_catalogue(url, database_url=database_url, token=token)
     try:

@@ -20,8 +20,9 @@ from phasecat.schemas.lineage import LineageEdge, ReextractedSet, VersionRef, so
 from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.client import CatalogueClient, CatalogueClientError
 from phasecat.services.catalogue.errors import NotFound
+from phasecat.services.catalogue.factory import open_catalogue
 from phasecat.services.catalogue.local import LocalCatalogue
-from phasecat.services.catalogue.service import CatalogueService, open_catalogue
+from phasecat.services.catalogue.service import CatalogueService
 from phasecat.services.catalogue.settings import CatalogueSettings
 from phasecat.services.commands.lineage import lineage as lineage_command
 from phasecat.services.reextract import parent_versions_of
