@@ -40,6 +40,14 @@ from .tally import NBATCH
 __all__ = ["PathSample", "trace_paths"]
 
 
+def _tally(index: np.ndarray, weights: np.ndarray, size: int) -> np.ndarray:
+    """Σ weights per index in ``[0, size)`` as float64.  ``np.bincount`` of an empty ``index`` returns
+    int64 zeros even with weights, and an in-place float sum into that array then raises: a selection
+    with no event (a measured range narrower than the spacing of the recorded angles, no path reaching
+    a bin) must give float zeros like any other."""
+    return np.bincount(index, weights=weights, minlength=size).astype(np.float64, copy=False)
+
+
 class _Recorder:
     """Collects the scattering angles of every photon and keeps those of the photons of order ≥ 2
     that reach a screen bin (the hooks of :func:`run_reference`)."""
@@ -155,7 +163,7 @@ class PathSample:
         pdf = self.event_pdf(phase)
         with np.errstate(divide="ignore"):
             lr = np.log(np.maximum(pdf, 1e-300)) - np.log(np.maximum(self.sim_pdf, 1e-300))
-        s = np.bincount(self.event_path, weights=lr, minlength=self.path_weight.size)
+        s = _tally(self.event_path, lr, self.path_weight.size)
         return np.exp(np.clip(s, -700.0, 50.0))
 
     def effective_fraction(self, ratios: np.ndarray) -> float:
@@ -170,7 +178,7 @@ class PathSample:
         """E_ms per bin (mm⁻² per unit beam power) under ``phase`` and its batch-means standard error."""
         r = self.ratios(phase) if ratios is None else ratios
         key = self.path_batch.astype(np.int64) * self.bins + self.path_bin
-        sums = np.bincount(key, weights=self.path_weight * r, minlength=NBATCH * self.bins).reshape(NBATCH, self.bins)
+        sums = _tally(key, self.path_weight * r, NBATCH * self.bins).reshape(NBATCH, self.bins)
         n = float(self.photons)
         mean = sums.sum(axis=0) / n
         # batches hold photons index ≡ b (mod NBATCH): equal sizes up to one photon
@@ -203,8 +211,7 @@ class PathSample:
         b = self.path_bin[ev_path].astype(np.int64)
         nn = nodes.size
         size = self.bins * nn
-        H = (np.bincount(b * nn + j, weights=a * (1.0 - f), minlength=size)
-             + np.bincount(b * nn + j + 1, weights=a * f, minlength=size))
+        H = _tally(b * nn + j, a * (1.0 - f), size) + _tally(b * nn + j + 1, a * f, size)
         if extend_ends:
             ref = phase if phase is not None else self.phase
             for sel_ev, t_end in ((th_all < lo, lo), (th_all > hi, hi)):
@@ -213,10 +220,9 @@ class PathSample:
                 k = int(np.argmin(np.abs(nodes - t_end)))
                 p_end = max(float(np.asarray(ref.pdf(np.array([t_end])), float)[0]), 1e-300)
                 ep = self.event_path[sel_ev]
-                H += np.bincount(self.path_bin[ep].astype(np.int64) * nn + k,
-                                 weights=self.path_weight[ep] * r[ep] / p_end, minlength=size)
+                H += _tally(self.path_bin[ep].astype(np.int64) * nn + k, self.path_weight[ep] * r[ep] / p_end, size)
         H = H.reshape(self.bins, nn)
-        C = np.bincount(self.path_bin, weights=self.path_weight * r * (1.0 - self.path_order), minlength=self.bins)
+        C = _tally(self.path_bin, self.path_weight * r * (1.0 - self.path_order), self.bins)
         area = self._area()
         n = float(self.photons)
         return H / (n * area[:, None]), C / (n * area)
