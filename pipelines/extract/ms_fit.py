@@ -40,6 +40,7 @@ from phasecat.schemas import ChannelCoefficients, MsCorrectionReport, RigCalibra
 from .binning import RadialProfile
 from .coverage import sphere_weights
 from .estimators import kernel_for_bins
+from .quality import ms_sampling_flag, sync_measured
 
 #: Retrace when the reweighted paths keep less than this fraction of their effective sample size.
 MIN_EFFECTIVE_FRACTION = 0.5
@@ -522,8 +523,9 @@ def fit_multiple_scattering(
                 break
             n_keep = n_new
         m_frac = float(np.median(model.M / np.maximum(np.abs(sel.y - model.M), 1e-300)))
+        under = ms_sampling_flag(ch, np.bincount(paths.path_bin, minlength=paths.bins)[sel.index])
     else:
-        m_frac = None
+        m_frac, under = None, None
     state_note = (f"; Gauss–Newton fit of E1 + E_ms with path-reweighted Jacobians ({state.traces} traces, "
                   f"photons per trace {', '.join(str(c) for c in dict.fromkeys(state.photon_counts))})")
     reason = f"σs·L = {coef.sigma_s * L:.3g}{start_note}{state_note}"
@@ -587,5 +589,7 @@ def fit_multiple_scattering(
             p = np.where(m, np.maximum(p, floor), p)
             report.reason += f"; values ≤ 0 from {th_bad:.3g}° raised to a floor with σ of the whole curve"
         t = t.model_copy(update={"measured": m.tolist(), "values": p.tolist()})
-    current = replace(current, table=t.model_copy(update={"sigma": sig.tolist()}))
+        sync_measured(t, current.diagnostics)  # the flags read the (now narrower) range from there
+    current = replace(current, table=t.model_copy(update={"sigma": sig.tolist()}),
+                      flags=[*current.flags, *([under] if under is not None else [])])
     return current, report

@@ -5,7 +5,18 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from phasecat.schemas import Channel, ChannelCoefficients, ChannelDiagnostics, MsCorrectionReport, QualityFlag
+import numpy as np
+
+from phasecat.schemas import (
+    Channel,
+    ChannelCoefficients,
+    ChannelDiagnostics,
+    MsCorrectionReport,
+    PhaseFunctionTable,
+    QualityFlag,
+)
+
+from .coverage import measured_share
 
 #: Below this many measured output angles (or 5° of range) a curve is mostly extrapolation.
 MIN_MEASURED_ANGLES = 10
@@ -18,6 +29,47 @@ THICK_CORRECTED = 2.0
 #: Relative 1σ of the normalisation above which the level of p is flagged: warning, then error.
 SCALE_WARN = 0.15
 SCALE_ERROR = 0.5
+#: Above this fraction of the fitted bins without one recorded path of order ≥ 2, the multiple-scattering
+#: model is not sampled: it reads E_ms = 0 ± 0 there.
+MS_EMPTY_BINS_MAX = 0.5
+
+
+def sync_measured(table: PhaseFunctionTable, diag: ChannelDiagnostics) -> None:
+    """Set ``diag``'s measured range (count, θ_min, θ_max, mass and part of g on data) from ``table``'s
+    ``measured`` mask.  A step that narrows the mask after the estimate (the multiple-scattering fit
+    ending the range before a value ≤ 0) must call it: the flags read the range from ``diag``, and a
+    range cut to a handful of angles otherwise passes as the wide one it was."""
+    m = np.asarray(table.measured, bool)
+    if not m.any():
+        return
+    th = table.theta_array()
+    diag.n_measured = int(m.sum())
+    diag.theta_min = float(th[m][0])
+    diag.theta_max = float(th[m][-1])
+    mass, gm = measured_share(th, np.clip(table.values_array(), 0.0, None), m)
+    diag.mass_measured = float(max(mass, 0.0))
+    diag.g_measured = float(gm)
+
+
+def ms_sampling_flag(ch: str, paths_per_bin: np.ndarray) -> QualityFlag | None:
+    """A warning when the final multiple-scattering model has no path in most fitted bins
+    (``paths_per_bin``: paths of order ≥ 2 recorded per selected bin).
+
+    Such a bin's E_ms and its batch-means standard error both read 0, so the fit takes the model as exact
+    there and σ holds none of its Monte Carlo error.  HG 0.99 at σt·L = 0.1 with 20 000 photons came out
+    converged and otherwise unflagged with p 1.5–2× the truth at up to 9σ; HG 0.9 at σt·L = 0.01 (7 paths
+    at the default count, E_ms far below the noise) came out right.  Nothing in the data tells the two
+    apart, hence a warning, not an error: the curve may be right, its σ is not to be relied on."""
+    counts = np.asarray(paths_per_bin)
+    empty = float(np.mean(counts == 0)) if counts.size else 1.0
+    if empty <= MS_EMPTY_BINS_MAX:
+        return None
+    return QualityFlag(
+        code="ms_undersampled", channel=Channel(ch), severity="warning",
+        message=f"the multiple-scattering model rests on {int(counts.sum())} photon paths in the fitted bins, none "
+        f"in {100 * empty:.0f} % of them, where E_ms and its Monte Carlo noise read 0: σ does not hold the "
+        "model's error; raise ms_photons (or use ms_correction=off where E_ms is below the noise)",
+    )
 
 
 def channel_flags(
