@@ -39,6 +39,7 @@ from phasecat.schemas import ChannelCoefficients, MsCorrectionReport, RigCalibra
 
 from ..binning import RadialProfile
 from ..coverage import sphere_weights
+from ..quality import ms_sampling_flag, sync_measured
 from .linearise import Model, linearise, phase_of, smoothing_matrix
 from .rounds import MsRound, RoundCallback
 from .tracer import path_scene, single_scattering_kernel
@@ -584,4 +585,10 @@ def fit_multiple_scattering(
     )
     sig = _widened_sigma(run, previous_curve, spread)
     t, sig = _without_nonpositive(run.current.table, sig, report)
-    return replace(run.current, table=t.model_copy(update={"sigma": sig.tolist()})), report
+    if t is not run.current.table:
+        sync_measured(t, run.current.diagnostics)  # the flags read the (now narrower) range from there
+    under = None
+    if m_frac is not None and run.paths is not None:
+        under = ms_sampling_flag(ch, np.bincount(run.paths.path_bin, minlength=run.paths.bins)[sel.index])
+    return replace(run.current, table=t.model_copy(update={"sigma": sig.tolist()}),
+                   flags=[*run.current.flags, *([under] if under is not None else [])]), report
