@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from .photon import SimulationOutput
     from .synth import SynthFrameSet
 
-#: The colour channels, equal to :data:`phasecat.schemas.CHANNELS` (tests/test_phase_spec.py checks it).
+#: The colour channels, equal to :data:`phasecat.schemas.CHANNELS` (tests/unit/test_phase_spec.py checks it).
 #: Spelled out here because importing ``phasecat.schemas`` loads NumPy, which ``import phasecat`` must not.
 _CHANNELS: tuple[str, ...] = ("R", "G", "B")
 

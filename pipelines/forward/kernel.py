@@ -23,7 +23,7 @@ They differ in how the two inner integrals are done, chosen by ``quadrature``:
     node interval starting at atan(r/L), and a finite beam by a 16-point arc-length convolution
     of r·E1 tabulated on a radial grid.  Nodes must lie in [0, π/2].  Within ~2e-3 of ``"exact"``
     for the estimators' node grids, ~5e-3 in a bin that the beam's edge crosses
-    (tests/test_kernel_single.py).
+    (tests/unit/test_kernel_single.py).
 
 Units: r in mm, θ in radians, σ in mm⁻¹, p in sr⁻¹ with ∫ p dω = 1, K in power/mm² per sr⁻¹.
 """

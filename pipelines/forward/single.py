@@ -14,7 +14,7 @@ Quadrature.  For forward peaks (HG g up to 0.999, Mie diffraction lobes) the int
 the scale of the peak width near θ = 0 and on the scale θ0 near the lower limit, so θ is split into
 panels graded geometrically away from θ0 (down to 1e-9 of the range) plus uniform panels for
 ripples, each integrated by Gauss–Legendre.  It agrees with an independent adaptive quadrature over
-depth to ~1e-12 (tests/test_forward.py; ``python -m bench.accuracy_report``).
+depth to ~1e-12 (tests/unit/test_forward.py; ``python -m bench.accuracy_report``).
 
 A finite beam (uniform disc of radius a) is the pencil E1 convolved with the disc; writing the
 convolution in polar coordinates about the beam axis, the 1/r of E1 cancels and

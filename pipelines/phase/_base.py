@@ -24,7 +24,7 @@ TWO_PI = 2.0 * math.pi
 
 #: Default number of θ samples of :func:`phase_grid`; with it the trapezoid rule in μ and the
 #: exact integral of the :class:`TabulatedPhase` interpolant of HG(g) are within 1e-6 of 1 for
-#: |g| ≤ 0.999 (see tests/test_phase.py and ``python -m bench.accuracy_report``).
+#: |g| ≤ 0.999 (see tests/unit/test_phase.py and ``python -m bench.accuracy_report``).
 DEFAULT_GRID_N = 8193
 
 #: Default number of entries of a sampling table (inverse CDF in μ).

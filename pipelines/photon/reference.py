@@ -1,6 +1,6 @@
 """NumPy reference tracer: the same physics as the OpenCL kernel, in float64, slow and simple.
 
-It exists to check the kernel statistically (tests/test_photon_reference.py) and as the baseline of
+It exists to check the kernel statistically (tests/unit/test_photon_reference.py) and as the baseline of
 the benchmark.  Photons are traced in vectorised chunks; its random numbers come from NumPy's
 Philox bit generator, so it agrees with the kernel in distribution, not photon by photon.
 MCML conventions: weights with implicit capture (absorb σa/σt of the weight at each interaction),

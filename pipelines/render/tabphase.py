@@ -2,7 +2,7 @@
 
 Mitsuba's ``tabphase`` takes p on a regular grid of μ = cosθ from −1 (first entry, backward) to +1
 (last, forward), interpolates linearly in μ and normalises by the trapezoid rule; the orientation is
-checked against Mitsuba's own ``hg`` in tests/test_render.py.  A sharp forward peak needs a fine grid, so
+checked against Mitsuba's own ``hg`` in tests/unit/test_render.py.  A sharp forward peak needs a fine grid, so
 the grid is doubled (1 025 … 262 145 points) until the mean cosine of what Mitsuba sees is within
 ``phase_tolerance``·(1 − g) of the model's.  A peak narrower than the finest grid can resolve is cut flat
 at 8 grid cells and its excess mass f treated as unscattered light (delta-M scaling: σs′ = σs(1 − f),

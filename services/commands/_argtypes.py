@@ -9,7 +9,7 @@ import argparse
 from fractions import Fraction
 from typing import Any
 
-#: The colour channels, equal to :data:`phasecat.schemas.CHANNELS` (tests/test_phase_spec.py checks it).
+#: The colour channels, equal to :data:`phasecat.schemas.CHANNELS` (tests/unit/test_phase_spec.py checks it).
 #: Spelled out here because importing ``phasecat.schemas`` loads NumPy, which ``phasecat --help`` must not.
 CHANNELS: tuple[str, ...] = ("R", "G", "B")
 
