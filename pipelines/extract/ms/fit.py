@@ -75,9 +75,6 @@ MAX_PHOTON_GROWTH = 8
 #: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
 #: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
 REJECT_CHI2_NOISE = 10.0
-#: Independent path sets tried at the final photon count after a rejected step, before the accepted curve
-#: is kept as not converged: a step misled by one realisation's Jacobian is retried on another.
-FINAL_COUNT_RETRACES = 2
 
 
 @dataclass
@@ -262,9 +259,6 @@ class _Run:
     mc_change: np.ndarray = field(default_factory=lambda: np.zeros(0))
     iterates: list[tuple[float, Any]] = field(default_factory=list)
     accepted: tuple[float, Any, int] | None = None
-    #: the seed of the next trace; it moves on only when a rejected step is retried on independent photons
-    path_seed: int = 0
-    retraces_left: int = FINAL_COUNT_RETRACES
 
 
 def _paths_for(pb: _Problem, run: _Run) -> bool:
@@ -279,7 +273,7 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
         need_trace = ess < MIN_EFFECTIVE_FRACTION
     if need_trace:
         scene = path_scene(pb.ch, pb.coef, pb.calibration, pb.edges, phase)
-        run.paths = trace_paths(scene, scene.media[0], photons=run.n_cur, seed=pb.seed + run.path_seed)
+        run.paths = trace_paths(scene, scene.media[0], photons=run.n_cur, seed=pb.seed)
         run.state.photons += run.n_cur
         run.state.traces += 1
         if run.S is None or run.S.shape[0] != run.paths.bins:
@@ -300,8 +294,7 @@ def _rejected(run: _Run, chi2: float, n_bins: int) -> bool | None:
     """Whether the last step made the all-orders misfit far worse than its noise (at the same photon
     count: more photons shrink the Monte Carlo term of the noise and raise χ² by themselves): a step
     taken with too few photons (its Jacobian and M are noise), not a move towards the minimum.
-    Back to the accepted curve with more photons (True: go on); at the final count it is retried on
-    independent photons :data:`FINAL_COUNT_RETRACES` times, then that curve stands,
+    Back to the accepted curve with more photons (True: go on); at the final count that curve stands,
     not converged (None: stop) — a χ² within the noise proved no minimum: 4–70 % off in shape at
     σt·L ≥ 3.8.  False: the step stands."""
     acc = run.accepted
@@ -314,12 +307,6 @@ def _rejected(run: _Run, chi2: float, n_bins: int) -> bool | None:
     run.state.rejected += 1
     if run.n_cur < run.n_final:
         run.n_cur = min(run.n_final, 4 * run.n_cur)
-        run.paths = None
-        return True
-    if run.retraces_left > 0:
-        # the same count, independent photons: the next linearisation owes nothing to this one's noise
-        run.retraces_left -= 1
-        run.path_seed += 1_000_003
         run.paths = None
         return True
     run.reason_extra += (f"; the steps left the curve that fits every order best (χ²/n = "
@@ -452,7 +439,7 @@ def _reason(pb: _Problem, run: _Run, start_note: str, final_sub: Any, stopped_ea
                    "of the data and of the multiple-scattering model)")
     if state.rejected:
         reason += (f"; {state.rejected} step(s) that made the all-orders misfit far worse were undone and "
-                   "retraced with more or independent photons")
+                   "retraced with more photons")
     reason += run.reason_extra
     if not run.converged and not stopped_early:
         reason += f"; no convergence within {pb.max_iterations} iterations"
