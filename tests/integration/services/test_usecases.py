@@ -32,7 +32,7 @@ from phasecat.services.usecases.simulate import run_simulation
 from phasecat.services.worker import simulate as simulate_task
 from phasecat.testing.frames import FrameFactory
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 USECASES = ROOT / "services" / "usecases"
 TASK_MODULES = [ROOT / "services" / "worker" / f"{name}.py" for name in ("extract", "render", "simulate")]
 
@@ -53,7 +53,9 @@ def _imports(path: Path) -> list[str]:
 
 def test_usecases_import_neither_celery_nor_tasks_nor_commands() -> None:
     """The arrows point one way: commands and tasks → use cases → science, stores, job tables, catalogue."""
-    bad = [(p.name, m) for p in USECASES.glob("*.py") for m in _imports(p)
+    modules = sorted(USECASES.glob("*.py"))
+    assert len(modules) >= 5, f"no use-case modules found under {USECASES}"
+    bad = [(p.name, m) for p in modules for m in _imports(p)
            if m.split(".")[0] in ("celery", "kombu")
            or m.startswith(("phasecat.services.worker", "phasecat.services.commands", "phasecat.services.embedded"))]
     assert bad == []
