@@ -25,8 +25,9 @@ from phasecat.schemas import ExtractionOptions, RigCalibration
 from .. import metrics
 from ..jobs import JobStore, State
 from ..storage import ObjectStore, sha256_file
+from .capture import CaptureRecord
 from .grouping import Grouper
-from .outbox import Outbox, OutboxError
+from .outbox import Outbox, OutboxError, OutboxFrame, OutboxSet
 from .publisher import build_messages, frame_set_id, send
 from .uploader import AgentFatal, Backoff, upload_due
 from .watcher import RAW_EXTENSIONS, CompletenessTracker, Wakeup, list_candidates
@@ -90,6 +91,16 @@ class CaptureAgent:
         self.broker_backoff = Backoff(config.retry_base_s, config.retry_max_s)
         self._jobs_warned = False
         self._wakeup: Wakeup | None = None
+        try:  # the frames this agent takes carry this record; any set is drained with its own record
+            self.capture_key = outbox.register_capture(CaptureRecord.of(config))
+        except OutboxError as exc:
+            raise AgentFatal(str(exc)) from exc
+
+    def record_of(self, item: OutboxSet | OutboxFrame) -> CaptureRecord:
+        """The capture a set or frame was taken for (OutboxError when it has no record)."""
+        if item.capture_key is None:
+            raise OutboxError(f"{self.outbox.path}: {getattr(item, 'set_key', '')} has no capture record")
+        return self.outbox.capture(item.capture_key)
 
     # -- steps
 
@@ -114,7 +125,7 @@ class CaptureAgent:
         try:
             added = self.outbox.add_frame(
                 path=p, sha256=sha, size=size, mtime_ns=st.st_mtime_ns, set_key=place.set_key, role=place.role,
-                exposure_time_s=place.exposure_time_s, expected=expected, now=now,
+                exposure_time_s=place.exposure_time_s, expected=expected, now=now, capture_key=self.capture_key,
             )
         except OutboxError as exc:  # disk full, read-only: nothing is safe until a person fixes it
             raise AgentFatal(f"{p}: not taken: {exc}") from exc
@@ -163,10 +174,11 @@ class CaptureAgent:
                 continue
             # closed by the quiet period with frames still missing (a drain's flush takes what is there)
             incomplete = s.expected is not None and not complete and not flush
-            fsid = frame_set_id(self.cfg.campaign, s.set_key, frames)
+            rec = self.record_of(s)  # the set's own capture, whichever agent drains the outbox
+            fsid = frame_set_id(rec.campaign, s.set_key, frames)
             self.outbox.close_set(s.set_key, fsid)
-            self._record(JobStore.ensure_set, fsid, campaign=self.cfg.campaign, medium=self.cfg.medium,
-                         rig_id=self.cfg.rig_id, frames_expected=len(frames))
+            self._record(JobStore.ensure_set, fsid, campaign=rec.campaign, medium=rec.medium,
+                         rig_id=rec.rig_id, frames_expected=len(frames))
             closed += 1
             if incomplete:  # a bracket with frames missing is never extracted: say so and let it go
                 reason = (f"incomplete: {len(frames)} of {s.expected} frames, none new for "
@@ -179,8 +191,7 @@ class CaptureAgent:
         return closed
 
     def upload(self) -> int:
-        return upload_due(self.outbox, self.store, self.store_backoff, rig_id=self.cfg.rig_id,
-                          campaign=self.cfg.campaign, medium=self.cfg.medium)
+        return upload_due(self.outbox, self.store, self.store_backoff, record_of=self.record_of)
 
     def publish(self, now: float) -> int:
         if not self.broker_backoff.ready(now):
@@ -191,12 +202,12 @@ class CaptureAgent:
             fsid = s.frame_set_id
             assert fsid is not None
             self._record(JobStore.advance, fsid, State.UPLOADED)
+            rec = self.record_of(s)  # never this agent's configuration: the set's own capture
             try:
                 captured, request = build_messages(
-                    s, frames, rig_id=self.cfg.rig_id, campaign=self.cfg.campaign, medium=self.cfg.medium,
-                    calibration=self.cfg.calibration, coefficients=self.cfg.coefficients, options=self.cfg.options,
-                    publish=self.cfg.publish_to_catalogue, agent_id=self.cfg.agent_id,
-                    conditions=self.cfg.conditions,
+                    s, frames, rig_id=rec.rig_id, campaign=rec.campaign, medium=rec.medium,
+                    calibration=rec.calibration, coefficients=rec.coefficients, options=rec.options,
+                    publish=rec.publish, agent_id=self.cfg.agent_id, conditions=rec.conditions,
                 )
             except ValueError as exc:
                 # a set without a signal frame can never be extracted: record why and do not retry

@@ -10,10 +10,17 @@ idempotent (create-only, content-addressed upload; result keys on the worker).
 
 Frame states: ``pending`` → ``stored``. Set states: ``open`` → ``closed`` →
 ``published``.
+
+Every frame and every set carries the key of its capture record (``captures``: campaign, rig, medium,
+calibration, coefficients, conditions, options — immutable, keyed by its content hash), and a set is
+only ever closed and published with that record: one outbox shared by several captures of a rig (a
+campaign of several media) never sends one capture's frames with another's configuration. A set never
+mixes captures, and a frame taken for one capture is never taken again for a capture of another medium.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sqlite3
 import time
@@ -22,6 +29,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from .capture import CaptureRecord
+
+log = logging.getLogger(__name__)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS frames (
@@ -43,6 +54,7 @@ CREATE TABLE IF NOT EXISTS frames (
     last_error TEXT,
     next_try REAL NOT NULL DEFAULT 0,
     stored_at REAL,
+    capture_key TEXT,
     UNIQUE (path, sha256)
 );
 CREATE INDEX IF NOT EXISTS frames_state ON frames (state, next_try);
@@ -58,14 +70,27 @@ CREATE TABLE IF NOT EXISTS sets (
     published_at REAL,
     attempts INTEGER NOT NULL DEFAULT 0,
     last_error TEXT,
-    next_try REAL NOT NULL DEFAULT 0
+    next_try REAL NOT NULL DEFAULT 0,
+    capture_key TEXT
 );
 CREATE INDEX IF NOT EXISTS sets_state ON sets (state);
+CREATE TABLE IF NOT EXISTS captures (
+    capture_key TEXT PRIMARY KEY,
+    campaign TEXT NOT NULL,
+    rig_id TEXT NOT NULL,
+    medium TEXT NOT NULL,
+    record TEXT NOT NULL,
+    created_at REAL NOT NULL
+);
 """
 
 
 class OutboxError(RuntimeError):
     """The outbox cannot be written (disk full, read-only, corrupt): the agent must stop."""
+
+
+class OutboxConflict(OutboxError):
+    """A frame or set already belongs to a capture of another medium, rig or campaign: never mixed."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +109,7 @@ class OutboxFrame:
     uploads: int
     attempts: int
     last_error: str | None
+    capture_key: str | None = None
 
 
 @dataclass(frozen=True)
@@ -96,6 +122,7 @@ class OutboxSet:
     last_frame_at: float
     attempts: int
     last_error: str | None
+    capture_key: str | None = None
 
 
 class Outbox:
@@ -109,9 +136,51 @@ class Outbox:
             self.db.row_factory = sqlite3.Row
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")  # an entry acknowledged is an entry on disk
+            self._migrate()
             self.db.executescript(SCHEMA)
         except (sqlite3.Error, OSError) as exc:
             raise OutboxError(f"cannot open the outbox {self.path}: {exc}") from exc
+        self._captures: dict[str, CaptureRecord] = {}
+
+    def _migrate(self) -> None:
+        """An outbox written before captures were recorded: its frames and sets get a ``capture_key``
+        column; its unpublished rows, whose configuration is unknown, are dropped so that they are taken
+        again (from the rig's folder, by the next scan or run) for the capture they belong to. Published
+        rows stay: their files are known and never taken again."""
+        cols = {str(r[1]) for r in self.db.execute("PRAGMA table_info(frames)")}
+        if not cols or "capture_key" in cols:
+            return
+        with self.tx() as db:
+            db.execute("ALTER TABLE frames ADD COLUMN capture_key TEXT")
+            db.execute("ALTER TABLE sets ADD COLUMN capture_key TEXT")
+            dropped = db.execute("DELETE FROM frames WHERE set_key NOT IN "
+                                 "(SELECT set_key FROM sets WHERE state = 'published')").rowcount
+            db.execute("DELETE FROM sets WHERE state != 'published'")
+        if dropped:
+            log.warning("%s: %d unpublished frame(s) written without a capture record are taken again",
+                        self.path, dropped)
+
+    # -- captures
+
+    def register_capture(self, record: CaptureRecord) -> str:
+        """Store ``record`` (once: it is immutable, keyed by its content) and return its key."""
+        key = record.key
+        if key not in self._captures:
+            with self.tx() as db:
+                db.execute("INSERT OR IGNORE INTO captures (capture_key, campaign, rig_id, medium, record, "
+                           "created_at) VALUES (?, ?, ?, ?, ?, ?)",
+                           (key, record.campaign, record.rig_id, record.medium, record.to_json(), time.time()))
+            self._captures[key] = record
+        return key
+
+    def capture(self, key: str) -> CaptureRecord:
+        """The capture record ``key``; OutboxError if the outbox has none (a corrupt or foreign file)."""
+        if key not in self._captures:
+            row = self.db.execute("SELECT record FROM captures WHERE capture_key = ?", (key,)).fetchone()
+            if row is None:
+                raise OutboxError(f"{self.path}: no capture record {key!r}")
+            self._captures[key] = CaptureRecord.from_json(str(row[0]))
+        return self._captures[key]
 
     def close(self) -> None:
         self.db.close()
@@ -150,15 +219,21 @@ class Outbox:
         exposure_time_s: float | None,
         expected: int | None,
         now: float | None = None,
+        capture_key: str | None = None,
     ) -> bool:
         """Add a frame (and open its set); False when this (path, sha256) is already in the outbox.
 
         A path already in the outbox with other bytes (the file changed after it was taken: a partial
         write completed) keeps its one row, which takes the new content and goes back to ``pending``;
         its set is opened again, to be closed, published and extracted anew with the complete frame.
+
+        ``capture_key`` (a :meth:`register_capture` key) is the capture the frame is taken for: its set
+        belongs to that capture alone. :class:`OutboxConflict` when the set already belongs to another
+        capture, or when these bytes were taken for a capture of another medium, rig or campaign.
         """
         t = time.time() if now is None else now
         with self.tx() as db:
+            self._check_owner(db, path=path, sha256=sha256, set_key=set_key, capture_key=capture_key)
             same = db.execute("SELECT 1 FROM frames WHERE path = ? AND sha256 = ?", (path, sha256)).fetchone()
             older = [] if same else db.execute("SELECT id, set_key FROM frames WHERE path = ? ORDER BY id",
                                                (path,)).fetchall()
@@ -167,25 +242,30 @@ class Outbox:
                 db.execute(
                     "UPDATE frames SET filename = ?, sha256 = ?, size_bytes = ?, mtime_ns = ?, set_key = ?, role = ?, "
                     "exposure_time_s = ?, captured_at = ?, state = 'pending', object_key = NULL, bytes_sent = 0, "
-                    "uploads = 0, attempts = 0, last_error = NULL, next_try = 0, stored_at = NULL WHERE id = ?",
-                    (os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t, keep),
+                    "uploads = 0, attempts = 0, last_error = NULL, next_try = 0, stored_at = NULL, capture_key = ? "
+                    "WHERE id = ?",
+                    (os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t, capture_key,
+                     keep),
                 )
                 db.execute("DELETE FROM frames WHERE path = ? AND id != ?", (path, keep))
                 for key in {str(r["set_key"]) for r in older} - {set_key}:  # a set left behind, if regrouped
                     db.execute("UPDATE sets SET state = 'open', frame_set_id = NULL, last_frame_at = ? "
                                "WHERE set_key = ?", (t, key))
                 db.execute(
-                    "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at) VALUES (?, 'open', ?, ?, ?) "
+                    "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at, capture_key) "
+                    "VALUES (?, 'open', ?, ?, ?, ?) "
                     "ON CONFLICT (set_key) DO UPDATE SET state = 'open', frame_set_id = NULL, closed_at = NULL, "
                     "published_at = NULL, attempts = 0, last_error = NULL, next_try = 0, "
-                    "last_frame_at = excluded.last_frame_at, expected = COALESCE(excluded.expected, sets.expected)",
-                    (set_key, expected, t, t),
+                    "last_frame_at = excluded.last_frame_at, expected = COALESCE(excluded.expected, sets.expected), "
+                    "capture_key = excluded.capture_key",
+                    (set_key, expected, t, t, capture_key),
                 )
                 return True
             cur = db.execute(
                 "INSERT OR IGNORE INTO frames (path, filename, sha256, size_bytes, mtime_ns, set_key, role, "
-                "exposure_time_s, captured_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (path, os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t),
+                "exposure_time_s, captured_at, capture_key) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (path, os.path.basename(path), sha256, size, mtime_ns, set_key, role, exposure_time_s, t,
+                 capture_key),
             )
             if cur.rowcount == 0:
                 # The same bytes at the same path, rewritten (a rig re-exporting a folder): remember the
@@ -196,12 +276,38 @@ class Outbox:
                 )
                 return False
             db.execute(
-                "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at) VALUES (?, 'open', ?, ?, ?) "
+                "INSERT INTO sets (set_key, state, expected, created_at, last_frame_at, capture_key) "
+                "VALUES (?, 'open', ?, ?, ?, ?) "
                 "ON CONFLICT (set_key) DO UPDATE SET last_frame_at = excluded.last_frame_at, "
                 "expected = COALESCE(excluded.expected, sets.expected)",
-                (set_key, expected, t, t),
+                (set_key, expected, t, t, capture_key),
             )
             return True
+
+    def _check_owner(self, db: sqlite3.Connection, *, path: str, sha256: str, set_key: str,
+                     capture_key: str | None) -> None:
+        """Refuse to mix captures: the set ``set_key`` and the bytes at ``path`` keep the capture they have."""
+        taken = db.execute("SELECT capture_key FROM frames WHERE path = ? AND sha256 = ?", (path, sha256)).fetchone()
+        if taken is not None and None not in (taken[0], capture_key) and taken[0] != capture_key:
+            mine, theirs = self.capture(str(capture_key)), self.capture(str(taken[0]))
+            if (mine.medium, mine.rig_id, mine.campaign) != (theirs.medium, theirs.rig_id, theirs.campaign):
+                raise OutboxConflict(f"{path}: already taken for {theirs.describe()}; it is never published as "
+                                     f"{mine.describe()}")
+        if taken is not None:  # the same bytes again: nothing is added, the row keeps its capture
+            return
+        row = db.execute("SELECT capture_key, state FROM sets WHERE set_key = ?", (set_key,)).fetchone()
+        replacing = db.execute("SELECT 1 FROM frames WHERE path = ? AND sha256 != ? LIMIT 1",
+                               (path, sha256)).fetchone() is not None
+        # a frame arriving late in a published set of another capture is only stored (never extracted);
+        # anything that would (re)open such a set is refused
+        if row is not None and row[0] != capture_key and (row[1] != "published" or replacing):
+            owner = self._describe(row[0])
+            raise OutboxConflict(
+                f"{os.path.basename(path)}: its frame set {set_key!r} already belongs to {owner}; a set never "
+                f"mixes captures — give this capture's frames their own folder or file names")
+
+    def _describe(self, key: str | None) -> str:
+        return "a capture without a record" if key is None else f"the capture of {self.capture(key).describe()}"
 
     def set_state(self, set_key: str) -> str | None:
         row = self.db.execute("SELECT state FROM sets WHERE set_key = ?", (set_key,)).fetchone()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from .. import metrics
@@ -17,6 +18,7 @@ from ..storage import (
     StoreUnavailable,
     sha256_file,
 )
+from .capture import CaptureRecord
 from .outbox import Outbox, OutboxFrame
 
 log = logging.getLogger(__name__)
@@ -82,16 +84,18 @@ def upload_frame(store: ObjectStore, frame: OutboxFrame, *, rig_id: str, campaig
     return put.key, 0
 
 
-def upload_due(outbox: Outbox, store: ObjectStore, backoff: Backoff, *, rig_id: str, campaign: str, medium: str,
-               limit: int = 50) -> int:
-    """Upload due frames until the store fails; returns how many were stored this round."""
+def upload_due(outbox: Outbox, store: ObjectStore, backoff: Backoff, *,
+               record_of: Callable[[OutboxFrame], CaptureRecord], limit: int = 50) -> int:
+    """Upload due frames until the store fails; returns how many were stored this round. Each frame's
+    metadata (rig, campaign, medium) is its own capture's, ``record_of(frame)``."""
     now = time.time()
     if not backoff.ready(now):
         return 0
     stored = 0
     for frame in outbox.due_uploads(now, limit=limit):
+        rec = record_of(frame)
         try:
-            key, sent = upload_frame(store, frame, rig_id=rig_id, campaign=campaign, medium=medium)
+            key, sent = upload_frame(store, frame, rig_id=rec.rig_id, campaign=rec.campaign, medium=rec.medium)
         except StoreUnavailable as exc:
             delay = backoff.failed(time.time())
             metrics.UPLOAD_ERRORS.labels("unavailable").inc()
