@@ -15,7 +15,10 @@
 
 from __future__ import annotations
 
+import errno
 import logging
+import os
+import sqlite3
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -89,6 +92,53 @@ class CampaignRunResult:
         return {"captures": [c.__dict__ for c in self.captures], "states": self.states, "wall_s": round(self.wall_s, 2)}
 
 
+FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+
+def disk_full(exc: BaseException) -> str | None:
+    """What is full, in words, when ``exc`` (or what caused it) is a full disk or quota; None otherwise."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        orig = vars(e).get("orig")  # SQLAlchemy keeps the driver's error there
+        for candidate in (e, orig):
+            if isinstance(candidate, OSError) and candidate.errno in FULL_ERRNOS:
+                return f"{candidate.filename or 'a file'}: {candidate.strerror or candidate}"
+            if isinstance(candidate, sqlite3.OperationalError) and "full" in str(candidate):
+                return str(candidate)
+        e = e.__cause__ or e.__context__
+    return None
+
+
+class CampaignStalled(RuntimeError):
+    """The run cannot progress (its data disk stayed full while frame sets were unfinished)."""
+
+
+class DiskWatch:
+    """Fails the wait once the data folder's disk has had no free byte for ``grace_s``: the worker can then
+    neither store results nor record them, and the sets would never finish."""
+
+    def __init__(self, folder: Path, *, grace_s: float = 10.0) -> None:
+        self.folder, self.grace_s = folder, grace_s
+        self.full_since: float | None = None
+
+    def check(self) -> None:
+        try:
+            st = os.statvfs(self.folder)
+        except OSError:
+            return
+        if st.f_bavail > 0:
+            self.full_since = None
+            return
+        now = time.monotonic()
+        self.full_since = self.full_since or now
+        if now - self.full_since >= self.grace_s:
+            raise CampaignStalled(
+                f"the disk is full (0 bytes free under {self.folder} for {self.grace_s:g} s, frame sets still "
+                "unfinished); free space or grow it, then run the same command again: it resumes where it stopped")
+
+
 def run_campaign(
     manifest: CampaignManifest,
     settings: PhasecatSettings,
@@ -132,7 +182,15 @@ def run_campaign(
         result.captures.append(CaptureRun(capture.medium, capture.rig, ids))
         log_line(f"  {capture.medium} on {capture.rig}: {len(files)} files → {len(ids)} frame set(s) queued")
     if wait:
-        result.states = wait_for_sets(jobs, result.frame_set_ids, timeout_s=timeout_s, progress=progress, check=check)
+        disk = DiskWatch(settings.paths.data_dir)
+
+        def checks() -> None:
+            if check is not None:
+                check()
+            disk.check()
+
+        result.states = wait_for_sets(jobs, result.frame_set_ids, timeout_s=timeout_s, progress=progress,
+                                      check=checks)
     result.wall_s = time.monotonic() - t0
     return result
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import time
@@ -102,7 +103,16 @@ def upload_due(outbox: Outbox, store: ObjectStore, backoff: Backoff, *,
             outbox.mark_upload_failed(frame.id, str(exc), delay)
             log.warning("store unavailable, retrying in %.1f s: %s", delay, exc)
             break
-        except (StoreError, OSError) as exc:
+        except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):  # retrying cannot help: a person must
+                raise AgentFatal(f"cannot store {frame.filename} in {store.where}: {exc.strerror or exc} "
+                                 "(the store's disk is full)") from exc
+            delay = backoff.failed(time.time())
+            metrics.UPLOAD_ERRORS.labels(type(exc).__name__.lower()).inc()
+            outbox.mark_upload_failed(frame.id, f"{type(exc).__name__}: {exc}", delay)
+            log.warning("upload of %s failed, retrying in %.1f s: %s", frame.filename, delay, exc)
+            continue
+        except StoreError as exc:
             delay = backoff.failed(time.time())
             metrics.UPLOAD_ERRORS.labels(type(exc).__name__.lower()).inc()
             outbox.mark_upload_failed(frame.id, f"{type(exc).__name__}: {exc}", delay)

@@ -78,10 +78,18 @@ def run_run(args: argparse.Namespace) -> int:
 
     m = _manifest(args.manifest)
     settings = get_settings()
-    with embedded_worker(settings, wanted=args.wait and not args.no_worker, concurrency=args.concurrency) as worker:
-        result = run_campaign(m, settings, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
-                              timeout_s=args.timeout_s, check=worker.check if worker else None,
-                              log_line=(lambda s: None) if args.json else print)
+    try:
+        with embedded_worker(settings, wanted=args.wait and not args.no_worker,
+                             concurrency=args.concurrency) as worker:
+            result = run_campaign(m, settings, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
+                                  timeout_s=args.timeout_s, check=worker.check if worker else None,
+                                  log_line=(lambda s: None) if args.json else print)
+    except Exception as exc:
+        line = _stopped(exc, settings)
+        if line is None:
+            raise
+        print(f"phasecat campaign run: error: {line}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(result.as_dict(), indent=1))
     else:
@@ -92,6 +100,20 @@ def run_run(args: argparse.Namespace) -> int:
         else:
             print(f"{n} frame set(s) queued; follow them with: phasecat campaign status {args.manifest}")
     return 1 if any(st == "failed" for st in result.states.values()) else 0
+
+
+def _stopped(exc: Exception, settings: Any) -> str | None:
+    """One line for a run stopped by a full disk, a capture-agent refusal or a bound; None otherwise."""
+    from ..agent.uploader import AgentFatal
+    from ..campaign import CampaignStalled, disk_full
+
+    full = disk_full(exc)
+    if full is not None:
+        return (f"the disk is full ({full}); free space on the data folder's disk ({settings.paths.data_dir}) "
+                "or grow it, then run the same command again: it resumes where it stopped, nothing taken is lost")
+    if isinstance(exc, AgentFatal | CampaignStalled | TimeoutError):
+        return str(exc)
+    return None
 
 
 def run_status(args: argparse.Namespace) -> int:
