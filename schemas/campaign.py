@@ -11,11 +11,21 @@ whose glob matches no file, a duplicated slug or rig id, coefficients with the w
 from __future__ import annotations
 
 import glob
+import math
 import os
 from pathlib import Path
-from typing import Any, ClassVar, Self
+from typing import Annotated, Any, ClassVar, Self
 
-from pydantic import Field, PrivateAttr, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    Field,
+    PrivateAttr,
+    Strict,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from .common import (
     SCHEMA_VERSION,
@@ -33,6 +43,32 @@ from .phase import PhaseFunctionTable
 from .records import ChannelCoefficients, MeasurementConditions, RigCalibration, ScreenResponse
 
 RIG_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$"
+#: a manifest file larger than this is refused before it is parsed
+MAX_MANIFEST_BYTES = 1 << 20
+MAX_CAPTURES = 1000
+MAX_MEDIA = 500
+MAX_RIGS = 200
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"must be finite, got {value!r}")
+    return value
+
+
+# Strict, finite floats within physical bounds: ``true``, ``"30"`` and ``1e308`` are refused.
+Depth = Annotated[float, Strict(), Field(gt=0.0, le=10_000.0), AfterValidator(_finite)]  # mm: up to 10 m of liquid
+Pitch = Annotated[float, Strict(), Field(gt=0.0, le=100.0), AfterValidator(_finite)]  # mm per pixel on the screen
+Length = Annotated[float, Strict(), Field(gt=0.0, le=100_000.0), AfterValidator(_finite)]  # mm
+BeamRadius = Annotated[float, Strict(), Field(ge=0.0, le=1_000.0), AfterValidator(_finite)]  # mm
+RefractiveIndex = Annotated[float, Strict(), Field(ge=1.0, le=3.0), AfterValidator(_finite)]
+CameraValue = Annotated[float, Strict(), Field(ge=0.0, le=1e6), AfterValidator(_finite)]  # DN, e⁻/DN
+Gain = Annotated[float, Strict(), Field(gt=0.0, le=1e6), AfterValidator(_finite)]
+Pixel = Annotated[float, Strict(), Field(ge=-1e6, le=1e6), AfterValidator(_finite)]
+Coefficient = Annotated[float, Strict(), Field(ge=0.0, le=1e4), AfterValidator(_finite)]  # mm⁻¹
+Temperature = Annotated[float, Strict(), Field(ge=-40.0, le=150.0), AfterValidator(_finite)]  # °C
+Dilution = Annotated[float, Strict(), Field(ge=1.0, le=1e9), AfterValidator(_finite)]
+Chi2 = Annotated[float, Strict(), Field(gt=0.0, le=1e6), AfterValidator(_finite)]
 
 
 class ManifestError(ValueError):
@@ -47,8 +83,8 @@ class ManifestError(ValueError):
 class ManifestCoefficients(SuggestUnknownKeys, PhasecatModel):
     """σt and σs per channel (mm⁻¹), in the order of the manifest's ``channels``."""
 
-    sigma_t: list[NonNegativeFloat] = Field(min_length=1, description="extinction coefficient per channel, mm⁻¹")
-    sigma_s: list[NonNegativeFloat] = Field(min_length=1, description="scattering coefficient per channel, mm⁻¹")
+    sigma_t: list[Coefficient] = Field(min_length=1, max_length=16, description="extinction coefficient per channel, mm⁻¹")
+    sigma_s: list[Coefficient] = Field(min_length=1, max_length=16, description="scattering coefficient per channel, mm⁻¹")
 
     @model_validator(mode="after")
     def _physical(self) -> Self:
@@ -67,6 +103,13 @@ class ManifestCoefficients(SuggestUnknownKeys, PhasecatModel):
                 for c, t, s in zip(channels, self.sigma_t, self.sigma_s, strict=True)}
 
 
+class ManifestConditions(MeasurementConditions):
+    """Measurement conditions written in a manifest: numbers strict, finite and within physical bounds."""
+
+    temperature_c: Temperature | None = Field(default=None, description="temperature of the liquid, °C")
+    dilution: Dilution | None = Field(default=None, description="1:N dilution (N ≥ 1)")
+
+
 class CampaignMedium(SuggestUnknownKeys, PhasecatModel):
     """A medium of the campaign."""
 
@@ -74,7 +117,7 @@ class CampaignMedium(SuggestUnknownKeys, PhasecatModel):
     name: str = Field(min_length=1, max_length=500)
     description: str | None = None
     tags: list[str] = Field(default_factory=list)
-    conditions: MeasurementConditions = Field(default_factory=MeasurementConditions)
+    conditions: ManifestConditions = Field(default_factory=ManifestConditions)
     coefficients: ManifestCoefficients | None = Field(default=None, description="σt, σs per channel, mm⁻¹")
 
 
@@ -82,6 +125,14 @@ class InlineCalibration(RigCalibration):
     """A calibration written inside the manifest; ``rig_id`` defaults to the rig's ``id``."""
 
     rig_id: str | None = Field(default=None, min_length=1, max_length=100)  # type: ignore[assignment]
+    depth_mm: Depth = Field(description="liquid depth L between the top surface and the screen, mm")
+    pixel_pitch_mm: Pitch = Field(description="size of one sensor pixel projected on the screen, mm")
+    screen_radius_mm: Length | None = None
+    beam_radius_mm: BeamRadius = Field(default=0.0, description="radius of the incident beam, mm")
+    beam_center_px: tuple[Pixel, Pixel] | None = None
+    n_medium: RefractiveIndex = Field(default=1.0, description="refractive index of the liquid (1 = index-matched)")
+    read_noise_dn: CameraValue | None = None
+    gain_e_per_dn: Gain | None = None
 
 
 class CampaignRig(SuggestUnknownKeys, PhasecatModel):
@@ -99,7 +150,7 @@ class CampaignCapture(SuggestUnknownKeys, PhasecatModel):
     rig: str = Field(min_length=1)
     frames: str | list[str] = Field(description="glob (or list of globs) of RAW files, relative to the manifest")
     dark: str | None = Field(default=None, description="dark frame(s) glob, relative to the manifest")
-    conditions: MeasurementConditions | None = Field(
+    conditions: ManifestConditions | None = Field(
         default=None, description="conditions of this measurement where they differ from the medium's")
 
     def patterns(self) -> list[str]:
@@ -111,9 +162,10 @@ class ConsistencyOptions(SuggestUnknownKeys, PhasecatModel):
 
     unknown_key_noun: ClassVar[str] = "option"
 
-    chi2_threshold: PositiveFloat = Field(
+    chi2_threshold: Chi2 = Field(
         default=2.0, description="a rig is flagged when its χ²/dof against the others exceeds this")
-    min_rigs: int = Field(default=3, ge=2, description="rigs needed to tell which of them is wrong")
+    min_rigs: Annotated[int, Strict()] = Field(default=3, ge=2, le=MAX_RIGS,
+                                               description="rigs needed to tell which of them is wrong")
 
 
 class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
@@ -123,9 +175,9 @@ class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
     campaign: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$", description="campaign identifier")
     description: str | None = None
     channels: list[Channel] = Field(default_factory=lambda: list(Channel), min_length=1)
-    media: list[CampaignMedium] = Field(min_length=1)
-    rigs: list[CampaignRig] = Field(min_length=1)
-    captures: list[CampaignCapture] = Field(min_length=1)
+    media: list[CampaignMedium] = Field(min_length=1, max_length=MAX_MEDIA)
+    rigs: list[CampaignRig] = Field(min_length=1, max_length=MAX_RIGS)
+    captures: list[CampaignCapture] = Field(min_length=1, max_length=MAX_CAPTURES)
     extraction: ExtractionOptions | None = Field(
         default=None, description="extraction options (the channels above replace its channels)")
     consistency: ConsistencyOptions = Field(default_factory=ConsistencyOptions)
@@ -134,6 +186,18 @@ class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
     _calibrations: dict[str, RigCalibration] = PrivateAttr(default_factory=dict)
     _frames: list[list[Path]] = PrivateAttr(default_factory=list)
     _darks: list[list[Path]] = PrivateAttr(default_factory=list)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _sizes(cls, data: Any) -> Any:
+        """Refuse an oversized list before a single item of it is validated (or a glob expanded)."""
+        if isinstance(data, dict):
+            for name, cap in (("captures", MAX_CAPTURES), ("media", MAX_MEDIA), ("rigs", MAX_RIGS)):
+                items = data.get(name)
+                if isinstance(items, list) and len(items) > cap:
+                    raise ValueError(f"{name} has {len(items)} entries; a manifest holds at most {cap} "
+                                     f"(split the campaign)")
+        return data
 
     @field_validator("channels")
     @classmethod
@@ -183,38 +247,46 @@ class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
         return self
 
     def _resolve(self, base: Path) -> None:
-        """Read calibration files and expand globs relative to ``base``; refuse what is missing."""
+        """Read calibration files and expand globs relative to ``base``; refuse what is missing, and any path
+        (frames, dark, calibration) that is absolute, climbs out with ``..`` or resolves — through a
+        symbolic link — to a file outside the manifest's folder."""
         problems: list[str] = []
+        inside = _Inside(base)
         calibrations: dict[str, RigCalibration] = {}
         for i, r in enumerate(self.rigs):
+            where = f"rigs[{i}].calibration"
             try:
                 if isinstance(r.calibration, str):
+                    if not inside.pattern(where, r.calibration, problems):
+                        continue
+                    if not inside.files(where, r.calibration, [base / r.calibration], problems):
+                        continue
+                    _strict_file(base / r.calibration, r.id)
                     calibrations[r.id] = RigCalibration.from_file(base / r.calibration, rig_id=r.id)
                 else:
                     data = r.calibration.model_dump(exclude_none=False)
                     data["rig_id"] = r.id
                     calibrations[r.id] = RigCalibration.model_validate(data)
             except (ValueError, ValidationError) as exc:
-                problems.append(f"rigs[{i}].calibration = {r.calibration if isinstance(r.calibration, str) else 'inline'!r}: "
+                problems.append(f"{where} = {r.calibration if isinstance(r.calibration, str) else 'inline'!r}: "
                                 f"{_one_line(exc)}")
         frames: list[list[Path]] = []
         darks: list[list[Path]] = []
         for i, c in enumerate(self.captures):
             found: list[Path] = []
             for pattern in c.patterns():
-                if os.path.isabs(pattern) or ".." in Path(pattern).parts:
-                    problems.append(f"captures[{i}].frames = {pattern!r} must be relative to the manifest, "
-                                    f"inside its folder")
-                    continue
-                found.extend(Path(p) for p in sorted(glob.glob(str(base / pattern))) if Path(p).is_file())
-            if not found:
+                if inside.pattern(f"captures[{i}].frames", pattern, problems):
+                    matched = [Path(p) for p in sorted(glob.glob(str(base / pattern))) if Path(p).is_file()]
+                    found.extend(inside.files(f"captures[{i}].frames", pattern, matched, problems))
+            if not found and not any(p.startswith(f"captures[{i}].frames") for p in problems):
                 problems.append(f"captures[{i}].frames = {c.frames!r} matches no file under {str(base)!r} "
                                 f"(medium {c.medium!r}, rig {c.rig!r})")
             frames.append(sorted(set(found)))
             dk: list[Path] = []
-            if c.dark is not None:
-                dk = [Path(p) for p in sorted(glob.glob(str(base / c.dark))) if Path(p).is_file()]
-                if not dk:
+            if c.dark is not None and inside.pattern(f"captures[{i}].dark", c.dark, problems):
+                matched = [Path(p) for p in sorted(glob.glob(str(base / c.dark))) if Path(p).is_file()]
+                dk = inside.files(f"captures[{i}].dark", c.dark, matched, problems)
+                if not matched:
                     problems.append(f"captures[{i}].dark = {c.dark!r} matches no file under {str(base)!r}")
                 overlap = set(dk) & set(frames[-1])
                 if overlap:
@@ -236,7 +308,14 @@ class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
 
         path = Path(path)
         try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+            with open(path, "rb") as fh:
+                raw = fh.read(MAX_MANIFEST_BYTES + 1)
+            if len(raw) > MAX_MANIFEST_BYTES:
+                raise ManifestError(str(path), [f"is larger than {MAX_MANIFEST_BYTES} bytes, the most a manifest "
+                                                "may be (split the campaign)"])
+            data = yaml.safe_load(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ManifestError(str(path), [f"is not UTF-8 text: {exc}"]) from exc
         except OSError as exc:
             raise ManifestError(str(path), [f"cannot be read: {exc.strerror or exc}"]) from exc
         except yaml.YAMLError as exc:
@@ -300,6 +379,50 @@ class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
     def extraction_options(self) -> ExtractionOptions:
         base = self.extraction or ExtractionOptions()
         return base.model_copy(update={"channels": list(self.channels)})
+
+
+class _Inside:
+    """Every path a manifest names must stay inside its folder, links resolved."""
+
+    def __init__(self, base: Path) -> None:
+        self.base = base
+        self.real = Path(os.path.realpath(base))
+
+    def pattern(self, where: str, pattern: str, problems: list[str]) -> bool:
+        if os.path.isabs(pattern) or ".." in Path(pattern).parts:
+            problems.append(f"{where} = {pattern!r} must be relative to the manifest, inside its folder")
+            return False
+        return True
+
+    def files(self, where: str, pattern: str, paths: list[Path], problems: list[str]) -> list[Path]:
+        """``paths`` whose real location is inside the folder; each one outside is a problem."""
+        ok = []
+        for p in paths:
+            real = Path(os.path.realpath(p))
+            if real == self.real or self.real in real.parents:
+                ok.append(p)
+            else:
+                name = str(p.relative_to(self.base)) if p.is_relative_to(self.base) else str(p)
+                problems.append(f"{where} = {pattern!r}: {name!r} is a link to {str(real)!r}, outside the "
+                                "manifest's folder")
+        return ok
+
+
+def _strict_file(path: Path, rig_id: str) -> None:
+    """A calibration file's numbers are checked as strictly as an inline calibration's."""
+    import json
+
+    import yaml
+
+    try:
+        text = path.read_text(encoding="utf-8")
+        data = yaml.safe_load(text) if path.suffix.lower() in {".yaml", ".yml"} else json.loads(text)
+    except (OSError, ValueError, yaml.YAMLError):
+        return  # RigCalibration.from_file says what is wrong with it
+    if isinstance(data, dict) and isinstance(data.get("calibration"), dict):
+        data = data["calibration"]
+    if isinstance(data, dict):
+        InlineCalibration.model_validate({**data, "rig_id": data.get("rig_id", rig_id)})
 
 
 def _one_line(exc: Exception) -> str:
