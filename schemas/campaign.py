@@ -367,6 +367,16 @@ class CampaignManifest(SuggestUnknownKeys, PhasecatModel):
         self._require_resolved()
         return list(self._darks[index])
 
+    def dark_note(self, index: int) -> str | None:
+        """What happens to capture ``index``'s darks when its ``dark`` glob matches several files, else None."""
+        darks = self.capture_darks(index)
+        if len(darks) < 2:
+            return None
+        c = self.captures[index]
+        return (f"captures[{index}] ({c.medium} on {c.rig}): {len(darks)} darks; an extraction subtracts one dark "
+                "from every exposure of a frame set — the dark of the set's longest exposure (else the nearest "
+                "exposure) — the others are stored with the set, not used")
+
     def coefficients(self, slug: str) -> dict[Channel, ChannelCoefficients] | None:
         m = self.medium(slug)
         return None if m.coefficients is None else m.coefficients.per_channel(self.channels)

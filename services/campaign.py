@@ -162,6 +162,9 @@ def run_campaign(
     result = CampaignRunResult()
     for i, capture in enumerate(manifest.captures):
         files = manifest.capture_frames(i) + manifest.capture_darks(i)
+        note = manifest.dark_note(i)
+        if note is not None:
+            log_line(f"  note: {note}")
         cfg = AgentConfig(
             rig_id=capture.rig, campaign=manifest.campaign, medium=capture.medium,
             calibration=manifest.calibration(capture.rig), coefficients=manifest.coefficients(capture.medium),
@@ -339,5 +342,5 @@ def publish_combination(manifest: CampaignManifest, settings: PhasecatSettings, 
     return {v.channel: v.version for v in out}
 
 
-__all__ = ["COMBINATION_VERSION", "CampaignRunResult", "campaign_report", "campaign_status", "publish_combination",
+__all__ = ["COMBINATION_VERSION", "CampaignRunResult", "CampaignStalled", "DiskWatch", "disk_full", "campaign_report", "campaign_status", "publish_combination",
            "register_media", "run_campaign", "wait_for_sets"]

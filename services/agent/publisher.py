@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 from datetime import UTC, datetime
 
 from celery import Celery
@@ -74,13 +75,19 @@ def build_messages(
     if not signal:
         raise ValueError(f"frame set {s.set_key} has no signal frame (only {sorted(by_role)})")
 
+    longest = max((r.exposure_time_s for r in signal if r.exposure_time_s is not None), default=None)
+
     def one(role: str) -> FrameRef | None:
         items = by_role.get(role, [])
-        if len(items) > 1:
-            # one dark/flat/reference per extraction: the longest exposure matches the bracket's brightest frame
-            items = sorted(items, key=lambda r: r.exposure_time_s or 0.0)
-            log.info("set %s has %d %s frames; using %s", s.set_key, len(items), role, items[-1].filename)
-        return items[-1] if items else None
+        if len(items) <= 1:
+            return items[0] if items else None
+        chosen = pick_companion(items, longest)
+        log.warning("set %s has %d %s frames; an extraction subtracts one from every exposure: %s (%s), the one "
+                    "matching the bracket's longest exposure%s; not used: %s", s.set_key, len(items), role,
+                    chosen.filename, _seconds(chosen.exposure_time_s),
+                    "" if longest is None else f" ({_seconds(longest)})",
+                    ", ".join(f"{r.filename} ({_seconds(r.exposure_time_s)})" for r in items if r is not chosen))
+        return chosen
 
     request = ExtractionRequest(
         frame_set_id=s.frame_set_id,
@@ -97,6 +104,26 @@ def build_messages(
         conditions=conditions,
     )
     return captured, request
+
+
+def pick_companion(items: list[FrameRef], longest_s: float | None) -> FrameRef:
+    """The dark (flat, reference) for a bracket whose longest exposure is ``longest_s``: the one of that
+    exposure (within 1 %), else the nearest in log-exposure; without exposure times, the longest (then the
+    last by name). The longest exposure carries the faint wings, where a dark matters most; the shorter ones
+    only fill in where it saturates, where the signal dwarfs any dark."""
+    def rank(r: FrameRef) -> tuple[float, float]:
+        t = r.exposure_time_s
+        if longest_s is None or t is None or t <= 0 or longest_s <= 0:
+            return (math.inf if t is None else 0.0, -(t or 0.0))
+        off = abs(math.log(t / longest_s))
+        return (0.0 if off <= math.log(1.01) else off, -t)
+
+    # min() keeps the first of equals: the last by name
+    return min(sorted(items, key=lambda r: r.filename or "", reverse=True), key=rank)
+
+
+def _seconds(t: float | None) -> str:
+    return "exposure unknown" if t is None else f"{t:g} s"
 
 
 def send(celery_app: Celery, captured: list[FrameCaptured], request: ExtractionRequest) -> None:

@@ -63,11 +63,14 @@ def run_validate(args: argparse.Namespace) -> int:
                "media": [x.slug for x in m.media], "rigs": [x.id for x in m.rigs],
                "captures": [{"medium": c.medium, "rig": c.rig, "frames": len(m.capture_frames(i)),
                              "darks": len(m.capture_darks(i))} for i, c in enumerate(m.captures)]}
+    notes = [n for i in range(len(m.captures)) if (n := m.dark_note(i)) is not None]
     if args.json:
-        print(json.dumps(summary, indent=1))
+        print(json.dumps({**summary, "notes": notes}, indent=1))
     else:
         print(f"{args.manifest}: campaign {m.campaign!r} is valid — {len(m.media)} media, {len(m.rigs)} rigs, "
               f"{len(m.captures)} captures ({sum(c['frames'] for c in summary['captures'])} frames)")
+        for n in notes:
+            print(f"  note: {n}")
     return 0
 
 
