@@ -86,7 +86,7 @@ def run_run(args: argparse.Namespace) -> int:
                              concurrency=args.concurrency) as worker:
             result = run_campaign(m, settings, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
                                   timeout_s=args.timeout_s, check=worker.check if worker else None,
-                                  log_line=(lambda s: None) if args.json else print)
+                                  log_line=(lambda s: None) if args.json else _say)
     except Exception as exc:
         line = _stopped(exc, settings)
         if line is None:
@@ -103,6 +103,10 @@ def run_run(args: argparse.Namespace) -> int:
         else:
             print(f"{n} frame set(s) queued; follow them with: phasecat campaign status {args.manifest}")
     return 1 if any(st == "failed" for st in result.states.values()) else 0
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)  # seen at once, even through a pipe or a log file
 
 
 def _stopped(exc: Exception, settings: Any) -> str | None:
