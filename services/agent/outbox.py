@@ -144,16 +144,16 @@ class Outbox:
 
     def _migrate(self) -> None:
         """An outbox written before captures were recorded: its frames and sets get a ``capture_key``
-        column; its unpublished rows, whose configuration is unknown, are dropped so that they are taken
-        again (from the rig's folder, by the next scan or run) for the capture they belong to. Published
-        rows stay: their files are known and never taken again."""
+        column; its unpublished rows (and frames not yet stored), whose configuration is unknown, are
+        dropped so that they are taken again (from the rig's folder, by the next scan or run) for the
+        capture they belong to. Published, stored rows stay: their files are known, never taken again."""
         cols = {str(r[1]) for r in self.db.execute("PRAGMA table_info(frames)")}
         if not cols or "capture_key" in cols:
             return
         with self.tx() as db:
             db.execute("ALTER TABLE frames ADD COLUMN capture_key TEXT")
             db.execute("ALTER TABLE sets ADD COLUMN capture_key TEXT")
-            dropped = db.execute("DELETE FROM frames WHERE set_key NOT IN "
+            dropped = db.execute("DELETE FROM frames WHERE state != 'stored' OR set_key NOT IN "
                                  "(SELECT set_key FROM sets WHERE state = 'published')").rowcount
             db.execute("DELETE FROM sets WHERE state != 'published'")
         if dropped:

@@ -123,10 +123,13 @@ def test_an_outbox_from_before_capture_records_drops_only_its_unpublished_rows(t
     db.executescript(old)
     for i, state in enumerate(("published", "closed")):
         db.execute("INSERT INTO sets (set_key, state, created_at, last_frame_at) VALUES (?, ?, 0, 0)", (f"s{i}", state))
-        db.execute("INSERT INTO frames (path, filename, sha256, size_bytes, mtime_ns, set_key, captured_at) "
-                   "VALUES (?, ?, ?, 1, 1, ?, 0)", (f"/r/f{i}.dng", f"f{i}.dng", str(i) * 64, f"s{i}"))
+    # f0 stored in the published set, f1 in the closed one, f2 a late frame of the published set not yet stored
+    for i, (key, state) in enumerate((("s0", "stored"), ("s1", "stored"), ("s0", "pending"))):
+        db.execute("INSERT INTO frames (path, filename, sha256, size_bytes, mtime_ns, set_key, captured_at, state) "
+                   "VALUES (?, ?, ?, 1, 1, ?, 0, ?)", (f"/r/f{i}.dng", f"f{i}.dng", str(i) * 64, key, state))
     db.commit()
     db.close()
     box = Outbox(path)
     assert [s.set_key for s in box.all_sets()] == ["s0"], "the unpublished set of unknown capture is dropped"
-    assert box.known("/r/f0.dng", 1, 1) and not box.known("/r/f1.dng", 1, 1), "…and taken again when seen"
+    assert [f.filename for f in box.all_frames()] == ["f0.dng"], "…and every frame not stored and published"
+    assert box.known("/r/f0.dng", 1, 1) and not box.known("/r/f1.dng", 1, 1), "…taken again when seen"
