@@ -99,7 +99,8 @@ class CaptureAgent:
     def record_of(self, item: OutboxSet | OutboxFrame) -> CaptureRecord:
         """The capture a set or frame was taken for (OutboxError when it has no record)."""
         if item.capture_key is None:
-            raise OutboxError(f"{self.outbox.path}: {getattr(item, 'set_key', '')} has no capture record")
+            what = f"frame set {item.set_key}" if isinstance(item, OutboxSet) else f"frame {item.filename}"
+            raise OutboxError(f"{self.outbox.path}: {what} has no capture record")
         return self.outbox.capture(item.capture_key)
 
     # -- steps
