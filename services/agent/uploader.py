@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from .. import metrics
@@ -17,6 +19,7 @@ from ..stores import (
     StoreUnavailable,
     sha256_file,
 )
+from .capture import CaptureRecord
 from .outbox import Outbox, OutboxFrame
 
 log = logging.getLogger(__name__)
@@ -82,23 +85,34 @@ def upload_frame(store: ObjectStore, frame: OutboxFrame, *, rig_id: str, campaig
     return put.key, 0
 
 
-def upload_due(outbox: Outbox, store: ObjectStore, backoff: Backoff, *, rig_id: str, campaign: str, medium: str,
-               limit: int = 50) -> int:
-    """Upload due frames until the store fails; returns how many were stored this round."""
+def upload_due(outbox: Outbox, store: ObjectStore, backoff: Backoff, *,
+               record_of: Callable[[OutboxFrame], CaptureRecord], limit: int = 50) -> int:
+    """Upload due frames until the store fails; returns how many were stored this round. Each frame's
+    metadata (rig, campaign, medium) is its own capture's, ``record_of(frame)``."""
     now = time.time()
     if not backoff.ready(now):
         return 0
     stored = 0
     for frame in outbox.due_uploads(now, limit=limit):
+        rec = record_of(frame)
         try:
-            key, sent = upload_frame(store, frame, rig_id=rig_id, campaign=campaign, medium=medium)
+            key, sent = upload_frame(store, frame, rig_id=rec.rig_id, campaign=rec.campaign, medium=rec.medium)
         except StoreUnavailable as exc:
             delay = backoff.failed(time.time())
             metrics.UPLOAD_ERRORS.labels("unavailable").inc()
             outbox.mark_upload_failed(frame.id, str(exc), delay)
             log.warning("store unavailable, retrying in %.1f s: %s", delay, exc)
             break
-        except (StoreError, OSError) as exc:
+        except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):  # retrying cannot help: a person must
+                raise AgentFatal(f"cannot store {frame.filename} in {store.where}: {exc.strerror or exc} "
+                                 "(the store's disk is full)") from exc
+            delay = backoff.failed(time.time())
+            metrics.UPLOAD_ERRORS.labels(type(exc).__name__.lower()).inc()
+            outbox.mark_upload_failed(frame.id, f"{type(exc).__name__}: {exc}", delay)
+            log.warning("upload of %s failed, retrying in %.1f s: %s", frame.filename, delay, exc)
+            continue
+        except StoreError as exc:
             delay = backoff.failed(time.time())
             metrics.UPLOAD_ERRORS.labels(type(exc).__name__.lower()).inc()
             outbox.mark_upload_failed(frame.id, f"{type(exc).__name__}: {exc}", delay)
