@@ -209,8 +209,6 @@ def _subset(sel: Any, n: int) -> Any:
     return replace(sel, lo=sel.lo[k], hi=sel.hi[k], r=sel.r[k], y=sel.y[k], se=sel.se[k], index=sel.index[k])
 
 
-
-
 @dataclass(frozen=True)
 class _Problem:
     """One channel's fit: what every step needs and never changes."""
