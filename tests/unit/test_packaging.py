@@ -27,6 +27,23 @@ def test_every_package_folder_is_installed() -> None:
                             f"extra {sorted(listed - found)}"
 
 
+def test_package_data_covers_the_catalogue_files() -> None:
+    """Every file of the catalogue's templates and static assets (the vendored Swagger UI included) is
+    matched by a package-data glob, or a wheel would serve a blank ``/docs`` or a missing page."""
+    globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    services = ROOT / "services"
+    files = [
+        p.relative_to(services)
+        for folder in ("catalogue/templates", "catalogue/static")
+        for p in (services / folder).rglob("*")
+        if p.is_file() and "__pycache__" not in p.parts
+    ]
+    assert any(f.name == "swagger-ui-bundle.js" for f in files) and any(f.name == "docs-init.js" for f in files)
+    missed = [str(f) for f in files if not any(f.match(g) and len(f.parts) == len(Path(g).parts)
+                                               for g in globs["phasecat.services"])]
+    assert not missed, f"not in [tool.setuptools.package-data]: {missed}"
+
+
 def test_import_is_cheap_and_writes_nothing(tmp_path: Path) -> None:
     """``import phasecat`` (and the worker app module) in an empty directory: no file, no output, and
     none of Celery, FastAPI, Mitsuba loaded by ``import phasecat``."""

@@ -20,8 +20,6 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
-from starlette.staticfiles import StaticFiles
-from swagger_ui_bundle import swagger_ui_path
 
 from phasecat.schemas import SCHEMA_VERSION
 from phasecat.schemas.catalogue import Problem
@@ -30,6 +28,7 @@ from phasecat.services.stores import ObjectStore
 from ..environment import load_settings
 from ..repository import Catalogue
 from ..settings import CatalogueSettings
+from .apidocs import DOCS_STATIC, DocsAssets
 from .etags import BodyCache
 from .fastpath import CachedVersions
 from .middleware import Guard, Metrics
@@ -70,7 +69,7 @@ def create_app(
         description=DESCRIPTION,
         lifespan=lifespan,
         openapi_url="/openapi.json",
-        docs_url=None,  # served by routes.service from the bundled Swagger UI, not a CDN
+        docs_url=None,  # served by routes.service from the vendored Swagger UI 5, not a CDN
         redoc_url=None,
     )
     app.state.catalogue = catalogue
@@ -82,7 +81,7 @@ def create_app(
     install_handlers(app)
     for module in (service, media, phase_functions, lineage, aliases, files, pages):
         app.include_router(module.router)
-    app.mount(service.DOCS_STATIC, StaticFiles(directory=str(swagger_ui_path)), name="docs-static")
+    app.mount(DOCS_STATIC, DocsAssets(), name="docs-static")
     app.add_middleware(CachedVersions, state=app.state, routes=_fast_routes())
     app.add_middleware(
         Guard, metrics=app.state.metrics, tokens=app.state.tokens, max_body_bytes=max_body_bytes

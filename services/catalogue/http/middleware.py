@@ -7,7 +7,8 @@ Plain ASGI (no ``BaseHTTPMiddleware``), so it adds microseconds, not a task per 
 * a body larger than ``max_body_bytes`` answers 413 — at once when ``Content-Length`` says so,
   otherwise as soon as the stream passes the limit;
 * every response carries ``X-Content-Type-Options``, ``X-Frame-Options``, a ``Content-Security-Policy``
-  and ``Referrer-Policy``.
+  and ``Referrer-Policy``; a response that sets its own Content-Security-Policy keeps it (``/docs``
+  sets a stricter one, :data:`.apidocs.DOCS_CSP`).
 """
 
 from __future__ import annotations
@@ -23,17 +24,18 @@ from ..settings import TokenEntry
 from .deps import check_write
 from .problems import HTTPProblem, problem
 
+CSP = b"content-security-policy"
 SECURITY_HEADERS: list[tuple[bytes, bytes]] = [
     (b"x-content-type-options", b"nosniff"),
     (b"x-frame-options", b"DENY"),
-    (
-        b"content-security-policy",
-        # The page and /docs use inline styles and one inline script; images may come from a CDN of previews.
-        b"default-src 'self'; img-src 'self' data: https:; style-src 'self' 'unsafe-inline'; "
-        b"script-src 'self' 'unsafe-inline'; frame-ancestors 'none'; base-uri 'none'; form-action 'self'",
-    ),
     (b"referrer-policy", b"no-referrer"),
 ]
+#: the default policy: the pages use inline styles and inline scripts; images may come from a CDN of previews
+DEFAULT_CSP = (
+    CSP,
+    b"default-src 'self'; img-src 'self' data: https:; style-src 'self' 'unsafe-inline'; "
+    b"script-src 'self' 'unsafe-inline'; frame-ancestors 'none'; base-uri 'none'; form-action 'self'",
+)
 _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
@@ -94,7 +96,8 @@ class Guard:
             if message["type"] == "http.response.start":
                 status[0] = message["status"]
                 headers = [(k, v) for k, v in message.get("headers", []) if k.lower() != b"server"]
-                message["headers"] = headers + SECURITY_HEADERS
+                own_csp = any(k.lower() == CSP for k, _ in headers)
+                message["headers"] = headers + SECURITY_HEADERS + ([] if own_csp else [DEFAULT_CSP])
             await send(message)
 
         try:

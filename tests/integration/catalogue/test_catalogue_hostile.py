@@ -288,15 +288,32 @@ def test_served_responses_carry_security_headers_and_no_server_name(served: str)
 
 
 def test_docs_load_swagger_ui_from_the_app_not_a_cdn(served: str) -> None:
+    """Swagger UI 5 (OpenAPI 3.1; 4.x rendered a blank page), its files from the app with their types,
+    cached by digest; the page's CSP allows nothing inline and nothing from elsewhere."""
+    types = {".js": "text/javascript", ".css": "text/css", ".png": "image/png"}
     with httpx.Client(base_url=served) as http:
         page = http.get("/docs")
         assert page.status_code == 200 and "swagger" in page.text.lower()
+        assert page.headers["cache-control"] == "no-cache"
+        csp = page.headers.get_list("content-security-policy")
+        assert len(csp) == 1 and "'unsafe" not in csp[0] and "script-src 'self';" in csp[0], csp
+        assert "<script>" not in page.text, "no inline script"
         refs = re.findall(r"""(?:src|href)=["']([^"']+)["']""", page.text)
         assert refs and all(ref.startswith("/") for ref in refs), refs
         assert "cdn" not in page.text.lower()
         for ref in refs:
             asset = http.get(ref)
             assert asset.status_code == 200 and len(asset.content) > 100, ref
+            suffix = Path(ref.split("?")[0]).suffix
+            assert asset.headers["content-type"].startswith(types[suffix]), (ref, asset.headers["content-type"])
+            assert asset.headers["cache-control"] == "public, max-age=31536000, immutable", ref
+            again = http.get(ref, headers={"if-none-match": asset.headers["etag"]})
+            assert again.status_code == 304, ref
+            assert http.get(ref.split("?")[0]).headers["cache-control"] == "no-cache", "no digest: revalidate"
+        bundle = next(ref for ref in refs if "swagger-ui-bundle.js" in ref)
+        version = re.search(rb'PACKAGE_VERSION:"(\d+)\.\d+\.\d+"', http.get(bundle).content)
+        assert version is not None and int(version.group(1)) >= 5, "Swagger UI 5 or later reads OpenAPI 3.1"
+        assert http.get("/openapi.json").json()["openapi"].startswith("3.1")
         assert http.get("/openapi.json").json()["info"]["title"] == "Phasecat catalogue"
 
 

@@ -11,6 +11,7 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -246,3 +247,49 @@ def test_static_snapshot_honours_q_in_the_address(sqlite_url: str, browser: Any,
     page.goto((index.parent / "media" / "whole-milk" / "index.html").as_uri())
     assert page.locator("#overlay-R polyline.curve").count() == 2, "the snapshot overlays versions offline"
     page.close()
+
+
+def test_docs_render_the_openapi_31_operations_from_this_server_only(sqlite_url: str, browser: Any) -> None:
+    """``/docs`` (Swagger UI 5, vendored) renders the app's OpenAPI 3.1 under the page's strict CSP:
+    the operations are listed, "Try it out" runs one against the server, every request the page made
+    went to the server itself, and nothing was refused by the CSP (Chromium reports a refusal as a
+    console error) or thrown."""
+    _seed(sqlite_url)
+    app = create_app(CatalogueSettings(database_url=sqlite_url, api_tokens=TOKENS))
+    with LiveServer(app) as srv:
+        page = browser.new_page(viewport={"width": 1200, "height": 1400})
+        requested: list[str] = []
+        problems: list[str] = []
+        page.on("request", lambda request: requested.append(request.url))
+        page.on("pageerror", lambda error: problems.append(f"page error: {error}"))
+        page.on(
+            "console",
+            lambda msg: problems.append(f"console {msg.type}: {msg.text}") if msg.type == "error" else None,
+        )
+        answer = page.goto(srv.url + "/docs")
+        assert answer is not None and "'unsafe" not in answer.headers["content-security-policy"]
+        path = page.locator('.opblock-summary-path[data-path="/api/v1/media"]')
+        block = page.locator(".opblock.opblock-get", has=path)
+        block.wait_for(timeout=20_000)
+        assert page.locator(".opblock").count() >= 10, "every operation is listed"
+        assert page.locator(".opblock-post").count() >= 1 and page.locator(".opblock-put").count() >= 1
+        assert "Phasecat catalogue" in page.inner_text(".info .title")
+        assert "OAS 3.1" in page.inner_text(".info"), "the OpenAPI version badge"
+        assert "Unable to render" not in page.content()
+
+        # "Try it out" on GET /api/v1/media: the fetch is allowed by the CSP (connect-src 'self').
+        block.locator(".opblock-summary").click()
+        block.locator("button.try-out__btn").click()
+        block.locator("button.execute").click()
+        status = block.locator(".live-responses-table tbody .response-col_status").first
+        status.wait_for(timeout=20_000)
+        assert status.inner_text().strip().startswith("200")
+        assert "whole-milk" in block.locator(".live-responses-table .microlight").first.inner_text()
+
+        own = urlsplit(srv.url).netloc
+        foreign = [u for u in requested if urlsplit(u).scheme not in ("data", "blob") and urlsplit(u).netloc != own]
+        assert not foreign, f"the docs page asked another server: {foreign}"
+        paths = {urlsplit(u).path for u in requested}
+        assert {"/docs", "/openapi.json", "/docs-static/swagger-ui/swagger-ui-bundle.js", "/api/v1/media"} <= paths
+        assert not problems, problems
+        page.close()

@@ -1,11 +1,10 @@
-"""``/healthz``, ``/metrics`` and the API docs (Swagger UI served from this app, no CDN)."""
+"""``/healthz``, ``/metrics`` and the API docs (Swagger UI 5 served from this app, no CDN: :mod:`..apidocs`)."""
 
 from __future__ import annotations
 
 import logging
 
 from fastapi import APIRouter, Request
-from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import text
@@ -13,6 +12,7 @@ from starlette.responses import Response
 
 from phasecat.schemas import SCHEMA_VERSION
 
+from ..apidocs import docs_page
 from ..deps import CatalogueDep
 from ..middleware import Metrics
 from ..representations import json_response
@@ -20,8 +20,6 @@ from ..representations import json_response
 log = logging.getLogger(__name__)
 
 router = APIRouter()
-#: where the bundled Swagger UI assets are mounted
-DOCS_STATIC = "/docs-static"
 
 
 @router.get("/healthz", tags=["service"], responses={503: {"description": "database unreachable"}})
@@ -51,10 +49,4 @@ def metrics_endpoint(request: Request, catalogue: CatalogueDep) -> Response:
 
 @router.get("/docs", include_in_schema=False)
 def docs() -> HTMLResponse:
-    return get_swagger_ui_html(
-        openapi_url="/openapi.json",
-        title="Phasecat catalogue — API",
-        swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js",
-        swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
-        swagger_favicon_url=f"{DOCS_STATIC}/favicon-32x32.png",
-    )
+    return docs_page()
