@@ -14,6 +14,11 @@ frame SHA-256s, the calibration's hash, the algorithm version and the extraction
   skipped.  A re-run resumes: finished items are skipped, items submitted by an earlier run that did not
   finish are submitted again (the task is idempotent: a duplicate finds the stored result), a failed item
   keeps its reason and never blocks the others.
+* Two runs at once never send an item twice: a run takes an item with ``INSERT … ON CONFLICT DO NOTHING``
+  (a new item) or a compare-and-swap on its state and submission count (an existing one), and only the
+  run that took it sends its task.  An item planned or submitted by another run less than
+  :data:`CLAIM_STALE_S` ago is reported as ``elsewhere`` ("already submitted by another run"), sends
+  nothing, and is waited for with ``--wait``; older, its run is presumed gone and the item is sent again.
 * The new result is published as a new catalogue version whose parent is the version it supersedes, with
   the reason (``algorithm extract-1.2.0 replaced extract-1.1.0``, ``method exact instead of inverse``).
   The superseded versions come from the catalogue service
@@ -35,7 +40,9 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any, TypedDict, Unpack
 
-from sqlalchemy import DateTime, Integer, String, Text, func, select
+from sqlalchemy import DateTime, Integer, String, Text, func, select, update
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from phasecat.schemas import Channel, EstimatorMethod, ExtractionOptions, ExtractionRequest, MsCorrection
@@ -53,6 +60,11 @@ from .stores import ObjectStore
 log = logging.getLogger(__name__)
 
 ITEM_STATES = ("planned", "submitted", "done", "skipped", "failed")
+#: An item planned or submitted less than this long ago belongs to a run still going (two runs at once):
+#: a new run reports it and sends nothing. Older, its run is presumed gone and its task is sent again (a
+#: duplicate only finds the stored result). Sending one task takes well under a second; five minutes leave
+#: a slow broker ample room.
+CLAIM_STALE_S = 300.0
 
 
 class ReextractItemRow(SetColumns, PipelineBase):
@@ -86,15 +98,38 @@ class ItemStore:
         with self.sessions() as s:
             return s.get(ReextractItemRow, key)
 
+    def _insert(self, s: Session, key: str, fields: dict[str, Any]) -> bool:
+        """Insert the row unless it exists (``INSERT … ON CONFLICT DO NOTHING``, SQLite and PostgreSQL):
+        True if this call created it. Never an ``IntegrityError``: two runs may plan the same item at once."""
+        t = now()
+        values = {"submissions": 0, "created_at": t, "updated_at": t, **fields, "content_key": key}
+        insert = pg_insert if self.engine.dialect.name == "postgresql" else sqlite_insert
+        stmt = (insert(ReextractItemRow).values(**values).on_conflict_do_nothing(index_elements=["content_key"])
+                .returning(ReextractItemRow.content_key))  # a row back: this call inserted (rowcount is -1 on psycopg)
+        return s.connection().execute(stmt).first() is not None
+
     def upsert(self, key: str, **fields: Any) -> None:
+        """Update the row, or insert it when there is none; race-free (never an ``IntegrityError``)."""
         with self.session() as s:
-            row = s.get(ReextractItemRow, key)
-            if row is None:
-                s.add(ReextractItemRow(content_key=key, **fields))
-            else:
-                for k, v in fields.items():
-                    setattr(row, k, v)
-                row.updated_at = now()
+            changed = update(ReextractItemRow).where(ReextractItemRow.content_key == key).values(**fields,
+                                                                                                 updated_at=now())
+            if s.connection().execute(changed).rowcount == 0 and not self._insert(s, key, fields):
+                s.connection().execute(changed)  # another run inserted it between the two statements
+
+    def claim(self, key: str, *, seen: ReextractItemRow | None, **fields: Any) -> bool:
+        """Take the item for this run (state ``planned``, one more submission): True if this run may send its
+        task. A new item is inserted unless another run inserted it first; an existing one moves only from
+        the state this run saw (compare and swap on state and submission count), so of two runs at once
+        exactly one sends."""
+        with self.session() as s:
+            if seen is None:
+                return self._insert(s, key, {**fields, "state": "planned", "submissions": 1})
+            moved = s.connection().execute(
+                update(ReextractItemRow)
+                .where(ReextractItemRow.content_key == key, ReextractItemRow.state == seen.state,
+                       ReextractItemRow.submissions == seen.submissions)
+                .values(**fields, state="planned", submissions=seen.submissions + 1, updated_at=now()))
+            return moved.rowcount == 1
 
     def counts(self) -> dict[str, int]:
         with self.sessions() as s:
@@ -123,7 +158,7 @@ class Item:
     source: str
     content_key: str | None
     frame_set_id: str | None
-    action: str  # submit | skip | failed | resubmit | wait
+    action: str  # submit | skip | failed | resubmit | elsewhere (planned or sent by another run)
     reason: str | None = None
     why: str | None = None
     campaign: str | None = None
@@ -141,12 +176,13 @@ class ReextractReport:
     skipped: int = 0
     failed: int = 0
     done: int = 0
+    elsewhere: int = 0
     dry_run: bool = False
     wall_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {"items": len(self.items), "submitted": self.submitted, "skipped": self.skipped,
-                "failed": self.failed, "done": self.done, "dry_run": self.dry_run, "wall_s": round(self.wall_s, 3),
+                "failed": self.failed, "done": self.done, "elsewhere": self.elsewhere, "dry_run": self.dry_run, "wall_s": round(self.wall_s, 3),
                 "detail": [i.as_dict() for i in self.items]}
 
 
@@ -259,6 +295,9 @@ def plan_and_submit(
             continue
         why = _why(old, new, _source_algorithm(store, source_key), ALGORITHM_VERSION)
         item.why = why
+        if row is not None and row.state in ("planned", "submitted") and not _stale(row):
+            _elsewhere(item, row, report)
+            continue
         item.action = "resubmit" if row is not None else "submit"
         if dry_run or send is None:
             report.submitted += 1
@@ -270,15 +309,29 @@ def plan_and_submit(
                                          "publish_status": publish_status})
         task_id = f"reextract-{key}"
         assert items_db is not None
-        items_db.upsert(key, state="planned", why=why, task_id=task_id, **_row_fields(src, fsid))
+        if not items_db.claim(key, seen=row, why=why, task_id=task_id, **_row_fields(src, fsid)):
+            _elsewhere(item, items_db.get(key), report)  # another run took it between our read and our claim
+            continue
         jobs.ensure_set(fsid, campaign=src.campaign, medium=src.medium, rig_id=src.rig_id,
                         frames_expected=len(request.frames))
         jobs.advance(fsid, State.QUEUED)
         send(request, task_id)
-        items_db.upsert(key, state="submitted", submissions=(row.submissions if row else 0) + 1)
+        items_db.upsert(key, state="submitted")
         report.submitted += 1
     report.wall_s = time.perf_counter() - t0
     return report
+
+
+def _stale(row: ReextractItemRow) -> bool:
+    """Whether the run that planned or sent this item is presumed gone (its last move is older than
+    :data:`CLAIM_STALE_S`), so that a new run may send the item's task again."""
+    return (now() - _aware(row.updated_at)).total_seconds() > CLAIM_STALE_S
+
+
+def _elsewhere(item: Item, row: ReextractItemRow | None, report: ReextractReport) -> None:
+    state = row.state if row is not None else "planned"
+    item.action, item.reason = "elsewhere", f"already {state} by another run (task {row.task_id if row else '?'})"
+    report.elsewhere += 1
 
 
 def _row_fields(src: Any, fsid: str) -> dict[str, Any]:
@@ -302,7 +355,7 @@ def wait_for_items(
     """Wait until every submitted item is done or failed; record each in the items table as it finishes."""
     items_db = ItemStore(settings.database.url)
     pending = {i.frame_set_id: i for i in report.items
-               if i.action in ("submit", "resubmit") and i.content_key and i.frame_set_id}
+               if i.action in ("submit", "resubmit", "elsewhere") and i.content_key and i.frame_set_id}
 
     def finished(st: FrameSetStatus) -> None:
         item = pending[st.frame_set_id]

@@ -66,3 +66,14 @@ def size_type(*, minimum: int, maximum: int, example: str, why: str = "") -> Any
         return w, h
 
     return parse
+
+
+def port(text: str) -> int:
+    """A TCP port, 1–65535 (0 would pick a random one nobody can scrape; above 65535 does not exist)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a TCP port number (1-65535), got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port lies between 1 and 65535, got {text!r}")
+    return value

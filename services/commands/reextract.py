@@ -14,6 +14,7 @@ import sys
 from datetime import UTC, datetime
 from typing import Any
 
+from ._argtypes import port
 from ._embedded import embedded_worker
 
 
@@ -42,7 +43,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-worker", action="store_true",
                    help="embedded mode with --wait: do not start a worker (one is already running)")
     p.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
-    p.add_argument("--metrics-port", type=int, help="serve the items gauges on /metrics while waiting")
+    p.add_argument("--metrics-port", type=port, help="serve the items gauges on /metrics while waiting")
     p.add_argument("--json", action="store_true", help='print {"items", "submitted", "skipped", "failed", …}')
     p.set_defaults(func=run)
 
@@ -74,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         verb = "would submit" if args.dry_run else "submitted"
         print(f"{len(report.items)} item(s): {report.submitted} {verb}, {report.skipped} skipped (result stored), "
-              f"{report.failed} failed" + (f", {report.done} done" if args.wait else ""))
+              f"{report.failed} failed" + (f", {report.done} done" if args.wait else "")
+              + (f", {report.elsewhere} already planned by another run (not sent again)" if report.elsewhere else ""))
         for i in report.items:
             if args.dry_run or i.action in ("failed",):
                 print(f"  {i.action:<9} {i.source}  {i.why or i.reason or ''}")
