@@ -420,6 +420,11 @@ class JobStore:
                 q = q.where(FrameSetRow.campaign == campaign)
             return {state: int(n) for state, n in s.execute(q)}
 
+    def campaigns(self) -> list[str]:
+        """Every campaign that has a frame set, sorted."""
+        with self.session() as s:
+            return sorted(str(c) for c in s.scalars(select(FrameSetRow.campaign).distinct()))
+
     def frames_of(self, frame_set_id: str) -> list[tuple[str, str]]:
         with self.session() as s:
             q = select(FrameRow.sha256, FrameRow.object_key).where(FrameRow.frame_set_id == frame_set_id)

@@ -93,6 +93,10 @@ def serve(port: int, *, host: str = "127.0.0.1", collectors: Iterable[Any] = ())
         multiprocess.MultiProcessCollector(registry)
     else:
         registry = prometheus_client.REGISTRY
-    for c in collectors:
+    try:
+        prometheus_client.start_http_server(port, addr=host, registry=registry)
+    except OSError as exc:  # in use, or not ours to bind: the caller's to fix, in one line (the CLI: exit 2)
+        raise ValueError(f"--metrics-port {port}: cannot serve /metrics on {host}:{port} "
+                         f"({exc.strerror or exc}); choose another port") from None
+    for c in collectors:  # once the port is ours: a refused port leaves nothing registered
         registry.register(c)
-    prometheus_client.start_http_server(port, addr=host, registry=registry)

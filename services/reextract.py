@@ -235,6 +235,11 @@ def plan_and_submit(
     t0 = time.perf_counter()
     items_db = None if dry_run else ItemStore(settings.database.url)
     report = ReextractReport(dry_run=dry_run)
+    if campaign is not None and not jobs.counts(campaign=campaign):
+        known = jobs.campaigns()
+        shown = ", ".join(known[:20]) + (f", … ({len(known)} in all)" if len(known) > 20 else "")
+        raise ValueError(f"--campaign {campaign!r}: no frame set of that campaign in the job tables "
+                         f"({'campaigns: ' + shown if known else 'there are none yet'})")
     # a re-extraction's own set is never a source
     sources = [s for s in jobs.list_sets(campaign=campaign, states=[State.DONE])
                if ReextractedSet.parse(s.frame_set_id) is None]

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ._argtypes import CHANNELS, coefficients
+from ._argtypes import CHANNELS, coefficients, port
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outbox", type=Path, help="outbox SQLite file (default: PHASECAT_DATA_DIR/agent/outbox-RIG.sqlite)")
     p.add_argument("--no-catalogue", action="store_true", help="do not publish results to the catalogue")
     p.add_argument("--no-status", action="store_true", help="do not write the job status table directly")
-    p.add_argument("--metrics-port", type=int, help="serve Prometheus /metrics on 127.0.0.1:PORT")
+    p.add_argument("--metrics-port", type=port, help="serve Prometheus /metrics on 127.0.0.1:PORT")
     p.add_argument("--metrics-host", default="127.0.0.1", help="address of the Prometheus /metrics endpoint")
     p.add_argument("--retry-max-s", type=float, default=30.0, help="longest backoff after a store/broker error, s")
     p.add_argument("--timeout-s", type=float, help="with --drain: give up (exit 1) after this long, s")

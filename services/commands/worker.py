@@ -19,6 +19,7 @@ import time
 from typing import Any
 
 from ..metrics_dir import prepare_multiprocess_dir
+from ._argtypes import port
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +33,7 @@ def register(subparsers: Any) -> None:
                    help="Celery execution pool (solo: one task at a time in this process)")
     p.add_argument("--hostname", default=None, help="worker node name (default phasecat-QUEUES@HOST-PID)")
     p.add_argument("--loglevel", default="INFO", help="Celery log level: DEBUG, INFO, WARNING, ERROR")
-    p.add_argument("--metrics-port", type=int, help="serve Prometheus /metrics on HOST:PORT")
+    p.add_argument("--metrics-port", type=port, help="serve Prometheus /metrics on HOST:PORT")
     p.add_argument("--metrics-host", default="127.0.0.1", help="address of the Prometheus /metrics endpoint")
     p.add_argument("--drain", "--once", dest="drain", action="store_true",
                    help="exit once the queues are empty and no task is running")
