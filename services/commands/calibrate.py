@@ -140,10 +140,35 @@ def _print_summary(summary: dict[str, Any]) -> int:
     return 0
 
 
+# What a camera-to-screen rig can be. The screen faces a liquid cell a few centimetres to a few decimetres
+# across, photographed whole by one camera (sensor pixels 1-10 µm, from macro at 2:1 to a wide view):
+# * a chessboard square of 0.5-50 mm is what is printed or etched for such a screen; below 10 µm nothing can
+#   be printed or resolved, above 100 mm an 11x8 board would be over a metre wide: impossible, refused;
+# * the pitch (screen mm per image pixel) is 0.005-2 mm on such rigs (a 3.8 mm board square spans ~50 px at
+#   0.08 mm); below 0.5 µm a pixel would be smaller than the wavelength, above 5 mm the 2000 px of an image
+#   would span 10 m: impossible, refused. Between the two sets of bounds: a warning line, the file is written.
+SQUARE_MM_POSSIBLE, SQUARE_MM_USUAL = (0.01, 100.0), (0.5, 50.0)
+PITCH_MM_POSSIBLE, PITCH_MM_USUAL = (0.0005, 5.0), (0.005, 2.0)
+
+
+def plausibility(name: str, value: float, possible: tuple[float, float], usual: tuple[float, float],
+                 hint: str) -> str | None:
+    """A warning for a value outside the usual range; ``ValueError`` outside the possible one (or not finite)."""
+    if not (math.isfinite(value) and possible[0] <= value <= possible[1]):
+        raise ValueError(f"{name} = {value:g} mm is impossible for a camera-to-screen rig "
+                         f"(it lies between {possible[0]:g} and {possible[1]:g} mm){hint}")
+    if not usual[0] <= value <= usual[1]:
+        return (f"warning: {name} = {value:g} mm is unusual for a camera-to-screen rig "
+                f"(usually {usual[0]:g}-{usual[1]:g} mm){hint}")
+    return None
+
+
 def run_geometry(args: argparse.Namespace) -> int:
     # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.calibration.geometry import calibrate_geometry, plot_geometry
 
+    hint = "; is --square-mm in millimetres?"
+    warnings = [plausibility("--square-mm", args.square_mm, SQUARE_MM_POSSIBLE, SQUARE_MM_USUAL, hint)]
     _check_out(args.out)
     base: dict[str, Any] = load_calibration_dict(args.calibration) if args.calibration else {}
     if args.rig_id:
@@ -155,6 +180,10 @@ def run_geometry(args: argparse.Namespace) -> int:
     cal = calibrate_geometry(args.image, pattern=args.pattern, square_mm=args.square_mm,
                              radial_terms=args.radial_terms)
     m = cal.mapping
+    warnings.append(plausibility("pixel_pitch_mm", m.pitch_center_mm, PITCH_MM_POSSIBLE, PITCH_MM_USUAL,
+                                 f" (from --square-mm {args.square_mm:g}){hint}"))
+    for line in filter(None, warnings):
+        print(f"phasecat calibrate geometry: {line}", file=sys.stderr)
     base["mapping"] = m.model_dump(mode="json")
     base["pixel_pitch_mm"] = m.pitch_center_mm
     data = _validated(base, "--out")

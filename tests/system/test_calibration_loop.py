@@ -113,6 +113,16 @@ def test_cli_loop_and_refusals(rig: dict[str, Any], tmp_path: Path) -> None:
     assert main(["calibrate", "geometry", str(tmp / "board.dng"), "--pattern", "11x8", "--square-mm", "3.8",
                  "--rig-id", "sim", "--out", str(out), "--plot", str(tmp_path / "geo.png")]) == 0
     assert out.is_file() and (tmp_path / "geo.png").is_file()
+    # 380 for 3.8 mm: refused (exit 2) before the fit, nothing written; 0.38 mm: written, with a warning line
+    odd = tmp_path / "odd.yaml"
+    assert main(["calibrate", "geometry", str(tmp / "board.dng"), "--pattern", "11x8", "--square-mm", "380",
+                 "--out", str(odd)]) == 2 and not odd.exists()
+    assert main(["calibrate", "geometry", str(tmp / "board.dng"), "--pattern", "11x8", "--square-mm", "0.38",
+                 "--out", str(odd)]) == 0 and odd.is_file()
+    from phasecat.services.commands.calibrate import load_calibration_dict
+
+    pitch = load_calibration_dict(str(odd))["pixel_pitch_mm"]
+    assert abs(pitch - load_calibration_dict(str(out))["pixel_pitch_mm"] / 10) < 1e-6, pitch
     frames = [str(p) for p in rig["ref_frames"]]
     base = ["calibrate", "screen", *frames, "--calibration", str(out), "--depth-mm", str(DEPTH), "--sigma-t", "0.03",
             "--sigma-s", "0.03", "--flat", str(tmp / "flat.dng"), "--ms-correction", "off"]
