@@ -73,13 +73,26 @@ def decode_cursor(cursor: str, key: str, kind: type) -> Any:
 
     An ``after`` cursor holds a slug, a ``before`` cursor a version number in [1, MAX_VERSION + 1].
     """
-    bad = CatalogueError(f"cursor {cursor[:80]!r} is not one this API issued")
+    shown = f"cursor {cursor[:80]!r}"
+    bad = CatalogueError(f"{shown} is not one this API issued")
     try:
         padded = cursor + "=" * (-len(cursor) % 4)
         data = json.loads(base64.urlsafe_b64decode(padded.encode("ascii")))
-        value = data[key]
-    except (ValueError, KeyError, TypeError, binascii.Error, UnicodeError, RecursionError):
+    except (ValueError, TypeError, binascii.Error, UnicodeError, RecursionError):
         raise bad from None
+    # strict: an issued cursor is exactly {key: value}; anything more is named, never silently ignored
+    if not isinstance(data, dict):
+        raise bad
+    if "after" in data and "before" in data:
+        raise CatalogueError(f"{shown} is not one this API issued: it holds both 'after' and 'before' "
+                             "(a cursor goes one way)")
+    unknown = sorted(str(k) for k in data if k != key)
+    if unknown:
+        raise CatalogueError(f"{shown} is not one this API issued: unknown key(s) {', '.join(map(repr, unknown))[:120]}"
+                             f" (this list's cursor holds only {key!r})")
+    if key not in data:
+        raise bad
+    value = data[key]
     if not isinstance(value, kind) or isinstance(value, bool):
         raise bad
     if isinstance(value, str) and not is_slug(value):

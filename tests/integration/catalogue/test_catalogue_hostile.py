@@ -146,6 +146,31 @@ def test_nul_bytes_and_forged_cursors_answer_4xx(client: TestClient) -> None:
         _is_problem(client.get(f"{PF}/R/versions", params={"cursor": cursor}), 400, 422)
 
 
+def test_cursors_are_strict_about_their_keys(client: TestClient) -> None:
+    """A cursor is exactly what the API issued: an unknown key or both directions at once is named, not ignored."""
+    assert client.post(PF, json=_body(hg_table(0.8)), headers=WRITE).status_code == 201
+    assert client.put("/api/v1/media/water", json={"name": "Water"}, headers=WRITE).status_code in (200, 201)
+    first = client.get("/api/v1/media", params={"limit": 1}).json()
+    issued = first["next_cursor"]
+    assert issued and client.get("/api/v1/media", params={"limit": 1, "cursor": issued}).status_code == 200
+    for cursor, words in (
+        (_cursor({"after": "m1", "x": [1, 2]}), "unknown key(s) 'x'"),
+        (_cursor({"after": "m1", "before": "m2"}), "both 'after' and 'before'"),
+        (_cursor({"before": 2}), "unknown key(s) 'before'"),  # the other list's cursor
+        (_cursor({}), "is not one this API issued"),
+        (_cursor(["after", "m1"]), "is not one this API issued"),
+    ):
+        r = client.get("/api/v1/media", params={"cursor": cursor})
+        _is_problem(r, 400, 422)
+        assert words in r.json()["detail"], (cursor, r.json())
+    r = client.get(f"{PF}/R/versions", params={"cursor": _cursor({"before": 2, "after": "milk"})})
+    _is_problem(r, 400, 422)
+    assert "both 'after' and 'before'" in r.json()["detail"]
+    r = client.get(f"{PF}/R/versions", params={"cursor": _cursor({"before": 2, "limit": 500})})
+    _is_problem(r, 400, 422)
+    assert "unknown key(s) 'limit'" in r.json()["detail"]
+
+
 # ---------------------------------------------------------------- limits
 
 
