@@ -18,6 +18,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
 from starlette.staticfiles import StaticFiles
@@ -30,6 +31,7 @@ from phasecat.services.stores import ObjectStore
 from ..environment import load_settings
 from ..repository import Catalogue
 from ..settings import CatalogueSettings
+from .deps import Read
 from .etags import BodyCache
 from .fastpath import CachedVersions
 from .middleware import Guard, Metrics
@@ -69,7 +71,7 @@ def create_app(
         version=SCHEMA_VERSION,
         description=DESCRIPTION,
         lifespan=lifespan,
-        openapi_url="/openapi.json",
+        openapi_url=None,  # served by routes.service, behind the read dependency (a token when reads need one)
         docs_url=None,  # served by routes.service from the bundled Swagger UI, not a CDN
         redoc_url=None,
     )
@@ -88,7 +90,19 @@ def create_app(
         Guard, metrics=app.state.metrics, tokens=app.state.tokens, max_body_bytes=max_body_bytes
     )
     _add_problem_schema(app, reads_open=not settings.catalogue_read_requires_token)
+    _serve_openapi(app)
     return app
+
+
+def _serve_openapi(app: FastAPI) -> None:
+    """``/openapi.json`` behind the read dependency: it describes the API, so where reads need a token
+    (``PHASECAT_CATALOGUE_READ_REQUIRES_TOKEN``) so does it (``401`` problem+json), as does ``/docs``."""
+
+    def openapi_document() -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    app.add_api_route("/openapi.json", openapi_document, methods=["GET"], include_in_schema=False,
+                      dependencies=[Read])
 
 
 def _fast_routes() -> dict[str, Any]:

@@ -128,6 +128,15 @@ def test_writes_need_a_write_token_and_reads_can_be_protected(db_url: str) -> No
         assert c.get(f"{PF}/R", headers=READ).status_code == 200
         assert c.get(f"{PF}/R", headers=WRITE).status_code == 200, "write implies read"
         assert c.get("/healthz").status_code == 200 and c.get("/metrics").status_code == 200
+        # the API's description too: /openapi.json and /docs need a read token like every read
+        for path in ("/openapi.json", "/docs"):
+            r = c.get(path)
+            assert r.status_code == 401 and r.headers["content-type"].startswith("application/problem+json"), path
+            assert r.headers["www-authenticate"].startswith("Bearer") and "'read' scope" in r.json()["detail"]
+            assert c.get(path, headers=READ).status_code == 200, path
+        assert c.get("/openapi.json", headers=READ).json()["info"]["title"] == "Phasecat catalogue"
+    with _client(db_url) as c:  # reads open: so is the description
+        assert c.get("/openapi.json").status_code == 200 and c.get("/docs").status_code == 200
 
 
 def test_token_spec_parsing_never_quotes_the_token() -> None:

@@ -13,7 +13,7 @@ from starlette.responses import Response
 
 from phasecat.schemas import SCHEMA_VERSION
 
-from ..deps import CatalogueDep
+from ..deps import CatalogueDep, Read
 from ..middleware import Metrics
 from ..representations import json_response
 
@@ -49,7 +49,7 @@ def metrics_endpoint(request: Request, catalogue: CatalogueDep) -> Response:
     return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
 
-@router.get("/docs", include_in_schema=False)
+@router.get("/docs", include_in_schema=False, dependencies=[Read])  # reads need a token → so does /docs
 def docs() -> HTMLResponse:
     return get_swagger_ui_html(
         openapi_url="/openapi.json",
