@@ -8,10 +8,13 @@ science stays importable without the CLI.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 #: Sub-command modules, in the order ``phasecat --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -61,6 +64,75 @@ def _redacted(url: str | None) -> str:
         return redact_url(url)
     except Exception:  # noqa: BLE001 — a message must never fail, nor leak a password
         return url.split("@")[-1]
+
+
+def _read_only(path: Path) -> bool:
+    """Whether ``path`` (a folder or a file) cannot be written: a read-only mount (even for root), or no
+    write permission."""
+    try:
+        return bool(os.statvfs(path).f_flag & os.ST_RDONLY) or not os.access(path, os.W_OK)
+    except OSError:
+        return False
+
+
+def _data_dir() -> Path | None:
+    try:
+        from phasecat.services.config import get_settings
+
+        return get_settings().paths.data_dir
+    except Exception:  # noqa: BLE001 — a message must never fail
+        return None
+
+
+def _folder_of(path: Path) -> Path:
+    """The folder to name for a file that cannot be written: the data folder when the file lies in it,
+    else its nearest existing folder."""
+    data = _data_dir()
+    if data is not None and (path == data or data in path.parents) and _read_only(data):
+        return data
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def read_only_message(command: str, args: argparse.Namespace, exc: BaseException) -> str | None:
+    """One line for a file or a SQLite database on a read-only folder; None otherwise."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.filename and (
+                e.errno == errno.EROFS or (e.errno in (errno.EACCES, errno.EPERM)
+                                           and _read_only(_folder_of(Path(os.fsdecode(e.filename)))))):
+            path = Path(os.fsdecode(e.filename))
+            return (f"phasecat {command}: error: the folder {_folder_of(path)} is read-only (cannot write {path}); "
+                    "make it writable, or point PHASECAT_DATA_DIR at a writable folder")
+        e = e.__cause__ or e.__context__
+    names = {f"{c.__module__}.{c.__qualname__}" for c in type(exc).__mro__}
+    if "sqlalchemy.exc.OperationalError" not in names:
+        return None
+    from sqlalchemy.engine import make_url
+
+    try:
+        url = make_url(vars(args).get("database_url") or _settings_database_url())
+    except Exception:  # noqa: BLE001 — not a URL we can read: the generic message
+        return None
+    if url.get_backend_name() != "sqlite" or not url.database or url.database == ":memory:":
+        return None
+    db = Path(url.database).absolute()
+    folder = db.parent if db.parent.exists() else _folder_of(db)
+    if not (_read_only(folder) or (db.exists() and _read_only(db))):
+        return None
+    return (f"phasecat {command}: error: the database {db} cannot be opened for writing: the folder {folder} is "
+            "read-only; make it writable, or work on a copy in a writable folder (PHASECAT_DATA_DIR, "
+            "PHASECAT_DATABASE_URL)")
+
+
+def _settings_database_url() -> str:
+    from phasecat.services.config import get_settings
+
+    return get_settings().database.url
 
 
 def unreachable_message(command: str, args: argparse.Namespace, exc: BaseException) -> str | None:
@@ -138,7 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(message, file=sys.stderr)
         return 2
     except Exception as exc:
-        message = unreachable_message(args.command, args, exc)
+        message = read_only_message(args.command, args, exc) or unreachable_message(args.command, args, exc)
         if message is None:
             raise
         print(message, file=sys.stderr)
