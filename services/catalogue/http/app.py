@@ -71,7 +71,7 @@ def create_app(
         version=SCHEMA_VERSION,
         description=DESCRIPTION,
         lifespan=lifespan,
-        openapi_url=None,  # served by routes.service, behind the read dependency (a token when reads need one)
+        openapi_url=None,  # served by _serve_openapi, behind the read dependency (a token when reads need one)
         docs_url=None,  # served by routes.service from the bundled Swagger UI, not a CDN
         redoc_url=None,
     )
