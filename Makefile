@@ -13,11 +13,14 @@ PYTEST_ARGS ?=
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  make %-10s %s\n", $$1, $$2}'
 
+# pip's and setuptools' build chatter (a few hundred lines) goes to $(VENV)/install.log; a failure shows its end.
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --upgrade pip
-	$(VENV)/bin/pip install --quiet -e '.[all,test]'
+	@echo "creating $(VENV) and installing phasecat[all,test] (a few minutes; log: $(VENV)/install.log)"
+	@$(PYTHON) -m venv $(VENV)
+	@$(VENV)/bin/pip install --quiet --upgrade pip > $(VENV)/install.log 2>&1 || { tail -n 40 $(VENV)/install.log; exit 1; }
+	@$(VENV)/bin/pip install --quiet -e '.[all,test]' >> $(VENV)/install.log 2>&1 || { tail -n 40 $(VENV)/install.log; exit 1; }
 	@touch $(STAMP)
+	@echo "$(VENV) ready"
 
 venv: $(STAMP) ## create .venv and install Phasecat with its test extras
 
