@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-from typing import Self
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Self
 
-import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from .common import (
@@ -18,6 +18,9 @@ from .common import (
 )
 from .records import Provenance
 
+if TYPE_CHECKING:
+    import numpy as np
+
 #: Relative tolerance on ∫p dω when a table claims to be normalised.  Tables are
 #: stored as sampled values; the trapezoid rule in cosθ on a grid refined near the
 #: forward peak is exact to ~1e-6, coarse grids are less precise, so we accept 1 %.
@@ -26,8 +29,19 @@ NORMALIZATION_RTOL = 1e-2
 
 def sphere_integral(theta: np.ndarray, values: np.ndarray) -> float:
     """∫ p dω = 2π ∫ p(θ) sinθ dθ with the trapezoid rule in μ = cosθ (exact for p linear in μ)."""
+    # lazy: NumPy costs ~0.15 s to import; reading a table from the catalogue does not need it
+    import numpy as np
+
     mu = np.cos(theta)
     return float(2.0 * math.pi * np.sum(0.5 * (values[1:] + values[:-1]) * (mu[:-1] - mu[1:])))
+
+
+def _sphere_integral_of(theta: Sequence[float], values: Sequence[float]) -> float:
+    """:func:`sphere_integral` of a table's own lists, in plain Python (validating a table needs no NumPy)."""
+    mu = [math.cos(t) for t in theta]
+    return 2.0 * math.pi * math.fsum(
+        0.5 * (values[i + 1] + values[i]) * (mu[i] - mu[i + 1]) for i in range(len(mu) - 1)
+    )
 
 
 class PhaseFit(PhasecatModel):
@@ -107,7 +121,7 @@ class PhaseFunctionTable(PhasecatModel):
         expected = 1.0 if self.normalization == PhaseNormalization.UNIT_SPHERE else 4.0 * math.pi
         # Only a table spanning the whole sphere can be checked against its normalisation.
         if self.theta[0] <= 1e-9 and self.theta[-1] >= math.pi - 1e-9:
-            total = sphere_integral(np.asarray(self.theta), np.asarray(self.values))
+            total = _sphere_integral_of(self.theta, self.values)
             if abs(total / expected - 1.0) > NORMALIZATION_RTOL:
                 raise ValueError(
                     f"values integrate to {total:.6g} over the sphere, expected {expected:.6g} "
@@ -117,9 +131,15 @@ class PhaseFunctionTable(PhasecatModel):
 
     # Convenience accessors (not serialised).
     def theta_array(self) -> np.ndarray:
+        # lazy: NumPy only for the callers that compute on the table
+        import numpy as np
+
         return np.asarray(self.theta, dtype=np.float64)
 
     def values_array(self) -> np.ndarray:
+        # lazy: NumPy only for the callers that compute on the table
+        import numpy as np
+
         return np.asarray(self.values, dtype=np.float64)
 
     def to_unit_sphere(self) -> PhaseFunctionTable:

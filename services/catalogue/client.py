@@ -35,16 +35,11 @@ from phasecat.schemas.catalogue import (
 from phasecat.schemas.lineage import ResultVersions
 from phasecat.services.config import PhasecatSettings
 
+from .errors import CatalogueClientError
+from .lines import summary_line
 from .service import CatalogueService
 
 API = "/api/v1"
-
-
-class CatalogueClientError(RuntimeError):
-    def __init__(self, status: int, problem: dict[str, Any]) -> None:
-        self.status = status
-        self.problem = problem
-        super().__init__(f"{status} {problem.get('title', '')}: {problem.get('detail', '')}".strip())
 
 
 class CatalogueClient(CatalogueService):
@@ -284,14 +279,5 @@ class CatalogueClient(CatalogueService):
             return False
 
 
-def summary_line(v: PhaseFunctionVersionSummary) -> str:
-    """One line of ``history``: number, status, g, parent, date, aliases, method and quality flags."""
-    extra = f" ({v.retracted_reason})" if v.retracted_reason else ""
-    parent = f" from v{v.parent_version}" if v.parent_version else ""
-    flags = ",".join(
-        f"{q.severity}:{q.code}" + (f"[{q.channel.value}]" if q.channel else "") for q in v.quality_flags
-    )
-    return (
-        f"v{v.version:<4} {v.status.value:<10}{extra} g={v.g:.4f}{parent} "
-        f"{v.created_at:%Y-%m-%d %H:%M} {','.join(v.aliases)} method={v.method or '-'} flags={flags or '-'}"
-    )
+
+__all__ = ["CatalogueClient", "CatalogueClientError", "summary_line"]

@@ -6,21 +6,26 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from alembic import command
-from alembic.config import Config
-from sqlalchemy import Engine, insert, select, update
+from sqlalchemy import Engine, insert, select, text, update
+from sqlalchemy.exc import OperationalError, ProgrammingError
 from sqlalchemy.orm import Session, sessionmaker
 
 from .. import sql
 from ..sql import create_sql_engine, is_sqlite, normalise_url
 from .models import RevisionRow
 
+if TYPE_CHECKING:
+    from alembic.config import Config
+
 __all__ = ["create_catalogue_engine", "get_engine", "is_sqlite", "normalise_url"]
 
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
 VERSION_TABLE = "catalogue_alembic_version"
+#: The newest migration under ``migrations/versions`` (a test checks it against Alembic's head): a database
+#: already there opens with one query, without loading Alembic.
+HEAD_REVISION = "0003"
 
 _migrated: set[str] = set()
 _lock = threading.Lock()
@@ -43,6 +48,9 @@ def dispose_engines() -> None:
 
 
 def alembic_config(url: str) -> Config:
+    # lazy: Alembic (~0.15 s to import) only when a database is migrated, not when it is current
+    from alembic.config import Config
+
     cfg = Config()
     cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
     # ConfigParser interpolation would eat '%' in passwords.
@@ -53,6 +61,9 @@ def alembic_config(url: str) -> Config:
 
 def upgrade(url: str, revision: str = "head", *, engine: Engine | None = None) -> None:
     """Migrate the catalogue tables of ``url`` to ``revision`` (from empty, too)."""
+    # lazy: Alembic (~0.15 s to import) only when a database is migrated, not when it is current
+    from alembic import command
+
     cfg = alembic_config(url)
     if engine is not None:
         with engine.begin() as conn:
@@ -62,12 +73,26 @@ def upgrade(url: str, revision: str = "head", *, engine: Engine | None = None) -
         command.upgrade(cfg, revision)
 
 
+def schema_revisions(engine: Engine) -> list[str]:
+    """The migrations the database records as applied (Alembic's version table; none before the first)."""
+    try:
+        with engine.connect() as conn:
+            return [str(r) for r in conn.execute(text(f"SELECT version_num FROM {VERSION_TABLE}")).scalars()]
+    except (OperationalError, ProgrammingError):  # no version table yet: a new database
+        return []
+
+
 def ensure_migrated(url: str) -> Engine:
-    """Engine for ``url`` with the schema at head, migrating once per process."""
+    """Engine for ``url`` with the schema at head, migrating once per process.
+
+    A database already at :data:`HEAD_REVISION` costs one query; any other (new, older, a branch) is handed
+    to Alembic's ``upgrade``, which also refuses one newer than this code knows.
+    """
     engine = get_engine(url)
     key = normalise_url(url)
     if key not in _migrated:
-        upgrade(key, engine=engine)
+        if schema_revisions(engine) != [HEAD_REVISION]:
+            upgrade(key, engine=engine)
         _migrated.add(key)
     return engine
 

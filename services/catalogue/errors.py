@@ -1,5 +1,8 @@
 """Errors of the catalogue's rules.  They say what is wrong, not how a protocol answers it:
-the HTTP layer (:mod:`.http.problems`) maps each class to a status code."""
+the HTTP layer (:mod:`.http.problems`) maps each class to a status code.
+
+:class:`CatalogueClientError` is the other side: a server's error answer as the HTTP client
+(:mod:`.client`) raises it; here so that catching it does not import the client (httpx)."""
 
 from __future__ import annotations
 
@@ -37,3 +40,12 @@ class LimitExceeded(CatalogueError):
 
 class InconsistentTable(CatalogueError):
     """A table contradicts itself (declared g against its own samples, impossible values)."""
+
+
+class CatalogueClientError(RuntimeError):
+    """A catalogue server's error answer: the HTTP ``status`` and its problem document."""
+
+    def __init__(self, status: int, problem: dict[str, Any]) -> None:
+        self.status = status
+        self.problem = problem
+        super().__init__(f"{status} {problem.get('title', '')}: {problem.get('detail', '')}".strip())

@@ -46,7 +46,6 @@ from phasecat.schemas.lineage import ResultVersions
 
 from . import mapping
 from .db import REVISION_QUERY, ensure_migrated, make_sessionmaker, write_transaction
-from .diff import version_diff
 from .errors import (
     CatalogueError,
     Conflict,
@@ -122,6 +121,7 @@ class Catalogue:
 
     @classmethod
     def from_url(cls, url: str, *, migrate: bool = True) -> Catalogue:
+        # lazy: the shared engine only for a repository opened without migrating
         from .db import get_engine
 
         return cls(ensure_migrated(url) if migrate else get_engine(url))
@@ -472,6 +472,9 @@ class Catalogue:
 
     def diff(self, slug: str, channel: Channel, a: str | int, b: str | int) -> VersionDiff:
         """Per-angle difference b − a on b's grid, with combined uncertainty (:func:`.diff.version_diff`)."""
+        # lazy: NumPy (~0.15 s to import) only for a diff, not for the other reads
+        from .diff import version_diff
+
         return version_diff(self.get_version(slug, channel, a), self.get_version(slug, channel, b))
 
     def lineage(self, slug: str, channel: Channel, ref: str | int | None = None) -> VersionLineage:

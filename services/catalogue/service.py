@@ -10,7 +10,7 @@ commands need of the catalogue.  It is implemented by
 and every answer is a typed record of :mod:`phasecat.schemas` (the same one from either).  Callers outside
 the catalogue use this interface, never its tables.  Errors: the local catalogue raises
 :class:`~phasecat.services.catalogue.errors.CatalogueError` (``NotFound``, ``Conflict`` …), the client
-:class:`~phasecat.services.catalogue.client.CatalogueClientError` with the HTTP status.
+:class:`~phasecat.services.catalogue.errors.CatalogueClientError` with the HTTP status.
 
 :func:`open_catalogue` picks one: a server URL gives the client, a database URL the local catalogue.
 """

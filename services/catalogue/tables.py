@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from phasecat.schemas import PhaseFunctionTable, sphere_integral
 from phasecat.schemas.phase import NORMALIZATION_RTOL
 
@@ -37,6 +35,9 @@ def covers_sphere(theta: list[float]) -> bool:
 
 def check_table(table: PhaseFunctionTable) -> None:
     """Raise :class:`LimitExceeded` or :class:`InconsistentTable` for a table the catalogue refuses."""
+    # lazy: NumPy (~0.15 s to import) only when a table is published, not for the catalogue's reads
+    import numpy as np
+
     ch = table.channel.value
     n = len(table.theta)
     if n > MAX_TABLE_POINTS:

@@ -28,8 +28,7 @@ def lineage(database_url: str | None, slug: str, channel: str, version: str, *, 
             token: str | None = None) -> dict[str, Any]:
     """The lineage of a version as JSON data, from the catalogue server at ``url`` or the database."""
     # lazy: the catalogue (SQLAlchemy, httpx: optional extras) and the schemas
-    from ..catalogue.client import CatalogueClientError
-    from ..catalogue.errors import CatalogueError
+    from ..catalogue.errors import CatalogueClientError, CatalogueError
     from ..catalogue.factory import open_catalogue
 
     catalogue = open_catalogue(url, database_url=database_url, token=token)

@@ -98,9 +98,8 @@ def one_line_errors(func: Any) -> Any:
     """Turn catalogue and client errors into the CLI's one-line ValueError."""
 
     def run(args: argparse.Namespace) -> int:
-        # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
-        from phasecat.services.catalogue.client import CatalogueClientError
-        from phasecat.services.catalogue.errors import CatalogueError
+        # lazy: the catalogue's errors (no dependency, but the catalogue package), not needed for --help
+        from phasecat.services.catalogue.errors import CatalogueClientError, CatalogueError
 
         try:
             return int(func(args) or 0)

@@ -133,9 +133,8 @@ def run_medium_set(args: argparse.Namespace) -> int:
             }
         except ValidationError as exc:
             raise ValueError(f"--sigma-t/--sigma-s: {exc.errors()[0]['msg']}") from None
-    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
-    from phasecat.services.catalogue.client import CatalogueClientError
-    from phasecat.services.catalogue.errors import NotFound
+    # lazy: the catalogue's errors (no dependency, but the catalogue package), not needed for --help
+    from phasecat.services.catalogue.errors import CatalogueClientError, NotFound
 
     b = open_backend(args)
     try:
@@ -169,8 +168,8 @@ def run_medium_set(args: argparse.Namespace) -> int:
 
 @one_line_errors
 def run_retract(args: argparse.Namespace) -> int:
-    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
-    from phasecat.services.catalogue.client import summary_line
+    # lazy: the catalogue's schemas (pydantic models), not needed for --help
+    from phasecat.services.catalogue.lines import summary_line
 
     v = open_backend(args).retract(args.slug, channel_arg(args), args.version, args.reason)
     return answer(args, v, lambda: f"{args.slug} {v.channel.value}: {summary_line(v)}")

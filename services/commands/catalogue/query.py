@@ -58,8 +58,8 @@ def run_history(args: argparse.Namespace) -> int:
     if args.json:
         print_model(items, True)
         return 0
-    # lazy: the catalogue (SQLAlchemy, httpx, FastAPI: the [catalogue] extra), not needed for --help
-    from phasecat.services.catalogue.client import summary_line
+    # lazy: the catalogue's schemas (pydantic models), not needed for --help
+    from phasecat.services.catalogue.lines import summary_line
 
     if not items:
         print(f"{args.slug}: no versions of this channel yet")
