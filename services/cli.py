@@ -15,6 +15,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 #: Sub-command modules, in the order ``phasecat --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -33,6 +34,25 @@ COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.requeue",
     "phasecat.services.commands.lineage",
 )
+
+#: The command each module registers (a test checks it against the modules): a command line that names
+#: one imports only its module, not the other commands' (their imports are most of ``--help``'s time).
+COMMAND_OF_MODULE: dict[str, str] = {
+    "phasecat.services.commands.synth": "synth-frame",
+    "phasecat.services.commands.agent": "capture-agent",
+    "phasecat.services.commands.worker": "worker",
+    "phasecat.services.commands.status": "status",
+    "phasecat.services.commands.simulate": "simulate",
+    "phasecat.services.commands.devices": "devices",
+    "phasecat.services.commands.extract": "extract",
+    "phasecat.services.commands.calibrate": "calibrate",
+    "phasecat.services.commands.catalogue": "catalogue",
+    "phasecat.services.commands.render": "render",
+    "phasecat.services.commands.campaign": "campaign",
+    "phasecat.services.commands.reextract": "reextract",
+    "phasecat.services.commands.requeue": "requeue",
+    "phasecat.services.commands.lineage": "lineage",
+}
 
 
 #: Optional dependencies → the extra that installs them (``pip install 'phasecat[EXTRA]'``).
@@ -167,6 +187,7 @@ def unreachable_message(command: str, args: argparse.Namespace, exc: BaseExcepti
 
 
 def _version() -> str:
+    # lazy: importlib.metadata (~20 ms to import) only for --version
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -175,17 +196,39 @@ def _version() -> str:
         return "unknown"
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (importlib.metadata is slow to load)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        parser.exit(message=f"phasecat {_version()}\n")
+
+
+def command_named(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` runs when only ``-v`` flags come before its name, else None (the whole parser)."""
+    for word in argv:
+        if (word.startswith("-v") and set(word[1:]) == {"v"}) or word == "--verbose":
+            continue
+        return word if word in COMMAND_OF_MODULE.values() else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``phasecat`` parser; ``only``: with that command alone (its help and errors are the same)."""
     parser = argparse.ArgumentParser(
         prog="phasecat",
         description="Measure non-parametric scattering phase functions of liquids from one image, "
         "and run the measurement as a pipeline (capture-agent, workers, catalogue).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
-    parser.add_argument("--version", action="version", version=f"phasecat {_version()}")
+    parser.add_argument("--version", action=_VersionAction, help="show program's version number and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+        if only is None or COMMAND_OF_MODULE[name] == only:
+            importlib.import_module(name).register(sub)
     from phasecat.services.commands import _help
 
     _help.apply(parser)
@@ -193,7 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only=command_named(argv))
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

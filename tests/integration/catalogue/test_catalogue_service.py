@@ -17,6 +17,7 @@ import pytest
 from phasecat.schemas import Channel, ExtractionResult, Provenance, RigCalibration
 from phasecat.schemas.catalogue import MediumCreate, PublishRequest
 from phasecat.schemas.lineage import LineageEdge, ReextractedSet, VersionRef, source_frame_set
+from phasecat.services.catalogue import db as catalogue_db
 from phasecat.services.catalogue.api import create_app
 from phasecat.services.catalogue.client import CatalogueClient, CatalogueClientError
 from phasecat.services.catalogue.errors import NotFound
@@ -217,3 +218,39 @@ def test_reextracted_frame_set_ids_parse() -> None:
     assert rx.frame_set_id == "set-7~rx-0123456789ab"
     assert ReextractedSet.parse(rx.frame_set_id) == rx and ReextractedSet.parse("set-7") is None
     assert source_frame_set(rx.frame_set_id) == "set-7" == source_frame_set("set-7")
+
+
+def test_head_revision_is_the_migrations_head() -> None:
+    """Opening a current catalogue skips Alembic by comparing with HEAD_REVISION: it must be the real head."""
+    from alembic.script import ScriptDirectory
+
+    script = ScriptDirectory.from_config(catalogue_db.alembic_config("sqlite://"))
+    assert script.get_heads() == [catalogue_db.HEAD_REVISION]
+
+
+def test_a_current_catalogue_opens_without_alembic(sqlite_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    LocalCatalogue(sqlite_url).publish("milk", FIRST)
+    catalogue_db.dispose_engines()  # a new process: nothing known to be migrated
+    assert catalogue_db.schema_revisions(catalogue_db.get_engine(sqlite_url)) == [catalogue_db.HEAD_REVISION]
+
+    def no_upgrade(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("a catalogue at head was handed to Alembic")
+
+    monkeypatch.setattr(catalogue_db, "upgrade", no_upgrade)
+    assert LocalCatalogue(sqlite_url).history("milk", "G")[0].version == 1
+
+
+def test_an_older_catalogue_is_migrated_when_opened(db_url: str) -> None:
+    catalogue_db.upgrade(db_url, "0002")
+    catalogue_db.dispose_engines()
+    assert catalogue_db.schema_revisions(catalogue_db.get_engine(db_url)) == ["0002"]
+    svc = LocalCatalogue(db_url)
+    assert catalogue_db.schema_revisions(catalogue_db.get_engine(db_url)) == [catalogue_db.HEAD_REVISION]
+    m = svc.put_medium("wine", MediumCreate(name="Red wine", conditions={"dilution": 10}))  # type: ignore[arg-type]
+    assert m.conditions is not None and m.conditions.dilution == 10.0
+
+
+def test_a_new_catalogue_has_no_schema_revision_until_migrated(sqlite_url: str) -> None:
+    assert catalogue_db.schema_revisions(catalogue_db.get_engine(sqlite_url)) == []
+    LocalCatalogue(sqlite_url)
+    assert catalogue_db.schema_revisions(catalogue_db.get_engine(sqlite_url)) == [catalogue_db.HEAD_REVISION]
