@@ -40,6 +40,7 @@ COMMANDS: tuple[tuple[str, ...], ...] = (
 
 def build_catalogue(data: Path, versions: int) -> None:
     """The demo's shape: one medium, R/G/B, ``versions`` published versions of each."""
+    # lazy: the catalogue and NumPy stay out of this process until the catalogue is built
     from phasecat.schemas.catalogue import PublishRequest
     from phasecat.services.catalogue.local import LocalCatalogue
     from phasecat.testing.catalogue import hg_table
@@ -121,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         times = measure(args.runs, env)
     finally:
         shutil.rmtree(data, ignore_errors=True)
+    # lazy: bench.__main__ is the runner; only its machine line is needed, once
     from bench.__main__ import machine_summary
 
     text = report(times, args.runs, args.versions, machine_summary())
