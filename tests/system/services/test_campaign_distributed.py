@@ -117,12 +117,13 @@ def test_campaign_and_reextraction_on_the_distributed_topology(tmp_path: Path, p
         except ProcessLookupError:
             pass
         victim.stop()
-        # resume: items a killed worker held are submitted again; finished ones are skipped
+        # resume: finished items are skipped; the items the killed worker held were sent by the first run a
+        # moment ago, so they count as that run's (``elsewhere``, waited for: their tasks are redelivered)
         resumed = cli(env, "reextract", "--campaign", "dist-campaign", "--method", "exact", "--wait", "--json",
                       "--no-worker", "--timeout-s", "600")
         assert resumed.returncode == 0, resumed.stderr[-3000:]
         again = json.loads(resumed.stdout)
-        assert again["failed"] == 0 and again["submitted"] + again["skipped"] == 6, again
+        assert again["failed"] == 0 and again["submitted"] + again["skipped"] + again["elsewhere"] == 6, again
 
         # a third run of the unchanged re-extraction submits nothing
         third = json.loads(cli(env, "reextract", "--campaign", "dist-campaign", "--method", "exact", "--json").stdout)
