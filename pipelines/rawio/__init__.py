@@ -21,7 +21,7 @@ Pixel coordinates: ``x`` is the column, ``y`` the row, and pixel centres sit at
 integer coordinates (pixel ``[i, j]`` covers x ∈ [j − ½, j + ½]).
 
 The package: :mod:`.frames` (the frame kinds, channels, CFA patterns), :mod:`.readers` (RAW,
-linear images, arrays), :mod:`.dng` (DNG writing), :mod:`.tags` (the TIFF/DNG tag codes both use).
+linear images, arrays), :mod:`.dng` (DNG writing), :mod:`.tags` (the TIFF/DNG tag codes both use; import them from there).
 
 rawpy and OpenImageIO are imported inside the functions: nothing is
 initialised at import time, so a forking worker (Celery prefork) initialises
@@ -42,55 +42,15 @@ from .frames import (
     parse_cfa_pattern,
 )
 from .readers import LINEAR_IMAGE_EXTENSIONS, frame_from_array, load_frame, read_linear_image, read_raw
-from .tags import (
-    ILLUMINANT_D65,
-    PHOTOMETRIC_CFA,
-    TAG_AS_SHOT_NEUTRAL,
-    TAG_BLACK_LEVEL,
-    TAG_BLACK_LEVEL_REPEAT_DIM,
-    TAG_CALIBRATION_ILLUMINANT_1,
-    TAG_CFA_LAYOUT,
-    TAG_CFA_PATTERN,
-    TAG_CFA_PLANE_COLOR,
-    TAG_CFA_REPEAT_PATTERN_DIM,
-    TAG_COLOR_MATRIX_1,
-    TAG_DNG_BACKWARD_VERSION,
-    TAG_DNG_VERSION,
-    TAG_EXPOSURE_TIME,
-    TAG_ISO_SPEED,
-    TAG_MAKE,
-    TAG_MODEL,
-    TAG_UNIQUE_CAMERA_MODEL,
-    TAG_WHITE_LEVEL,
-)
 
 __all__ = [
     "CHANNELS",
     "CHANNEL_INDEX",
     "Frame",
-    "ILLUMINANT_D65",
     "LINEAR_IMAGE_EXTENSIONS",
     "LinearFrame",
     "MIN_RAW_SIZE",
-    "PHOTOMETRIC_CFA",
     "RawFrame",
-    "TAG_AS_SHOT_NEUTRAL",
-    "TAG_BLACK_LEVEL",
-    "TAG_BLACK_LEVEL_REPEAT_DIM",
-    "TAG_CALIBRATION_ILLUMINANT_1",
-    "TAG_CFA_LAYOUT",
-    "TAG_CFA_PATTERN",
-    "TAG_CFA_PLANE_COLOR",
-    "TAG_CFA_REPEAT_PATTERN_DIM",
-    "TAG_COLOR_MATRIX_1",
-    "TAG_DNG_BACKWARD_VERSION",
-    "TAG_DNG_VERSION",
-    "TAG_EXPOSURE_TIME",
-    "TAG_ISO_SPEED",
-    "TAG_MAKE",
-    "TAG_MODEL",
-    "TAG_UNIQUE_CAMERA_MODEL",
-    "TAG_WHITE_LEVEL",
     "WHITE_LEVEL_14BIT",
     "cfa_channel_map",
     "frame_from_array",
