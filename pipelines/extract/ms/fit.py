@@ -42,6 +42,7 @@ from ..coverage import sphere_weights
 from ..quality import ms_sampling_flag, sync_measured
 from .linearise import Model, linearise, phase_of, smoothing_matrix
 from .rounds import MsRound, RoundCallback
+from .start import ChannelProblem
 from .tracer import path_scene, single_scattering_kernel
 
 #: Retrace when the reweighted paths keep less than this fraction of their effective sample size.
@@ -210,18 +211,9 @@ def _subset(sel: Any, n: int) -> Any:
 
 
 @dataclass(frozen=True)
-class _Problem:
+class _Problem(ChannelProblem):
     """One channel's fit: what every step needs and never changes."""
 
-    ch: str
-    sel: Any
-    prof: RadialProfile
-    coef: ChannelCoefficients
-    calibration: RigCalibration
-    method: Any
-    theta_out: np.ndarray
-    rule: str
-    channel_fn: Callable[..., Any]
     seed: int
     max_iterations: int
     edges: np.ndarray

@@ -23,7 +23,7 @@ from phasecat.schemas import ChannelCoefficients, EstimatorMethod, MsCorrectionR
 
 from ..binning import RadialProfile
 from .rounds import MsRound, RoundCallback
-from .start import positive_fraction, subtracted
+from .start import ChannelProblem, positive_fraction, subtracted
 from .tracer import simulate_ms_profile, single_scattering_kernel
 
 #: Stop when max |Δp| / σ over the measured range falls below this.
@@ -35,18 +35,9 @@ NOISE_FLOOR_REL_CHANGE = MAX_REL_CHANGE
 
 
 @dataclass(frozen=True)
-class _Problem:
+class _Problem(ChannelProblem):
     """One channel's correction: what every step needs and never changes."""
 
-    ch: str
-    sel: Any
-    prof: RadialProfile
-    coef: ChannelCoefficients
-    calibration: RigCalibration
-    method: EstimatorMethod
-    theta_out: np.ndarray
-    rule: str
-    channel_fn: Callable[..., Any]
     max_ratio: float
 
     def subtract(self, ms_y: np.ndarray, ms_se: np.ndarray, previous: Any = None) -> Any | None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -14,6 +14,23 @@ from phasecat.schemas import ChannelCoefficients, EstimatorMethod, RigCalibratio
 
 from ..binning import RadialProfile
 from .tracer import simulate_ms_profile, single_scattering_kernel
+
+
+@dataclass(frozen=True)
+class ChannelProblem:
+    """One channel's multiple-scattering correction: the bins, profile, coefficients and calibration every
+    step needs, and the estimator each step runs (``channel_fn``).  The fit and the fixed point add their
+    own fields."""
+
+    ch: str
+    sel: Any
+    prof: RadialProfile
+    coef: ChannelCoefficients
+    calibration: RigCalibration
+    method: EstimatorMethod
+    theta_out: np.ndarray
+    rule: str
+    channel_fn: Callable[..., Any]
 
 
 def single_scattering_range(sel: Any, ms_y: np.ndarray, max_ratio: float) -> tuple[Any, np.ndarray]:
