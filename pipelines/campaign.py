@@ -3,10 +3,10 @@
 Pure functions on :class:`~phasecat.schemas.PhaseFunctionTable` (θ in radians, p in sr⁻¹ with
 ∫p dω = 1, σ the per-angle standard deviation, ``measured`` the data mask).
 
-* :func:`combine_tables` — inverse-variance mean per angle over the **common measured range** (the
-  intersection of the rigs' measured ranges), σ = (Σ 1/σₖ²)^(-1/2).  Outside that range the rigs'
-  fills (their HG/2HG extrapolations) are combined with the same weights and marked not measured; the
-  result is renormalised to ∫p dω = 1 (the scale applied is recorded in its provenance).
+* :func:`combine_tables` — the joint fit of :mod:`~phasecat.pipelines.combine`: one curve over the
+  **union** of the rigs' measured ranges with a free scale per rig, σ from the fit (inflated by the
+  Birge ratio when the rigs scatter more than their σ allow), the fill of the rig that measured widest
+  beyond the union, normalised to ∫p dω = 1.
 * :func:`rig_chi2` — χ² of one rig against the combination of others over their common range:
   Σ (pₖ − p̄)² / (σₖ² + σ̄²), dof = the number of angles compared.  Adjacent angles of one extraction
   are correlated (smoothness prior, shared normalisation), so χ²/dof of two consistent rigs scatters
@@ -31,71 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from ..schemas import CHANNELS, Channel, PhaseFunctionTable, Provenance
+from ..schemas import CHANNELS, Channel, PhaseFunctionTable
+from .combine import Combination, Curve, as_curve, joint_combination, on_grid
 
 #: Angles in the common range needed for a comparison.
 MIN_COMMON_ANGLES = 5
 
 
-@dataclass(frozen=True)
-class _Curve:
-    theta: np.ndarray
-    values: np.ndarray
-    sigma: np.ndarray
-    measured: np.ndarray
-    lo: float
-    hi: float
-
-
-def _as_curve(table: PhaseFunctionTable, name: str) -> _Curve:
-    if table.sigma is None:
-        raise ValueError(f"{name}: channel {table.channel.value} has no sigma; an inverse-variance combination needs one")
-    theta = table.theta_array()
-    values = table.values_array()
-    sigma = np.asarray(table.sigma, dtype=np.float64)
-    measured = np.ones(theta.size, bool) if table.measured is None else np.asarray(table.measured, bool)
-    if not measured.any():
-        raise ValueError(f"{name}: channel {table.channel.value} has no measured angle")
-    bad = measured & ~(sigma > 0)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"{name}: channel {table.channel.value} sigma[{i}] = {sigma[i]!r} at θ = "
-                         f"{math.degrees(theta[i]):.3g}° is not positive; the weights 1/σ² need σ > 0")
-    idx = np.flatnonzero(measured)
-    return _Curve(theta, values, sigma, measured, float(theta[idx[0]]), float(theta[idx[-1]]))
-
-
-def _on_grid(c: _Curve, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Values and σ of ``c`` on ``grid`` (log-linear in θ for p, σ/p carried along)."""
-    if c.theta.size == grid.size and np.array_equal(c.theta, grid):
-        return c.values, c.sigma
-    floor = np.max(c.values) * 1e-300 + 1e-300
-    logv = np.interp(grid, c.theta, np.log(np.maximum(c.values, floor)))
-    rel = np.interp(grid, c.theta, c.sigma / np.maximum(c.values, floor))
-    v = np.exp(logv)
-    return v, rel * v
-
-
-def _mean_cosine(theta: np.ndarray, values: np.ndarray) -> float:
-    mu = np.cos(theta)
-    f = mu * values
-    num = float(np.sum(0.5 * (f[1:] + f[:-1]) * (mu[:-1] - mu[1:])))
-    den = float(np.sum(0.5 * (values[1:] + values[:-1]) * (mu[:-1] - mu[1:])))
-    return float(np.clip(num / den, -1.0, 1.0)) if den > 0 else 0.0
-
-
-@dataclass(frozen=True)
-class Combination:
-    """The inverse-variance combination of one channel."""
-
-    table: PhaseFunctionTable
-    theta_range: tuple[float, float]
-    n_common: int
-    normalisation_scale: float
-    rigs: tuple[str, ...]
-
-
-def _common_range(curves: Sequence[_Curve]) -> tuple[float, float]:
+def _common_range(curves: Sequence[Curve]) -> tuple[float, float]:
     return max(c.lo for c in curves), min(c.hi for c in curves)
 
 
@@ -119,7 +62,7 @@ def _combine(tables: Mapping[str, PhaseFunctionTable], grid: np.ndarray | None) 
     if len(channels) != 1:
         raise ValueError(f"tables mix channels {sorted(c.value for c in channels)}; combine one channel at a time")
     channel = next(iter(channels))
-    curves = [_as_curve(tables[n], n) for n in names]
+    curves = [as_curve(tables[n], n) for n in names]
     theta = curves[0].theta if grid is None else np.asarray(grid, dtype=np.float64)
     lo, hi = _common_range(curves)
     in_common = (theta >= lo - 1e-12) & (theta <= hi + 1e-12)
@@ -131,7 +74,7 @@ def _combine(tables: Mapping[str, PhaseFunctionTable], grid: np.ndarray | None) 
     vals = np.empty((len(curves), theta.size))
     sigs = np.empty_like(vals)
     for k, c in enumerate(curves):
-        vals[k], sigs[k] = _on_grid(c, theta)
+        vals[k], sigs[k] = on_grid(c, theta)
     # Outside the common range a rig's fill may carry σ = 0 (model, not data): floor it so weights stay finite.
     tiny = np.maximum(sigs, 1e-6 * np.maximum(vals, 1e-300))
     w = 1.0 / tiny**2
@@ -147,48 +90,9 @@ def combine_tables(
     *,
     grid: np.ndarray | None = None,
 ) -> Combination:
-    """Inverse-variance combination per angle of one channel measured by several rigs.
-
-    Args:
-        tables: rig id → its table of the channel (θ rad, p sr⁻¹, σ sr⁻¹, measured mask).
-        grid: output θ grid (rad); the first table's grid when None.  A grid spanning [0, π] is
-            renormalised to ∫p dω = 1 (the scale is in the provenance and ``normalisation_scale``).
-
-    Raises:
-        ValueError: no table, mixed channels, a table without σ or with σ ≤ 0 where measured, or
-            measured ranges with fewer than :data:`MIN_COMMON_ANGLES` angles in common.
-    """
-    c = _combine(tables, grid)
-    theta = c.theta
-    scale = 1.0
-    if theta[0] <= 1e-9 and theta[-1] >= math.pi - 1e-9:
-        mu = np.cos(theta)
-        total = float(2 * math.pi * np.sum(0.5 * (c.values[1:] + c.values[:-1]) * (mu[:-1] - mu[1:])))
-        if not total > 0:
-            raise ValueError(f"channel {c.channel.value}: the combination integrates to {total!r}")
-        scale = 1.0 / total
-    mean, sigma = c.values * scale, c.sigma * scale
-    table = PhaseFunctionTable(
-        channel=c.channel,
-        theta=theta.tolist(),
-        values=mean.tolist(),
-        sigma=sigma.tolist(),
-        measured=c.common.tolist(),
-        g=_mean_cosine(theta, mean),
-        provenance=Provenance(
-            source="combination",
-            method="inverse-variance",
-            parameters={
-                "rigs": list(c.names),
-                "theta_range": [c.lo, c.hi],
-                "normalisation_scale": scale,
-                "algorithm_versions": sorted({(t.provenance.algorithm_version or "?") for t in tables.values()
-                                              if t.provenance is not None}),
-            },
-        ),
-    )
-    return Combination(table=table, theta_range=(c.lo, c.hi), n_common=int(c.common.sum()),
-                       normalisation_scale=scale, rigs=c.names)
+    """One channel measured by several rigs, as one curve: :func:`~phasecat.pipelines.combine.joint_combination`
+    (a joint fit with a free scale per rig over the union of their measured ranges)."""
+    return joint_combination(tables, grid=grid)
 
 
 @dataclass(frozen=True)
@@ -209,7 +113,7 @@ def rig_chi2(table: PhaseFunctionTable, others: Mapping[str, PhaseFunctionTable]
     hide a normalisation disagreement.
     """
     comb = _combine(others, table.theta_array())
-    mine = _as_curve(table, name)
+    mine = as_curve(table, name)
     lo, hi = max(comb.lo, mine.lo), min(comb.hi, mine.hi)
     th = mine.theta
     sel = (th >= lo - 1e-12) & (th <= hi + 1e-12)
@@ -238,7 +142,7 @@ def angle_scale(
     ref_t, ref_v = comb.theta, comb.values
     ref_rel = comb.sigma / np.maximum(ref_v, 1e-300)
     lo, hi = comb.lo, comb.hi
-    mine = _as_curve(table, "rig")
+    mine = as_curve(table, "rig")
 
     def cost(log_s: float) -> tuple[float, int]:
         s = math.exp(log_s)

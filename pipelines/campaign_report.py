@@ -266,15 +266,18 @@ def render_html(report: CampaignReport, *, truth: Mapping[str, Mapping[str, Any]
                              f"<td>{_fmt(r.angle_scale, '.3f')}</td><td>{verdict}</td><td>{e(r.reason)}</td></tr>")
             parts.append("</table>")
             if m.combined is not None:
-                parts.append("<table><tr><th>channel</th><th>combined from</th><th>common range (°)</th>"
-                             "<th>g</th><th>median σ/p in range</th></tr>")
+                parts.append("<table><tr><th>channel</th><th>combined from</th><th>measured (°, union)</th>"
+                             "<th>g</th><th>median σ/p in range</th><th>rig scales</th><th>Birge ratio</th></tr>")
                 for t in m.combined.channels:
                     meas = np.asarray(t.measured, bool)
                     th = np.degrees(t.theta_array()[meas])
                     rel = np.asarray(t.sigma)[meas] / np.maximum(t.values_array()[meas], 1e-300)
+                    par = t.provenance.parameters if t.provenance is not None else {}
+                    scales = ", ".join(f"{k} {v:.3f}" for k, v in (par.get("rig_scales") or {}).items())
                     parts.append(f"<tr><td>{t.channel.value}</td><td>{e(', '.join(m.combined.rigs))}</td>"
                                  f"<td>{th[0]:.2f}–{th[-1]:.2f}</td><td>{t.g:.4f}</td>"
-                                 f"<td>{100 * float(np.median(rel)):.1f} %</td></tr>")
+                                 f"<td>{100 * float(np.median(rel)):.1f} %</td><td>{e(scales) or '—'}</td>"
+                                 f"<td>{_fmt(par.get('birge_ratio'), '.2f')}</td></tr>")
                 parts.append("</table>")
                 if errors and m.slug in errors:
                     labels = sorted({k for ch in errors[m.slug].values() for k in ch})

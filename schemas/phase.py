@@ -72,6 +72,11 @@ class PhaseFunctionTable(PhasecatModel):
     measured: list[bool] | None = Field(default=None, description="True where the value is data, not model")
     normalization: PhaseNormalization = PhaseNormalization.UNIT_SPHERE
     g: FiniteFloat = Field(ge=-1, le=1, description="mean cosine ∫ cosθ p dω / ∫ p dω")
+    level_rel_sigma: FiniteFloat | None = Field(
+        default=None, ge=0,
+        description="relative 1σ of the level of p, common to every measured angle (its normalisation); "
+        "already part of sigma",
+    )
     fits: list[PhaseFit] = Field(default_factory=list)
     provenance: Provenance | None = None
 

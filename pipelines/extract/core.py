@@ -284,7 +284,8 @@ def _result(
     flags: list[QualityFlag], timings: dict[str, float],
 ) -> ExtractionResult:
     """The result with its provenance; it records the rig's own calibration (not the measured beam radius)."""
-    tables = [r.outcome.table for r in runs]
+    # the level's own σ travels with each table: a combination of rigs fits each rig's level against it
+    tables = [r.outcome.table.model_copy(update={"level_rel_sigma": float(r.outcome.scale_rel_std)}) for r in runs]
     diags = [r.outcome.diagnostics for r in runs]
     cal_notes, cal_flags = _calibration_notes(
         fe.calibration, fe.geom, fe.pitch_mm, max((d.theta_max for d in diags), default=0.0))

@@ -98,29 +98,28 @@ def test_angle_scale_recovers_the_geometry_error(curves: dict[str, PhaseFunction
     assert after_depth < THRESHOLD and after_pitch < THRESHOLD, (after_depth, after_pitch)
 
 
-def test_combination_is_inverse_variance_over_the_common_range(curves: dict[str, PhaseFunctionTable]) -> None:
+def test_combination_fits_both_rigs_over_the_union(curves: dict[str, PhaseFunctionTable]) -> None:
     a, b = curves["rig-a"], curves["rig-b"]
     comb = combine_tables({"rig-a": a, "rig-b": b})
     t = comb.table
     theta = np.asarray(t.theta)
-    va, vb = np.asarray(a.values), np.asarray(b.values)
-    sa, sb = np.asarray(a.sigma), np.asarray(b.sigma)
-    m = np.asarray(t.measured)
-    assert m.sum() == comb.n_common >= 20
-    lo = max(theta[np.asarray(a.measured)][0], theta[np.asarray(b.measured)][0])
-    hi = min(theta[np.asarray(a.measured)][-1], theta[np.asarray(b.measured)][-1])
-    assert comb.theta_range == (lo, hi)
-    w_a, w_b = 1 / sa[m] ** 2, 1 / sb[m] ** 2
-    expect = (w_a * va[m] + w_b * vb[m]) / (w_a + w_b) * comb.normalisation_scale
-    np.testing.assert_allclose(np.asarray(t.values)[m], expect, rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(t.sigma)[m], comb.normalisation_scale / np.sqrt(w_a + w_b), rtol=1e-12)
-    # the combined σ is smaller than either rig's, the result is a normalised table
-    assert np.all(np.asarray(t.sigma)[m] < np.minimum(sa[m], sb[m]))
-    assert abs(comb.normalisation_scale - 1) < 0.02
+    ma, mb, m = np.asarray(a.measured), np.asarray(b.measured), np.asarray(t.measured)
+    np.testing.assert_array_equal(m, ma | mb)
+    assert comb.n_common == int((ma & mb).sum()) >= 20
+    assert comb.theta_range == (float(theta[m][0]), float(theta[m][-1]))
+    va, vb, v = np.asarray(a.values), np.asarray(b.values), np.asarray(t.values)
+    sa, sb, s = np.asarray(a.sigma), np.asarray(b.sigma), np.asarray(t.sigma)
+    both = ma & mb
+    # on the shared angles the fit lies between the two rigs' curves (each divided by its scale) ...
+    ra, rb = va[both] / comb.rig_scales["rig-a"], vb[both] / comb.rig_scales["rig-b"]
+    assert np.all(v[both] >= np.minimum(ra, rb) * (1 - 1e-9)) and np.all(v[both] <= np.maximum(ra, rb) * (1 + 1e-9))
+    # ... with a σ below either rig's (unless they scatter beyond their σ: the Birge ratio widens it)
+    assert np.all(s[both] < np.minimum(sa, sb)[both] * max(1.0, comb.birge_ratio) * 1.0001)
+    # two rigs of one geometry: the same level within their level σ
+    assert all(abs(k - 1) < 0.05 for k in comb.rig_scales.values()), comb.rig_scales
     mu = np.cos(theta)
-    v = np.asarray(t.values)
     assert abs(2 * math.pi * np.sum(0.5 * (v[1:] + v[:-1]) * (mu[:-1] - mu[1:])) - 1) < 1e-9
-    assert np.all(np.isfinite(v)) and np.all(np.isfinite(np.asarray(t.sigma)))
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(s))
 
 
 def test_chi2_of_a_curve_against_itself_is_zero_and_grows_with_a_scale_error(
