@@ -152,6 +152,11 @@ class ExtractionOptions(SuggestUnknownKeys, PhasecatModel):
     ms_final_photons: int | None = Field(
         default=None, ge=MS_PHOTONS_MIN, le=MS_PHOTONS_MAX,
         description="photons of the converged trace; None: 4 × ms_photons")
+    ms_uncorrected_bias: Literal["predict", "ignore"] = Field(
+        default="predict",
+        description="with ms_correction off: 'predict' traces the uncorrected curve once, adds the bias multiple "
+        "scattering leaves in it to σ and flags it (ms_uncorrected); 'ignore' for frames known to hold single "
+        "scattering only (synthetic frames of orders 'single')")
 
     @model_validator(mode="before")
     @classmethod

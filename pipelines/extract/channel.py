@@ -122,6 +122,24 @@ def _single_scattering(
     return outcome, first_error, coef, est_coef
 
 
+def _predict_uncorrected(s: ChannelSetup, ch: str, prof: RadialProfile, coef: ChannelCoefficients | None,
+                         outcome: ChannelOutcome | None, report: MsCorrectionReport) -> MsCorrectionReport:
+    """The correction was turned off: its predicted bias goes into σ and a flag (``ms.uncorrected``)."""
+    from .ms.uncorrected import account_uncorrected
+
+    try:
+        return account_uncorrected(outcome, report, ch=ch, prof=prof, coef=coef, calibration=s.calibration,
+                                   seed=s.opts.ms_seed)
+    except (ImportError, RuntimeError) as exc:  # no photon tracer here: say so instead of guessing
+        if outcome is not None:
+            outcome.flags.append(QualityFlag(
+                code="ms_uncorrected", channel=Channel(ch), severity="warning",
+                message=f"the multiple-scattering correction is off and its bias could not be predicted "
+                f"({type(exc).__name__}: {exc}); σ does not include it",
+            ))
+        return report
+
+
 def _multiple_scattering(
     s: ChannelSetup, ch: str, sel: Selection, prof: RadialProfile, coef: ChannelCoefficients | None,
     outcome: ChannelOutcome | None,
@@ -200,6 +218,9 @@ def run_channel(
         t_ms = time.perf_counter() - t1
     if outcome is None:
         raise ValueError(f"channel {ch}: {first_error}; the multiple-scattering correction found no curve either")
+    if (ms_report is not None and not ms_report.applied and s.opts.ms_correction == MsCorrection.OFF
+            and s.opts.ms_uncorrected_bias == "predict"):
+        ms_report = _predict_uncorrected(s, ch, prof, coef, outcome, ms_report)
     if ms_report is None or not ms_report.applied:
         unusable = unusable_start(outcome)
         if unusable:

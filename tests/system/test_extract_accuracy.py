@@ -42,7 +42,7 @@ def captures(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Captur
         res = {
             m: extract_frame_set(
                 cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
-                options=ExtractionOptions(method=m, ms_correction="off"),
+                options=ExtractionOptions(method=m, ms_correction="off", ms_uncorrected_bias="ignore"),
             )
             for m in (EstimatorMethod.PAPER, EstimatorMethod.INVERSE)
         }

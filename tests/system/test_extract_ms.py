@@ -93,3 +93,24 @@ def test_paper_setting_reports_how_far_it_gets(tmp_path: Path) -> None:
         flag = next(f for f in on.quality_flags if f.code == "ms_not_converged")
         assert flag.severity == "error"
     assert "optically_thick" in codes
+
+
+def test_correction_off_widens_sigma_by_its_predicted_bias_and_warns(tmp_path: Path) -> None:
+    """σt·L = 0.25 with the correction off: the curve is several σ off at large angles unless σ carries
+    the predicted bias; with it, the truth (up to the level) lies within 3σ at most measured angles."""
+    import numpy as np
+
+    cap = _capture(tmp_path, tau=0.25, albedo=0.8)
+    off = extract_frame_set(cap.frames, calibration=cap.calibration, coefficients=cap.coefficients,
+                            options=ExtractionOptions(ms_correction="off", channels=["G"]))
+    flags = {f.code: f for f in off.quality_flags}
+    assert "ms_uncorrected" in flags and flags["ms_uncorrected"].severity == "warning", list(flags)
+    rep = off.diagnostics[0].ms_correction
+    assert rep is not None and not rep.applied and rep.ms_fraction is not None and rep.ms_fraction > 0.01
+    t = off.table("G")
+    th, m = t.theta_array(), np.asarray(t.measured, bool)
+    truth = cap.truth_model("G").pdf(th[m])
+    v, s = t.values_array()[m], np.asarray(t.sigma)[m]
+    level = float(np.exp(np.mean(np.log(v / truth))))  # the shape is what the bias moves
+    inside = float(np.mean(np.abs(v / level - truth) <= 3 * s / level))
+    assert inside >= 0.8, f"truth within 3σ at {100 * inside:.0f} % of the measured angles"
