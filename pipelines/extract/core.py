@@ -137,7 +137,7 @@ def _extract(
     h, w = decoded[0].shape
     flags: list[QualityFlag] = _spot_flags(fe)
     # 3. the extraction's own noise terms: shot and read noise in the spot, the centre's error
-    _add_profile_noise(fe, (w, h))
+    flags += _add_profile_noise(fe, (w, h))
     ref_profiles = None
     if ref_f is not None:
         ref_profiles = reference_profiles(ref_f, fe.calibration, chans, margin, fe.bin_mm, fe.r_max_mm)
@@ -192,16 +192,34 @@ def _spot_flags(fe: FrontEnd) -> list[QualityFlag]:
     return flags
 
 
-def _add_profile_noise(fe: FrontEnd, size: tuple[int, int]) -> None:
+def _add_profile_noise(fe: FrontEnd, size: tuple[int, int]) -> list[QualityFlag]:
     """The modelled shot and read noise of the spot bins (for the spot powers), and every bin's
-    standard error widened by the centre's uncertainty."""
+    standard error widened by the centre's uncertainty.  Without a gain in the calibration, the gain is
+    estimated from the halo next to the spot (:mod:`.noise`) and said so."""
+    from .noise import GAIN_RING_GAP_MM, GAIN_RING_MM, estimate_gain
+
     cal, pitch = fe.calibration, fe.pitch_mm
-    if cal.gain_e_per_dn and cal.read_noise_dn is not None:
+    flags: list[QualityFlag] = []
+    gain, read = cal.gain_e_per_dn, cal.read_noise_dn
+    if not gain:
+        r_lo = fe.spot_mm + GAIN_RING_GAP_MM
+        est = estimate_gain(fe.mosaic, center=fe.center, pitch_mm=pitch, bin_mm=fe.bin_mm, r_lo_mm=r_lo,
+                            r_hi_mm=r_lo + GAIN_RING_MM, channels=tuple(fe.profiles))
+        if est is not None:
+            gain = est.e_per_dn
+            flags.append(QualityFlag(
+                code="gain_estimated", severity="info",
+                message=f"no gain_e_per_dn in the calibration: {gain:.3g} e⁻/DN estimated from the shot noise of "
+                f"{est.annuli} annuli next to the spot (spread ±{100 * est.rel_spread:.0f} %); the spot power's σ "
+                "uses it",
+            ))
+    if gain:
         add_spot_noise_model(fe.profiles, fe.mosaic, fe.center, pitch, fe.bin_mm, fe.spot_mm,
-                             float(cal.gain_e_per_dn), float(cal.read_noise_dn))
+                             float(gain), float(read or 0.0))
     if fe.center_std_px > 0:
         for prof in fe.profiles.values():
             add_center_error(prof, fe.center, fe.center_std_px * pitch, size, pitch)
+    return flags
 
 
 def _center_flags(fe: FrontEnd) -> list[QualityFlag]:
