@@ -158,8 +158,13 @@ def _settings_database_url() -> str:
 def unreachable_message(command: str, args: argparse.Namespace, exc: BaseException) -> str | None:
     """One line for a service or device that cannot be reached (HTTP, database, Redis, OpenCL); None otherwise.
 
-    Classified by the exception's type, so that no optional package is imported to recognise it.
+    Classified by the exception's type, so that no optional package is imported to recognise it; an error
+    raised *from* one of these (Celery's "the result store cannot be reached" ``RuntimeError``) is
+    classified by its cause.
     """
+    cause = exc.__cause__
+    if type(exc) is RuntimeError and cause is not None:
+        exc = cause
     names = {f"{c.__module__}.{c.__qualname__}" for c in type(exc).__mro__}
     if "httpx.TransportError" in names:
         request = vars(exc).get("_request")  # set by httpx when the request was built

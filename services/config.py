@@ -64,11 +64,20 @@ ENVIRONMENT: dict[str, tuple[str | None, str]] = {
     "RESULT_BACKEND": ("broker", "result_backend"),
     "VISIBILITY_TIMEOUT_S": ("broker", "visibility_timeout_s"),
     "BROKER_POLLING_INTERVAL_S": ("broker", "polling_interval_s"),
+    "BROKER_CONNECT_TIMEOUT_S": ("broker", "connect_timeout_s"),
+    "BROKER_SOCKET_TIMEOUT_S": ("broker", "socket_timeout_s"),
+    "BROKER_HEALTH_CHECK_INTERVAL_S": ("broker", "health_check_interval_s"),
     "STORE_URL": ("store", "url"),
     "MULTIPART_THRESHOLD_BYTES": ("store", "multipart_threshold_bytes"),
     "MULTIPART_PART_BYTES": ("store", "multipart_part_bytes"),
     "STORE_TIMEOUT_S": ("store", "timeout_s"),
+    "STORE_RETRIES": ("store", "retries"),
     "DATABASE_URL": ("database", "url"),
+    "DATABASE_CONNECT_TIMEOUT_S": ("database", "connect_timeout_s"),
+    "DATABASE_STATEMENT_TIMEOUT_S": ("database", "statement_timeout_s"),
+    "DATABASE_LOCK_TIMEOUT_S": ("database", "lock_timeout_s"),
+    "SQLITE_BUSY_TIMEOUT_S": ("database", "sqlite_busy_timeout_s"),
+    "WAIT_OUTAGE_HORIZON_S": ("database", "wait_outage_horizon_s"),
     "WORKER_QUEUES": ("worker", "queues"),
     "PUBLISH": ("worker", "publish"),
     "TASK_SOFT_TIME_LIMIT_S": ("worker", "task_soft_time_limit_s"),
@@ -77,6 +86,8 @@ ENVIRONMENT: dict[str, tuple[str | None, str]] = {
     "TRANSIENT_RETRY_HORIZON_S": ("worker", "transient_retry_horizon_s"),
     "RETRY_BACKOFF_MAX_S": ("worker", "retry_backoff_max_s"),
     "EXTRA_TASK_MODULES": ("worker", "extra_task_modules"),
+    "DOCTOR_INTERVAL_S": ("worker", "doctor_interval_s"),
+    "DOCTOR_STALE_S": ("worker", "doctor_stale_s"),
     "RENDER_PREVIEWS": ("render", "previews"),
     "RENDER_SCENE": ("render", "scene"),
     "RENDER_WIDTH": ("render", "width"),
@@ -91,6 +102,8 @@ ENVIRONMENT: dict[str, tuple[str | None, str]] = {
     "CATALOGUE_PUBLIC_URL": ("catalogue", "public_url"),
     "CATALOGUE_URL": ("catalogue", "url"),
     "API_TOKEN": ("catalogue", "api_token"),
+    "HTTP_CONNECT_TIMEOUT_S": ("catalogue", "http_connect_timeout_s"),
+    "HTTP_READ_TIMEOUT_S": ("catalogue", "http_read_timeout_s"),
 }
 _BY_FIELD = {place: name for name, place in ENVIRONMENT.items()}
 #: variables read elsewhere: by the science functions themselves (they take no settings object), by the
@@ -134,17 +147,32 @@ class BrokerSection(_Section):
     result_backend: str = Field(default="", repr=False, description="db+sqlite:///… (embedded) or redis://…")
     visibility_timeout_s: float = Field(default=900.0, gt=0, description="redelivery of an unacked task, s")
     polling_interval_s: float = Field(default=0.2, gt=0, description="embedded broker poll period, s")
+    connect_timeout_s: float = Field(default=5.0, gt=0, le=300, description="Redis TCP connect timeout, s")
+    socket_timeout_s: float = Field(default=10.0, ge=2, le=300,
+                                    description="Redis reply timeout, s (above the consumer's 1 s blocking pop)")
+    health_check_interval_s: float = Field(
+        default=25.0, ge=0, le=3600, description="ping an idle Redis connection before reuse after this long, s")
 
 
 class StoreSection(_Section):
     url: str = Field(default="", repr=False, description="file:///path or s3://ACCESS:SECRET@host:port/bucket?secure=false")
     multipart_threshold_bytes: int = Field(default=64 * 1024 * 1024, ge=5 * 1024 * 1024)
     multipart_part_bytes: int = Field(default=16 * 1024 * 1024, ge=5 * 1024 * 1024)
-    timeout_s: float = Field(default=10.0, gt=0, description="connect/read timeout of one S3 request, s")
+    timeout_s: float = Field(default=10.0, gt=0, le=600,
+                             description="connect timeout of one S3 request, s (the read timeout is three times it)")
+    retries: int = Field(default=1, ge=0, le=10, description="urllib3 retries of one S3 request (5xx, reset)")
 
 
 class DatabaseSection(_Section):
     url: str = Field(default="", repr=False, description="sqlite:///… (embedded) or postgresql://…")
+    connect_timeout_s: int = Field(default=10, ge=1, le=600, description="PostgreSQL connect_timeout, s")
+    statement_timeout_s: float = Field(
+        default=120.0, ge=0, le=86_400, description="PostgreSQL statement_timeout (0: none), s")
+    lock_timeout_s: float = Field(default=30.0, ge=0, le=86_400, description="PostgreSQL lock_timeout (0: none), s")
+    sqlite_busy_timeout_s: float = Field(default=30.0, gt=0, le=3600, description="SQLite busy timeout, s")
+    wait_outage_horizon_s: float = Field(
+        default=300.0, ge=0, le=86_400, description="how long a --wait rides out an unreachable database or "
+        "broker before it gives up, s")
 
 
 class WorkerSection(_Section):
@@ -158,6 +186,11 @@ class WorkerSection(_Section):
         "retried before its frame set parks as failed (transient), s")
     retry_backoff_max_s: float = Field(default=60.0, gt=0, description="longest wait between two retries, s")
     extra_task_modules: tuple[str, ...] = Field(default=(), description="modules whose register(app) adds tasks")
+    doctor_interval_s: float = Field(
+        default=0.0, ge=0, le=86_400, description="the worker runs `doctor --repair` this often (0: never), s")
+    doctor_stale_s: float | None = Field(
+        default=None, gt=0, description="a queued/extracting set untouched this long has no live task "
+        "(default: the visibility timeout plus the hard time limit), s")
 
     _split = field_validator("queues", "extra_task_modules", mode="before")(_comma_list)
 
@@ -188,6 +221,8 @@ class CatalogueSection(_Section):
     public_url: str | None = Field(default=None, description="external base URL, for links")
     url: str | None = Field(default=None, description="server the command-line client talks to")
     api_token: SecretStr | None = Field(default=None, description="the client's token (never logged)")
+    http_connect_timeout_s: float = Field(default=5.0, gt=0, le=300, description="client connect timeout, s")
+    http_read_timeout_s: float = Field(default=30.0, gt=0, le=3600, description="client read/write timeout, s")
 
     @field_validator("api_tokens")
     @classmethod
@@ -349,6 +384,14 @@ class PhasecatSettings(BaseSettings):
             "database": redact_url(self.database.url),
             "outbox_dir": str(self.outbox_dir),
         }
+
+    @property
+    def stale_after_s(self) -> float:
+        """How long a ``queued`` or ``extracting`` set may stay untouched before ``doctor`` says no live task
+        holds it: by then Redis redelivered an unacknowledged task (visibility timeout) and that delivery
+        ran into its hard time limit, each of which moves the set."""
+        w = self.worker
+        return w.doctor_stale_s or (self.broker.visibility_timeout_s + w.task_time_limit_s)
 
     @property
     def outbox_dir(self) -> Path:

@@ -3,6 +3,9 @@
 * :func:`normalise_url`: ``postgresql://`` and ``postgres://`` mean the psycopg 3 driver we ship;
 * SQLite files get WAL, ``busy_timeout`` and ``synchronous=NORMAL`` on every connection, so the agent,
   the worker processes and ``status`` read and write one file at once; their folder is created;
+* PostgreSQL connections get ``connect_timeout``, TCP keepalives and server-side ``statement_timeout`` and
+  ``lock_timeout`` (the ``database`` section of the settings, :func:`timeouts`): a silent server fails a
+  call within its bound instead of hanging it (docs/reliability.md, "Timeouts");
 * :func:`get_engine`: one engine per URL and process; :func:`dispose_after_fork` drops the pooled
   connections a forked worker process inherited (a connection must never be shared across a fork).
 """
@@ -21,6 +24,31 @@ _engines: dict[str, Engine] = {}
 _lock = threading.Lock()
 
 
+def timeouts() -> Any:
+    """The ``database`` section of this process's settings (its timeouts), or the defaults when the
+    settings cannot be built here (their error is reported where they are read)."""
+    from .config import DatabaseSection, SettingsError, get_settings
+
+    try:
+        return get_settings().database
+    except SettingsError:
+        return DatabaseSection()
+
+
+def postgres_connect_args(section: Any) -> dict[str, Any]:
+    """libpq options of every PostgreSQL connection: bounded connect, keepalives, server-side timeouts."""
+    options = []
+    if section.statement_timeout_s:
+        options.append(f"-c statement_timeout={int(section.statement_timeout_s * 1000)}")
+    if section.lock_timeout_s:
+        options.append(f"-c lock_timeout={int(section.lock_timeout_s * 1000)}")
+    args: dict[str, Any] = {"connect_timeout": int(section.connect_timeout_s), "keepalives": 1,
+                            "keepalives_idle": 30, "keepalives_interval": 10, "keepalives_count": 3}
+    if options:
+        args["options"] = " ".join(options)
+    return args
+
+
 def normalise_url(url: str) -> str:
     """``postgresql://`` and ``postgres://`` mean psycopg 3 here (the driver we ship)."""
     for prefix in ("postgresql://", "postgres://"):
@@ -34,13 +62,13 @@ def is_sqlite(url_or_engine: str | Engine) -> bool:
     return url.get_backend_name() == "sqlite"
 
 
-def sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
+def sqlite_pragmas(dbapi_connection: Any, _record: Any, *, busy_timeout_s: float = 30.0) -> None:
     """Per-connection SQLite settings (WAL: readers run while one writer holds the lock)."""
     cur = dbapi_connection.cursor()
     cur.execute("PRAGMA journal_mode=WAL")
     cur.execute("PRAGMA synchronous=NORMAL")
     cur.execute("PRAGMA foreign_keys=ON")
-    cur.execute("PRAGMA busy_timeout=30000")
+    cur.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
     cur.close()
 
 
@@ -48,16 +76,20 @@ def create_sql_engine(url: str, *, pool_size: int = 10, max_overflow: int = 20) 
     """A new engine for ``url`` (the folder of a SQLite file is created)."""
     url = normalise_url(url)
     parsed = make_url(url)
+    section = timeouts()
     if parsed.get_backend_name() != "sqlite":
-        return create_engine(url, pool_pre_ping=True, pool_size=pool_size, max_overflow=max_overflow)
+        connect_args = postgres_connect_args(section) if parsed.get_backend_name() == "postgresql" else {}
+        return create_engine(url, pool_pre_ping=True, pool_size=pool_size, max_overflow=max_overflow,
+                             pool_timeout=30, connect_args=connect_args)
     database = parsed.database
-    kwargs: dict[str, Any] = {"connect_args": {"check_same_thread": False, "timeout": 30}}
+    busy = float(section.sqlite_busy_timeout_s)
+    kwargs: dict[str, Any] = {"connect_args": {"check_same_thread": False, "timeout": busy}}
     if not database or database == ":memory:":
         kwargs["poolclass"] = StaticPool
     else:
         Path(database).expanduser().parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(url, **kwargs)
-    event.listen(engine, "connect", sqlite_pragmas)
+    event.listen(engine, "connect", lambda conn, record: sqlite_pragmas(conn, record, busy_timeout_s=busy))
     return engine
 
 

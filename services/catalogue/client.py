@@ -50,7 +50,7 @@ class CatalogueClient(CatalogueService):
         base_url: str | None = None,
         *,
         token: str | None = None,
-        timeout: float = 30.0,
+        timeout: float | None = None,
         http: httpx.Client | None = None,
     ) -> None:
         section = PhasecatSettings().catalogue  # built now: the environment of this call, not of the import
@@ -59,7 +59,11 @@ class CatalogueClient(CatalogueService):
             token = section.api_token.get_secret_value()
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self._own = http is None
-        self.http = http or httpx.Client(base_url=base.rstrip("/"), timeout=timeout)
+        # connect bounded apart from read: a server that accepts and never answers fails the call after the
+        # read timeout with httpx.ReadTimeout (one line in the CLI), never a hang
+        read = timeout if timeout is not None else section.http_read_timeout_s
+        bounds = httpx.Timeout(connect=min(section.http_connect_timeout_s, read), read=read, write=read, pool=read)
+        self.http = http or httpx.Client(base_url=base.rstrip("/"), timeout=bounds)
         self.http.headers.update(headers)
 
     def close(self) -> None:

@@ -17,7 +17,8 @@ def open_store(target: str | PhasecatSettings, **kwargs: Any) -> ObjectStore:
         st = target.store
         target, kwargs = st.url, {
             "multipart_threshold": st.multipart_threshold_bytes, "part_size": st.multipart_part_bytes,
-            "timeout_s": st.timeout_s, **kwargs,
+            "timeout_s": st.timeout_s, "retries": st.retries,
+            **kwargs,
         }
     if target.startswith("file://"):
         return LocalStore(target.removeprefix("file://"))

@@ -56,6 +56,7 @@ class S3Store(ObjectStore):
         multipart_threshold: int = 64 * 1024 * 1024,
         part_size: int = 16 * 1024 * 1024,
         timeout_s: float = 10.0,
+        retries: int = 1,
         create_bucket: bool = True,
     ) -> None:
         self.loc = parse_s3_url(url)
@@ -65,7 +66,10 @@ class S3Store(ObjectStore):
         http = urllib3.PoolManager(
             timeout=urllib3.Timeout(connect=timeout_s, read=timeout_s * 3),
             maxsize=8,
-            retries=urllib3.Retry(total=1, backoff_factor=0.2, status_forcelist=[502, 503, 504]),
+            # bounded: a silent server costs at most (retries + 1) read timeouts, then StoreUnavailable and the
+            # task's own backoff over its retry horizon takes over
+            retries=urllib3.Retry(total=retries, connect=retries, read=retries, backoff_factor=0.2,
+                                  status_forcelist=[502, 503, 504]),
         )
         self.client = Minio(
             self.loc.endpoint,

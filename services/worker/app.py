@@ -35,14 +35,29 @@ def _transport_options(settings: PhasecatSettings) -> dict[str, Any]:
     if broker.startswith("sqla+"):
         # kombu hands the SQLAlchemy transport's options straight to create_engine(): engine options only
         # (its polling interval is set on the transport class in client_app)
-        return {"connect_args": {"timeout": 30}}
+        return {"connect_args": {"timeout": settings.database.sqlite_busy_timeout_s}}
     transport: dict[str, Any] = {"visibility_timeout": int(settings.broker.visibility_timeout_s)}
     if broker.startswith("filesystem"):
         transport["polling_interval"] = settings.broker.polling_interval_s
     if broker.startswith("redis"):
-        # fail fast on a dead connection so the caller's own retry/backoff takes over
-        transport.update(socket_timeout=10, socket_connect_timeout=5, retry_on_timeout=True)
+        # fail fast on a dead or silent connection so the caller's own retry/backoff takes over
+        # (docs/reliability.md, "Timeouts"); AMQP's heartbeat has no Redis counterpart: the health check
+        # pings a connection idle for longer than its interval before it is used again
+        b = settings.broker
+        transport.update(socket_timeout=b.socket_timeout_s, socket_connect_timeout=b.connect_timeout_s,
+                         retry_on_timeout=False, health_check_interval=b.health_check_interval_s,
+                         socket_keepalive=True)
     return transport
+
+
+def _result_backend_options(settings: PhasecatSettings) -> dict[str, Any]:
+    """The result backend's timeouts (Redis), the same bounds as the broker's."""
+    if not settings.broker.result_backend.startswith("redis"):
+        return {}
+    b = settings.broker
+    return {"redis_socket_timeout": b.socket_timeout_s, "redis_socket_connect_timeout": b.connect_timeout_s,
+            "redis_backend_health_check_interval": b.health_check_interval_s, "redis_retry_on_timeout": False,
+            "redis_socket_keepalive": True}
 
 
 def celery_config(settings: PhasecatSettings) -> dict[str, Any]:
@@ -53,9 +68,15 @@ def celery_config(settings: PhasecatSettings) -> dict[str, Any]:
         "broker_url": settings.broker.url,
         "result_backend": settings.broker.result_backend,
         "broker_transport_options": _transport_options(settings),
-        "result_backend_transport_options": {"visibility_timeout": int(settings.broker.visibility_timeout_s)},
+        # a silent result store: five reconnects, each bounded by the socket timeout (Celery's default is 20)
+        "result_backend_transport_options": {"visibility_timeout": int(settings.broker.visibility_timeout_s),
+                                             "retry_policy": {"max_retries": 5, "interval_start": 0,
+                                                              "interval_step": 1, "interval_max": 1}},
         "broker_connection_retry_on_startup": True,
-        "broker_connection_timeout": 5,
+        "broker_connection_timeout": settings.broker.connect_timeout_s,
+        # a send on a silent broker: three tries, each bounded by the socket timeout, then the error
+        "task_publish_retry_policy": {"max_retries": 2, "interval_start": 0.2, "interval_step": 0.5,
+                                      "interval_max": 1.0},
         "task_serializer": "json",
         "result_serializer": "json",
         "accept_content": ["json"],
@@ -83,7 +104,8 @@ def celery_config(settings: PhasecatSettings) -> dict[str, Any]:
         "broker_channel_error_retry": True,
         # on a broker blip let running tasks finish: they cannot ack, are redelivered, and find their result
         "worker_cancel_long_running_tasks_on_connection_loss": False,
-        "database_engine_options": {"connect_args": {"timeout": 30}}
+        **_result_backend_options(settings),
+        "database_engine_options": {"connect_args": {"timeout": settings.database.sqlite_busy_timeout_s}}
         if settings.broker.result_backend.startswith("db+sqlite")
         else {},
     }
