@@ -37,9 +37,10 @@ from phasecat.schemas.lineage import ReextractedSet, source_frame_set
 from .catalogue.factory import local_catalogue
 from .catalogue.service import CatalogueService
 from .config import PhasecatSettings
-from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
+from .jobs import FrameSetStatus, JobStore, State
 from .reextract import parent_versions_of
 from .stores import ObjectStore, open_store
+from .waiting import wait_for_sets
 
 log = logging.getLogger(__name__)
 
@@ -204,6 +205,7 @@ def run_campaign(
             disk.check()
 
         result.states = wait_for_sets(jobs, result.frame_set_ids, timeout_s=timeout_s, progress=progress,
+                                      outage_horizon_s=settings.database.wait_outage_horizon_s,
                                       check=checks)
     result.wall_s = time.monotonic() - t0
     return result

@@ -33,6 +33,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.reextract",
     "phasecat.services.commands.requeue",
     "phasecat.services.commands.lineage",
+    "phasecat.services.commands.doctor",
 )
 
 #: The command each module registers (a test checks it against the modules): a command line that names
@@ -52,6 +53,7 @@ COMMAND_OF_MODULE: dict[str, str] = {
     "phasecat.services.commands.reextract": "reextract",
     "phasecat.services.commands.requeue": "requeue",
     "phasecat.services.commands.lineage": "lineage",
+    "phasecat.services.commands.doctor": "doctor",
 }
 
 
@@ -251,6 +253,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         # Bad input is the user's to fix: one readable line, no traceback.
         print(f"phasecat {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except TimeoutError as exc:
+        # a bound ran out (a --wait's --timeout-s or outage horizon, a silent server): one line, no traceback
+        print(f"phasecat {args.command}: error: {exc or 'timed out'}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as exc:
         message = missing_extra_message(args.command, exc)

@@ -37,9 +37,10 @@ from phasecat.schemas import ExtractionOptions, ExtractionResult, RigCalibration
 
 from .agent import AgentConfig, CaptureAgent, Outbox
 from .config import PhasecatSettings, environment_for
-from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
+from .jobs import FrameSetStatus, JobStore, State
 from .keys import render_task_id
 from .stores import ObjectStore, open_store
+from .waiting import wait_for_sets
 from .worker.app import client_app
 
 log = logging.getLogger(__name__)

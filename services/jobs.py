@@ -13,7 +13,8 @@ and ``failed`` are final — except through :meth:`JobStore.requeue`, the one wa
 task payload was kept (``pipeline_failures``: the kind of the failure — ``transient`` for a store, broker
 or database that stayed unreachable past the retry horizon, ``permanent`` for invalid input, or
 ``time_limit``, ``redelivery_cap``, ``internal`` — and each failed task's message) returns to ``queued``
-and its tasks are sent again (``phasecat requeue``).
+and its tasks are sent again (``phasecat requeue``); and :meth:`JobStore.reopen`, by which ``phasecat
+doctor --repair`` fails a ``done`` set whose result object has gone from the store.
 
 Deliveries are counted per (task id, retry number): the Redis transport sets
 no ``redelivered`` flag, so this table is how a task that kills its worker is
@@ -23,8 +24,7 @@ guarantee").
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -397,6 +397,17 @@ class JobStore:
             s.execute(delete(FailureRow).where(FailureRow.frame_set_id == frame_set_id))
             return True
 
+    def reopen(self, frame_set_id: str, reason: str, *, kind: str, task: tuple[str, str, str] | None) -> bool:
+        """A ``done`` set whose result is gone back to ``failed`` (``doctor --repair``: the only other way
+        out of ``done``), with its failure kind and task kept for ``requeue``; True if it moved."""
+        with self.session() as s:
+            row = s.get(FrameSetRow, frame_set_id, with_for_update=True)
+            if row is None or row.state != State.DONE.value:
+                return False
+            row.state, row.reason, row.updated_at, row.finished_at = State.FAILED.value, reason[:MAX_REASON], now(), now()
+        self.fail(frame_set_id, reason, kind=kind, task=task)
+        return True
+
     def get(self, frame_set_id: str) -> FrameSetStatus | None:
         with self.session() as s:
             row = s.get(FrameSetRow, frame_set_id)
@@ -499,46 +510,6 @@ def _status(row: FrameSetRow) -> FrameSetStatus:
     values = {name: getattr(row, name) for name in FrameSetStatus.__dataclass_fields__}
     values["state"] = State(values["state"])
     return FrameSetStatus(**values)
-
-
-def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: bool = False,
-                  check: Callable[[], None] | None = None, desc: str = "extracting",
-                  on_finished: Callable[[FrameSetStatus], None] | None = None) -> dict[str, str]:
-    """Block until every set is done or failed (a tqdm bar with ``progress``); returns id → state.
-
-    ``check()`` runs between polls (it raises when a worker it watches died); ``on_finished(status)`` is
-    called once per set as it finishes.
-    """
-    bar = None
-    if progress and ids:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(ids), desc=desc, unit="set")
-    finished: dict[str, str] = {}
-    deadline = time.monotonic() + timeout_s
-    try:
-        while True:
-            for i in ids:
-                if i in finished:
-                    continue
-                st = jobs.get(i)
-                if st is not None and st.state in TERMINAL:
-                    finished[i] = str(st.state)
-                    if on_finished is not None:
-                        on_finished(st)
-                    if bar is not None:
-                        bar.update(1)
-            if len(finished) == len(ids):
-                return finished
-            if check is not None:
-                check()
-            if time.monotonic() > deadline:
-                waiting = [i for i in ids if i not in finished]
-                raise TimeoutError(f"{len(waiting)} frame set(s) unfinished after {timeout_s:.0f} s: {waiting[:5]}")
-            time.sleep(0.2)
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def job_store(settings: PhasecatSettings) -> JobStore:

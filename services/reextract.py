@@ -52,10 +52,11 @@ from . import metrics
 from .catalogue.factory import local_catalogue
 from .catalogue.service import CatalogueService, versions_by_channel
 from .config import PhasecatSettings
-from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
+from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now
 from .keys import request_object_key, result_object_key
 from .sql import get_engine
 from .stores import ObjectStore
+from .waiting import wait_for_sets
 
 log = logging.getLogger(__name__)
 
@@ -358,13 +359,16 @@ def wait_for_items(
     check: Callable[[], None] | None = None,
 ) -> ReextractReport:
     """Wait until every submitted item is done or failed; record each in the items table as it finishes."""
-    items_db = ItemStore(settings.database.url)
     pending = {i.frame_set_id: i for i in report.items
                if i.action in ("submit", "resubmit", "elsewhere") and i.content_key and i.frame_set_id}
+    opened: list[ItemStore] = []  # opened on the first finished item, inside the wait's outage handling
 
     def finished(st: FrameSetStatus) -> None:
         item = pending[st.frame_set_id]
         assert item.content_key is not None
+        if not opened:
+            opened.append(ItemStore(settings.database.url))
+        items_db = opened[0]
         if st.state == State.DONE:
             items_db.upsert(item.content_key, state="done")
             report.done += 1
@@ -375,6 +379,7 @@ def wait_for_items(
 
     try:
         wait_for_sets(jobs, list(pending), timeout_s=timeout_s, progress=progress, check=check, desc="re-extracting",
+                      outage_horizon_s=settings.database.wait_outage_horizon_s,
                       on_finished=finished)
     except TimeoutError as exc:
         raise TimeoutError(f"re-extraction: {exc}") from None

@@ -37,8 +37,9 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     # lazy: the pipeline's stack (SQLAlchemy, Celery: the [pipeline] extra), not needed for --help
     from ..config import get_settings
-    from ..jobs import JobStore, wait_for_sets
+    from ..jobs import JobStore
     from ..requeue import requeue_with_settings
+    from ..waiting import wait_for_sets
 
     if not (args.frame_sets or args.campaign or args.transient):
         raise ValueError("name the frame sets to requeue, or choose them with --campaign and/or --transient")
@@ -49,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if args.wait and report.requeued:
         with embedded_worker(settings, wanted=not args.no_worker, concurrency=1) as worker:
             states = wait_for_sets(JobStore(settings.database.url), report.requeued, timeout_s=args.timeout_s,
+                                   outage_horizon_s=settings.database.wait_outage_horizon_s,
                                    progress=not args.json and sys.stderr.isatty(),
                                    check=worker.check if worker else None)
     if args.json:

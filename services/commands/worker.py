@@ -115,6 +115,13 @@ def run(args: argparse.Namespace) -> int:
                              name="phasecat-drain").start()
 
         signals.worker_ready.connect(_start, weak=False)
+    if settings.worker.doctor_interval_s > 0 and "extract" in queues:
+        from ..doctor import DoctorTimer  # `doctor --repair` on a timer of this main process
+
+        def _doctor(**_: Any) -> None:
+            DoctorTimer(settings, settings.worker.doctor_interval_s).start()
+
+        signals.worker_ready.connect(_doctor, weak=False)
     hostname = args.hostname or f"phasecat-{'-'.join(queues)}@{socket.gethostname()}-{os.getpid()}"
     argv = ["worker", "-Q", ",".join(queues), "-P", args.pool, "-l", args.loglevel, "-n", hostname,
             "--without-gossip", "--without-mingle", "--without-heartbeat"]
