@@ -269,6 +269,31 @@ def _rig_curve(results: list[_SetResult]) -> dict[Channel, PhaseFunctionTable]:
     return out
 
 
+def check_report_folder(out: str | Path) -> Path:
+    """Refuse an output folder that cannot take the report — an existing file, a read-only folder — before
+    anything is combined or published (a refusal afterwards would leave combined versions behind a report
+    that was never written).  The folder is created; a report already there is replaced."""
+    import tempfile
+
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path}: is a file, not a folder; name a folder for index.html and report.json "
+                         "(it is created when missing)")
+    for name in ("index.html", "report.json"):
+        if (path / name).is_dir():
+            raise ValueError(f"--out {path}: {path / name} is a folder; the report writes a file there")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".phasecat-write-check-"):
+            pass
+    except OSError as exc:
+        where = exc.filename or path
+        why = "read-only" if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM) else exc.strerror
+        raise ValueError(f"--out {path}: cannot write there ({where}: {why}); choose another folder — nothing "
+                         "was published") from None
+    return path
+
+
 def campaign_report(
     manifest: CampaignManifest,
     settings: PhasecatSettings,
@@ -285,6 +310,8 @@ def campaign_report(
     local database of ``settings`` by default)."""
     from phasecat.pipelines.campaign_report import medium_report, rig_summary, write_report
 
+    if write:
+        check_report_folder(out)
     service = _service(catalogue or settings.database.url)
     store = open_store(settings)
     results = _newest_results(manifest, settings, store)

@@ -1,6 +1,8 @@
 """``phasecat lineage SLUG --channel G [--version N] [--url URL] [--json]``: everything behind a catalogue
 version — frames (sha256, object key, rig, campaign, capture time, exposure), calibration and its hash,
-algorithm and options, coefficients, quality flags, parents and the reason for each version.
+algorithm and options, coefficients, quality flags, parents and the reason for each version.  Each
+frame is checked against the object store: one whose object is gone is marked missing (``"missing": true``
+in the JSON).
 
 Read through the catalogue service: the database itself, or a catalogue server with ``--url``."""
 
@@ -42,6 +44,22 @@ def lineage(database_url: str | None, slug: str, channel: str, version: str, *, 
         catalogue.close()
 
 
+def mark_missing(data: dict[str, Any], store: Any) -> None:
+    """Give each frame ``missing``: True when its object is gone from ``store``, False when it is there; None
+    (and ``frames_checked`` False) when the store cannot be asked."""
+    from ..stores import StoreError
+
+    data["frames_checked"] = True
+    try:
+        for f in data["frames"]:
+            key = f.get("object_key")
+            f["missing"] = None if not key else not store.exists(str(key))
+    except StoreError as exc:
+        data["frames_checked"], data["store_error"] = False, str(exc)
+        for f in data["frames"]:
+            f["missing"] = None
+
+
 def run(args: argparse.Namespace) -> int:
     # lazy: the settings: slow to import, not needed for --help
     from ..config import get_settings
@@ -51,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
     if args.url and token is None and settings.catalogue.api_token is not None:
         token = settings.catalogue.api_token.get_secret_value()
     data = lineage(settings.database.url, args.slug, args.channel, args.version, url=args.url, token=token)
+    # lazy: the store (the minio SDK for s3://)
+    from ..stores import open_store
+
+    mark_missing(data, open_store(settings))
     if args.json:
         print(json.dumps(data, indent=1, default=str))
         return 0
@@ -58,9 +80,15 @@ def run(args: argparse.Namespace) -> int:
           f"{': ' + data['reason'] if data['reason'] else ''}")
     print(f"  campaign {data['campaign']}, rig {data['rig_id']}, frame set {data['frame_set_id']}")
     print(f"  algorithm {data['algorithm_version']}, method {data['method']}, calibration {str(data['calibration_sha256'])[:12]}…")
+    gone = sum(f.get("missing") is True for f in data["frames"])
+    if gone:
+        print(f"  {gone} of {len(data['frames'])} frame(s) missing from the store")
+    elif not data["frames_checked"]:
+        print(f"  frames not checked against the store: {data['store_error']}")
     for f in data["frames"]:
         print(f"  frame {str(f.get('sha256'))[:12]}… {f.get('object_key', '')} {f.get('role', '')} "
-              f"t={f.get('exposure_time_s')} s captured {f.get('captured_at')}")
+              f"t={f.get('exposure_time_s')} s captured {f.get('captured_at')}"
+              + ("  MISSING from the store" if f.get("missing") else ""))
     for p in data["parents"]:
         print(f"  parent v{p['version']} ({p.get('role', 'parent')}, rig {p.get('rig_id')}, {p.get('method')}): "
               f"{p.get('reason') or ''}")

@@ -114,6 +114,19 @@ def test_doctor_finds_and_repairs_each_inconsistency(tmp_path: Path, mode: str,
         assert kinds["missing_result"] == {a.frame_set_id}
         assert kinds["orphan_result"] == {str(b.result_object_key)}
         assert len(kinds["missing_frames"]) == 1 and next(iter(kinds["missing_frames"])).startswith("hg-test G v")
+        # lineage says which frames are gone
+        gone_version = next(iter(kinds["missing_frames"])).rsplit("v", 1)[1]
+        lin = _cli(env, "lineage", "hg-test", "--channel", "G", "--version", gone_version, "--json")
+        assert lin.returncode == 0, lin.stderr
+        lin_frames = json.loads(lin.stdout)["frames"]
+        assert lin_frames and all(f["missing"] is True for f in lin_frames), lin_frames
+        text_out = _cli(env, "lineage", "hg-test", "--channel", "G", "--version", gone_version).stdout
+        assert f"{len(lin_frames)} of {len(lin_frames)} frame(s) missing from the store" in text_out, text_out
+        assert text_out.count("MISSING from the store") == len(lin_frames), text_out
+        others = [_cli(env, "lineage", "hg-test", "--channel", "G", "--version", v, "--json")
+                  for v in ("1", "2", "3") if v != gone_version]
+        kept = [json.loads(r.stdout)["frames"] for r in others if r.returncode == 0]  # B's version is gone
+        assert kept and all(f["missing"] is False for frames in kept for f in frames), kept
         human = _cli(env, "doctor")
         assert human.returncode == 3 and "missing_frames" in human.stdout and "--repair" in human.stdout, human.stdout
 
