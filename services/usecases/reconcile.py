@@ -5,7 +5,8 @@
 
 ``orphan_result``
     a stored extraction result that the catalogue has no version of, while its frame set is not still
-    being worked on (a worker stored it and died before publishing, and its task was lost).  Repair: the
+    being worked on (a worker stored it and died before publishing, and its task was lost); not looked
+    for when ``PHASECAT_PUBLISH=off``.  Repair: the
     result is read back, validated and published (idempotent, as a worker would), its set marked ``done``.
 ``stuck_set``
     a set ``queued`` or ``extracting`` that nothing moved for longer than
@@ -183,6 +184,8 @@ def _check_done(h: Handles, st: FrameSetStatus, repair: bool, report: DoctorRepo
 
 
 def _check_results(settings: PhasecatSettings, h: Handles, repair: bool, report: DoctorReport) -> None:
+    if settings.worker.publish == "off":  # results are not meant for the catalogue here
+        return
     for key in h.store.list_keys(RESULT_PREFIX):
         if not key.endswith(".json"):
             continue
@@ -203,7 +206,7 @@ def _check_results(settings: PhasecatSettings, h: Handles, repair: bool, report:
             continue  # a task is still on it: storing comes before publishing
         if st is not None and st.state == State.DONE and st.published is None:
             continue  # finished without publishing on purpose (publishing off, or a request not to)
-        status = settings.worker.publish if settings.worker.publish != "off" else "draft"
+        status = settings.worker.publish
         p = Problem("orphan_result", key, f"{result.medium} result of frame set {result.frame_set_id or '?'} "
                     "has no catalogue version", repair=f"publish it ({status})")
         report.problems.append(p)

@@ -145,3 +145,26 @@ def test_commands_on_a_silent_database_or_catalogue_end_in_one_line(tmp_path: Pa
     lines = ls.stderr.strip().splitlines()
     assert ls.returncode == 2 and len(lines) == 1 and "Traceback" not in ls.stderr, ls.stderr
     assert "cannot reach the catalogue server" in lines[0] and "ReadTimeout" in lines[0], lines
+
+
+def test_the_result_stores_give_up_is_reported_as_the_broker(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Celery raises ``RuntimeError`` from the redis error once its result subscription gives up; the
+    command's one line names the broker, not a traceback."""
+    import argparse
+
+    from kombu.exceptions import OperationalError
+
+    from phasecat.services.cli import unreachable_message
+    from phasecat.services.config import get_settings
+
+    monkeypatch.setenv("PHASECAT_BROKER_URL", "redis://:secretpassword@127.0.0.1:1/0")
+    get_settings.cache_clear()
+    try:
+        try:
+            raise RuntimeError("Retry limit exceeded") from OperationalError("Timeout reading from socket")
+        except RuntimeError as exc:
+            line = unreachable_message("requeue", argparse.Namespace(), exc)
+    finally:
+        get_settings.cache_clear()
+    assert line is not None and "cannot reach the broker" in line and "Timeout reading from socket" in line, line
+    assert "secretpassword" not in line, line
