@@ -33,6 +33,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.reextract",
     "phasecat.services.commands.requeue",
     "phasecat.services.commands.lineage",
+    "phasecat.services.commands.doctor",
 )
 
 #: The command each module registers (a test checks it against the modules): a command line that names
@@ -52,6 +53,7 @@ COMMAND_OF_MODULE: dict[str, str] = {
     "phasecat.services.commands.reextract": "reextract",
     "phasecat.services.commands.requeue": "requeue",
     "phasecat.services.commands.lineage": "lineage",
+    "phasecat.services.commands.doctor": "doctor",
 }
 
 
@@ -158,8 +160,13 @@ def _settings_database_url() -> str:
 def unreachable_message(command: str, args: argparse.Namespace, exc: BaseException) -> str | None:
     """One line for a service or device that cannot be reached (HTTP, database, Redis, OpenCL); None otherwise.
 
-    Classified by the exception's type, so that no optional package is imported to recognise it.
+    Classified by the exception's type, so that no optional package is imported to recognise it; an error
+    raised *from* one of these (Celery's "the result store cannot be reached" ``RuntimeError``) is
+    classified by its cause.
     """
+    cause = exc.__cause__
+    if type(exc) is RuntimeError and cause is not None:
+        exc = cause
     names = {f"{c.__module__}.{c.__qualname__}" for c in type(exc).__mro__}
     if "httpx.TransportError" in names:
         request = vars(exc).get("_request")  # set by httpx when the request was built
@@ -246,6 +253,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         # Bad input is the user's to fix: one readable line, no traceback.
         print(f"phasecat {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except TimeoutError as exc:
+        # a bound ran out (a --wait's --timeout-s or outage horizon, a silent server): one line, no traceback
+        print(f"phasecat {args.command}: error: {exc or 'timed out'}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as exc:
         message = missing_extra_message(args.command, exc)
