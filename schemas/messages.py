@@ -90,7 +90,7 @@ MS_PHOTONS_MIN, MS_PHOTONS_MAX = 1_000, 1_000_000_000
 #: The tuning fields of :class:`ExtractionOptions` (once the free ``extra`` mapping).
 TUNING_FIELDS: tuple[str, ...] = (
     "regularisation_rule", "normalisation", "ms_method", "ms_max_iterations", "ms_seed", "ms_photons",
-    "ms_max_ratio", "ms_final_photons",
+    "ms_max_ratio", "ms_final_photons", "ms_uncorrected_bias",
 )
 
 #: The tuning values that result keys computed before the tuning was typed leave out (their
@@ -100,6 +100,8 @@ TUNING_FIELDS: tuple[str, ...] = (
 KEYLESS_TUNING: dict[str, Any] = {
     "regularisation_rule": "evidence", "normalisation": None, "ms_method": "fit", "ms_max_iterations": 16,
     "ms_seed": 1, "ms_photons": 400_000, "ms_max_ratio": None, "ms_final_photons": None,
+    # added with its default after the rest: results of that default keep their keys
+    "ms_uncorrected_bias": "predict",
 }
 
 

@@ -197,11 +197,34 @@ def normalise(
     p = filled.values / N
     sig = np.zeros_like(p)
     sig[measured] = np.sqrt((sig_raw[measured] / N) ** 2 + (p[measured] * rel_N) ** 2)
-    # extrapolated samples: the spread of the alternative fill, at least 10 %
-    um = ~measured
-    alt = filled.alternative / N
-    sig[um] = np.maximum(np.abs(alt[um] - p[um]), 0.1 * p[um]) + p[um] * rel_N
+    sig[~measured] = _fill_sigma(theta_out, p, sig, measured, filled.alternative / N, rel_N)
     return filled, p, sig, rel_N
+
+
+#: Relative σ of a fill far from the data at least (the model is an assumption, however well it fits).
+FILL_REL_FLOOR = 0.1
+REL_CAP = 1e3
+
+
+def _fill_sigma(theta: np.ndarray, p: np.ndarray, sig: np.ndarray, measured: np.ndarray, alt: np.ndarray,
+                rel_n: float) -> np.ndarray:
+    """1σ of the filled (unmeasured) samples: continuous with the data's σ at each end of the measured range
+    and growing away from it to the fills' spread (the runner-up model, at least FILL_REL_FLOOR), with
+    the normalisation's part: rel² = rel_edge² + (spread² + floor²)(1 − e^(−x))² + rel_N², x the distance
+    from the end in ln(θ + θc) over the join's decay length."""
+    from .coverage import JOIN_DECAY_T, JOIN_THETA_C
+
+    idx = np.flatnonzero(measured)
+    t = np.log(theta + JOIN_THETA_C)
+    below = theta < theta[idx[0]]
+    edge = np.where(below, idx[0], idx[-1])
+    # relative terms capped at 10³ (beyond, a σ says nothing more): an edge or fill value of 0 must not overflow
+    rel_edge = np.minimum(sig[edge] / np.maximum(p[edge], 1e-300), REL_CAP)
+    x = np.abs(t - t[edge]) / JOIN_DECAY_T
+    grow = 1.0 - np.exp(-x)
+    spread = np.minimum(np.abs(alt - p) / np.maximum(p, 1e-300), REL_CAP)
+    rel = np.sqrt(rel_edge**2 + (spread**2 + FILL_REL_FLOOR**2) * grow**2 + rel_n**2)
+    return np.maximum(p * rel, np.abs(alt - p))[~measured]
 
 
 def channel_outcome(

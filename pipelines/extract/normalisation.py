@@ -13,7 +13,7 @@ from phasecat.schemas import ChannelCoefficients, QualityFlag, RigCalibration
 from phasecat.schemas.phase import NORMALIZATION_RTOL, sphere_integral
 
 from .binning import RadialProfile
-from .coverage import mean_cosine, sphere_weights
+from .coverage import JOIN_DECAY_T, JOIN_THETA_C, mean_cosine, sphere_weights
 from .estimate import ChannelOutcome, share
 from .frontend import CH_INDEX, screen_response
 from .kernel import annulus_kernel
@@ -124,6 +124,15 @@ def joint_spot_powers(
     }
 
 
+def _edge_weight(theta: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """e^(−x) with x the distance of each angle from the nearest end of the measured range in t = ln(θ + θc),
+    over :data:`~.coverage.JOIN_DECAY_T` (1 at the ends and inside, → 0 far from them)."""
+    idx = np.flatnonzero(measured)
+    t = np.log(theta + JOIN_THETA_C)
+    dist = np.where(theta < theta[idx[0]], t[idx[0]] - t, np.where(theta > theta[idx[-1]], t - t[idx[-1]], 0.0))
+    return np.exp(-np.maximum(dist, 0.0) / JOIN_DECAY_T)
+
+
 def beam_normalisation(
     outcome: ChannelOutcome,
     prof: RadialProfile,
@@ -165,23 +174,18 @@ def beam_normalisation(
     m = np.asarray(t.measured, bool)
     w = sphere_weights(theta)
     measured_mass = float(np.sum(w[m] * p[m])) * ratio
-    unmeasured = float(np.sum(w[~m] * p[~m]))
-    fill_scale = (1.0 - measured_mass) / unmeasured if unmeasured > 0 else math.nan
-    # the fill is an extrapolation (broad when the data are noisy); only a beam scale that leaves it
-    # almost nothing (or more than five times its mass) is implausible
-    if not (MIN_FILL_SCALE <= fill_scale <= 5.0):
-        outcome.flags.append(
-            QualityFlag(
-                code="normalisation_disagreement", channel=t.channel, severity="warning",
-                message=f"beam normalisation puts {100 * measured_mass:.0f} % of the sphere in the measured "
-                "range, which the fill cannot complete; kept the sphere normalisation",
-            )
-        )
-        return
+    # the fill joins the rescaled measurement at each end (factor = ratio there) and takes the mass the
+    # beam leaves it further out: factor(θ) = ratio + (far − ratio)(1 − e^(−x)), x the distance from the
+    # nearest end in ln(θ + θc) over JOIN_DECAY_T.  A single factor on the whole fill would step at the ends.
+    near = _edge_weight(theta, m)
+    a_near = float(np.sum((w * p * near)[~m]))
+    b_far = float(np.sum((w * p * (1.0 - near))[~m]))
+    fill_scale = (1.0 - measured_mass - ratio * a_near) / b_far if b_far > 0 else math.nan
     rel_beam = math.hypot(sp[1] / sp[0], (coef.sigma_s_std or 0.0) / coef.sigma_s,
                           (coef.sigma_t_std or 0.0) * depth_mm)
     sig = np.asarray(t.sigma, float)
-    new_p = np.where(m, p * ratio, p * fill_scale)
+    factor = ratio * near + fill_scale * (1.0 - near)
+    new_p = np.where(m, p * ratio, p * factor)
     # The table's own integral (the schema's quadrature of the interpolant) must agree: where the beam
     # scale and the fill scale differ a lot, the step between them at the range's ends breaks the
     # normalisation of the interpolated curve; keep the sphere scale then, and say so.
@@ -190,14 +194,17 @@ def beam_normalisation(
         outcome.flags.append(
             QualityFlag(
                 code="normalisation_disagreement", channel=t.channel, severity="warning",
-                message=f"the beam scale (×{ratio:.3g} on the measured range) and the fill (×{fill_scale:.3g}) "
+                message=f"the beam scale (×{ratio:.3g} on the measured range) and the fill (×{fill_scale:.3g} far out) "
                 f"leave ∫p dω = {total:.3g}; kept the sphere normalisation",
             )
         )
         return
     # measured: statistics only (the old sigma without its sphere-scale part) plus the beam's scale
     stat = np.sqrt(np.maximum(sig**2 - (p * outcome.scale_rel_std) ** 2, 0.0))
-    new_sig = np.where(m, np.hypot(stat * ratio, new_p * rel_beam), sig * fill_scale)
+    # the fill: its own σ rescaled, and the change of its shape the beam asked for (how far its mass was off)
+    # (both without the sphere normalisation's level part, which the beam's own σ replaces)
+    new_sig = np.where(m, np.hypot(stat * ratio, new_p * rel_beam),
+                       np.sqrt((stat * factor) ** 2 + (p * (factor - ratio)) ** 2 + (new_p * rel_beam) ** 2))
     outcome.table = t.model_copy(update={"values": new_p.tolist(), "sigma": new_sig.tolist(),
                                          "g": float(np.clip(mean_cosine(theta, new_p), -1.0, 1.0))})
     d.regularisation_rule = (d.regularisation_rule or "") + "; normalised by the unscattered beam"

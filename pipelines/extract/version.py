@@ -2,4 +2,6 @@
 
 from __future__ import annotations
 
-ALGORITHM_VERSION = "extract-1.2.2"
+# 1.3.0: the fill joins the beam-normalised data without a step, its σ continuous at the ends; the gain from the
+# frames when none is given; with the correction off, its predicted bias in σ (ms_uncorrected)
+ALGORITHM_VERSION = "extract-1.3.0"
