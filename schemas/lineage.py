@@ -111,7 +111,10 @@ class VersionLineage(PhasecatModel):
     result_key: str | None = None
     frames: list[dict[str, Any]] = Field(
         default_factory=list,
-        description="sha256, object_key, filename, rig_id, campaign, captured_at, exposure_time_s, role per frame")
+        description="every frame the version's numbers depend on, through any number of parents (a combination: "
+                    "its combined parents' frames; excluded parents' are not): sha256, file_name (also as filename), "
+                    "role (sample, dark, flat or reference), rig_id, frame_set_id (the set the frame was captured "
+                    "in), version (the version that read it), object_key, campaign, captured_at, exposure_time_s")
     calibration: dict[str, Any] | None = None
     calibration_sha256: str | None = None
     algorithm_version: str | None = None
@@ -124,7 +127,8 @@ class VersionLineage(PhasecatModel):
     parents: list[dict[str, Any]] = Field(
         default_factory=list,
         description="named parents: a re-extraction's superseded version, a combination's per-rig versions "
-                    "(role 'combined' or 'excluded'), each with its rig, method and reason")
+                    "(role 'combined' or 'excluded'), each with its rig, method, reason and the frames "
+                    "behind it")
     ancestry: list[dict[str, Any]] = Field(default_factory=list, description="parent_version chain, newest first")
     edges: list[LineageEdge] = Field(
         default_factory=list,

@@ -19,7 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from phasecat.schemas import Channel, VersionLineage
-from phasecat.schemas.lineage import LineageEdge, LineageKind, ReextractedSet, VersionRef
+from phasecat.schemas.lineage import LineageEdge, LineageKind, ReextractedSet, VersionRef, source_frame_set
 
 from .models import PhaseVersionRow
 from .queries import locate, medium_or_404
@@ -27,6 +27,10 @@ from .refs import parse_version_ref
 
 #: parents followed at most (a chain of re-extractions is short; this bounds a corrupt loop)
 MAX_DEPTH = 64
+#: versions visited at most when collecting the frames behind one version (bounds a corrupt graph)
+MAX_FRAME_VERSIONS = 4096
+#: a frame's stored role → the role lineage names (the extraction's signal frames are the sample's)
+FRAME_ROLES = {"signal": "sample", "sample": "sample", "dark": "dark", "flat": "flat", "reference": "reference"}
 
 
 def _iso(t: Any) -> str | None:
@@ -70,6 +74,54 @@ def _number(value: Any) -> int | None:
     return n if n >= 1 else None
 
 
+def own_frames(row: PhaseVersionRow) -> list[dict[str, Any]]:
+    """The frames ``row``'s own extraction read, as its provenance (or, for older rows, its measurement's
+    frame hashes) records them: each with ``file_name``, ``role``, ``rig_id``, ``frame_set_id`` and ``version``."""
+    prov = dict(row.provenance or {})
+    m = row.measurement
+    recorded = [f for f in list(prov.get("frames") or []) if isinstance(f, dict) and f.get("sha256")]
+    if not recorded:
+        shas = (m.frame_sha256 if m is not None else None) or prov.get("frame_sha256") or []
+        recorded = [{"sha256": sha, "role": "signal"} for sha in shas if sha]
+    rig = (m.rig_id if m is not None else None) or prov.get("rig_id")
+    frame_set = m.frame_set_id if m is not None else None
+    out = []
+    for f in recorded:
+        name = f.get("file_name") or f.get("filename")
+        role = str(f.get("role") or "signal")
+        out.append({**f, "file_name": name, "filename": name, "role": FRAME_ROLES.get(role, role),
+                    "rig_id": f.get("rig_id") or rig,
+                    "frame_set_id": f.get("frame_set_id") or (source_frame_set(frame_set) if frame_set else None),
+                    "version": f.get("version") or row.version})
+    return out
+
+
+def frames_behind(row: PhaseVersionRow, channel: Channel, by_number: dict[int, PhaseVersionRow]) -> list[dict[str, Any]]:
+    """Every frame the numbers of ``row`` depend on, through any number of parents (cycle-safe, bounded).
+
+    A version that read frames itself (an extraction, a re-extraction) depends on those; one that did not
+    (a combination) depends on the frames of the named parents it was computed from — every role but
+    ``excluded``, whose curve it left out.  The ``parent_version`` link alone (the previous version of the
+    channel) is history, not a dependency.  Frames are listed once (by SHA-256), in the order found."""
+    out: dict[str, dict[str, Any]] = {}
+    seen: set[int] = set()
+    stack = [row]
+    while stack and len(seen) < MAX_FRAME_VERSIONS:
+        current = stack.pop()
+        if current.version in seen:
+            continue
+        seen.add(current.version)
+        mine = own_frames(current)
+        for f in mine:
+            out.setdefault(str(f["sha256"]), f)
+        if mine:
+            continue
+        used = [_number(p.get("version")) for p in _named(current, channel) if p.get("role") != "excluded"]
+        # depth-first in the stored order: reversed, so that the first named parent is visited first
+        stack += [by_number[n] for n in reversed(used) if n is not None and n in by_number and n not in seen]
+    return list(out.values())
+
+
 def edges_into(slug: str, channel: Channel, row: PhaseVersionRow,
                by_number: dict[int, PhaseVersionRow]) -> list[LineageEdge]:
     """The typed links into ``row``: its named parents, and its ``parent_version`` unless one of them."""
@@ -100,9 +152,6 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
     medium = medium_or_404(s, slug)
     m = row.measurement
     table_prov = prov = dict(row.provenance or {})
-    frames = prov.get("frames") or table_prov.get("frames") or [
-        {"sha256": sha} for sha in ((m.frame_sha256 if m is not None else None) or table_prov.get("frame_sha256") or [])
-    ]
     parameters = dict((m.parameters if m is not None else None) or table_prov.get("parameters") or {})
     coefficients = (dict(parameters.get("coefficients") or {}).get(channel.value)
                     or dict(medium.coefficients or {}).get(channel.value))
@@ -116,7 +165,8 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
         for p in explicit:
             number = _number(p.get("version"))
             target = by_number.get(number) if number is not None else None
-            entry = {**(_summary(target) if target is not None else {"version": p.get("version")}), **p}
+            entry = {**(_summary(target) if target is not None else {"version": p.get("version")}), **p,
+                     "frames": frames_behind(target, channel, by_number) if target is not None else []}
             parents.append(entry)
     chain: list[dict[str, Any]] = []
     edges = edges_into(slug, channel, row, by_number)
@@ -148,7 +198,7 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
         "frame_set_id": m.frame_set_id if m is not None else None,
         "source_frame_set_id": rx.source if (rx := ReextractedSet.parse(m.frame_set_id if m else None)) else None,
         "result_key": m.result_key if m is not None else None,
-        "frames": frames,
+        "frames": frames_behind(row, channel, by_number),
         "calibration": m.calibration if m is not None else None,
         "calibration_sha256": (m.calibration_sha256 if m is not None else None) or prov.get("calibration_sha256"),
         "algorithm_version": (m.algorithm_version if m is not None else None) or table_prov.get("algorithm_version"),
@@ -166,4 +216,4 @@ def version_lineage(s: Session, slug: str, channel: Channel, ref: str | int | No
     })
 
 
-__all__ = ["edges_into", "version_lineage"]
+__all__ = ["FRAME_ROLES", "edges_into", "frames_behind", "own_frames", "version_lineage"]

@@ -1,5 +1,6 @@
 """``phasecat lineage SLUG --channel G [--version N] [--url URL] [--json]``: everything behind a catalogue
-version — frames (sha256, object key, rig, campaign, capture time, exposure), calibration and its hash,
+version — every frame its numbers depend on, through any number of parents (sha256, file name, role,
+rig, frame set, object key, capture time, exposure), calibration and its hash,
 algorithm and options, coefficients, quality flags, parents and the reason for each version.
 
 Read through the catalogue service: the database itself, or a catalogue server with ``--url``."""
@@ -59,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  campaign {data['campaign']}, rig {data['rig_id']}, frame set {data['frame_set_id']}")
     print(f"  algorithm {data['algorithm_version']}, method {data['method']}, calibration {str(data['calibration_sha256'])[:12]}…")
     for f in data["frames"]:
-        print(f"  frame {str(f.get('sha256'))[:12]}… {f.get('object_key', '')} {f.get('role', '')} "
+        print(f"  frame {str(f.get('sha256'))[:12]}… {f.get('file_name') or '?'} {f.get('role', '')} "
+              f"rig {f.get('rig_id')} set {f.get('frame_set_id')} (v{f.get('version')}) "
               f"t={f.get('exposure_time_s')} s captured {f.get('captured_at')}")
     for p in data["parents"]:
         print(f"  parent v{p['version']} ({p.get('role', 'parent')}, rig {p.get('rig_id')}, {p.get('method')}): "

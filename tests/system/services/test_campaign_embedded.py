@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from sqlalchemy import func, select
@@ -32,7 +33,8 @@ def executed_tasks(database_url: str) -> int:
 
 
 def test_campaign_run_report_reextract_lineage(tmp_path: Path) -> None:
-    manifest = CampaignManifest.from_file(write_campaign(tmp_path / "campaign"))
+    # rig-a uploads three darks with its set; the extraction subtracts one (the longest exposure's: e1)
+    manifest = CampaignManifest.from_file(write_campaign(tmp_path / "campaign", darks=("rig-a",)))
     settings = embedded_settings(tmp_path / "data", publish="published", render_previews=False)
     worker = start_worker(settings, queues="extract,photon", concurrency=1)
     try:
@@ -57,6 +59,16 @@ def test_campaign_run_report_reextract_lineage(tmp_path: Path) -> None:
         assert {(p["rig_id"], p["role"]) for p in lin["parents"]} == {("rig-a", "combined"), ("rig-b", "combined"),
                                                                         ("rig-c", "excluded")}
         assert json.loads(data.read_text())["media"][0]["rigs"][2]["flagged"] is True
+        # the combination depends on the frames of the rigs it combined: every one named, the unused darks
+        # and the excluded rig's frames not
+        frames = {(f["rig_id"], f["file_name"], f["role"]) for f in lin["frames"]}
+        assert frames == {("rig-a", "hg_rig-a_0_e0.dng", "sample"), ("rig-a", "hg_rig-a_0_e1.dng", "sample"),
+                          ("rig-a", "hg_rig-a_0_dark_e1.dng", "dark"), ("rig-b", "hg_rig-b_0_e0.dng", "sample"),
+                          ("rig-b", "hg_rig-b_0_e1.dng", "sample")}, lin["frames"]
+        assert len(lin["frames"]) == 5 and all(len(f["sha256"]) == 64 and f["frame_set_id"] for f in lin["frames"])
+        per_rig = {p["rig_id"]: {f["sha256"] for f in p["frames"]} for p in lin["parents"]}
+        assert {f["sha256"] for f in lin["frames"]} == per_rig["rig-a"] | per_rig["rig-b"]
+        first_versions = {p["rig_id"]: p["version"] for p in lin["parents"]}
 
         before = executed_tasks(settings.database.url)
         rx = reextract(settings, campaign=manifest.campaign, method=EstimatorMethod.EXACT, wait=True,
@@ -77,7 +89,16 @@ def test_campaign_run_report_reextract_lineage(tmp_path: Path) -> None:
         latest = lineage(settings.database.url, "hg-test", "G", "latest")
         assert latest["method"] == "exact" and latest["reason"] == "method exact instead of inverse", latest
         assert latest["parents"] and latest["parents"][0]["method"] == "inverse"
-        assert len(latest["frames"]) == 2 and all(f["object_key"].startswith("frames/") for f in latest["frames"])
+        # a re-extraction depends on the frames of the set it re-read: those of the version it supersedes
+        original = lineage(settings.database.url, "hg-test", "G", str(latest["parents"][0]["version"]))
+        def read(frames: list[dict[str, Any]]) -> list[dict[str, Any]]:  # the frames, not who read them
+            return [{k: v for k, v in f.items() if k != "version"} for f in frames]
+
+        assert read(latest["frames"]) == read(original["frames"]) == read(latest["parents"][0]["frames"])
+        assert {f["version"] for f in latest["frames"]} == {latest["version"]}
+        assert latest["frames"][0]["frame_set_id"] == latest["source_frame_set_id"]
+        assert len(latest["frames"]) == (3 if latest["rig_id"] == "rig-a" else 2), latest["frames"]
+        assert all(f["object_key"].startswith("frames/") for f in latest["frames"])
         assert all(f["captured_at"] and f["exposure_time_s"] for f in latest["frames"])
         assert latest["calibration_sha256"] and latest["calibration"]["rig_id"] in {"rig-a", "rig-b", "rig-c"}
         assert latest["conditions"] == {"temperature_c": 20.5, "dilution": 50.0, "base": "water",
@@ -96,6 +117,8 @@ def test_campaign_run_report_reextract_lineage(tmp_path: Path) -> None:
         assert api.json()["reason"] == latest["reason"] and api.json()["frames"] == latest["frames"]
         combined_api = client.get(f"/api/v1/media/hg-test/phase-functions/G/versions/{v_comb}/lineage").json()
         assert {p["version"] for p in combined_api["parents"]} == {1, 2, 3}
+        assert combined_api["frames"] == lin["frames"]
+        assert set(first_versions.values()) == {1, 2, 3}
         assert client.get("/api/v1/media/hg-test/phase-functions/G/versions/99/lineage").status_code == 404
         page = client.get("/media/hg-test").text
         assert f"/api/v1/media/hg-test/phase-functions/G/versions/{v_comb}/lineage" in page
