@@ -150,11 +150,12 @@ class CatalogueClient(CatalogueService):
         return MediumPhaseFunctions.model_validate(r.json())
 
     def history(
-        self, slug: str, channel: Channel | str, *, page_size: int = 100
+        self, slug: str, channel: Channel | str, *, status: str = "published", page_size: int = 100
     ) -> list[PhaseFunctionVersionSummary]:
-        """All versions of a channel, newest first."""
+        """The versions of a channel, newest first: the published ones unless ``status`` says ``draft``,
+        ``retracted`` or ``all``."""
         out: list[PhaseFunctionVersionSummary] = []
-        params: dict[str, Any] = {"limit": page_size}
+        params: dict[str, Any] = {"limit": page_size, "status": status}
         while True:
             page = self._request(
                 "GET", f"{API}/media/{slug}/phase-functions/{Channel(channel).value}/versions", params=params

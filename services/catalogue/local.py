@@ -68,11 +68,13 @@ class LocalCatalogue(CatalogueService):
     def get_all_channels(self, slug: str, *, version: str | int = "latest") -> MediumPhaseFunctions:
         return self.cat.get_all_channels(slug, version)
 
-    def history(self, slug: str, channel: Channel | str) -> list[PhaseFunctionVersionSummary]:
+    def history(
+        self, slug: str, channel: Channel | str, *, status: str = "published"
+    ) -> list[PhaseFunctionVersionSummary]:
         out: list[PhaseFunctionVersionSummary] = []
         cursor = None
         while True:
-            page = self.cat.list_versions(slug, Channel(channel), cursor=cursor, limit=200)
+            page = self.cat.list_versions(slug, Channel(channel), cursor=cursor, limit=200, status=status)
             out += page.items
             cursor = page.next_cursor
             if cursor is None:

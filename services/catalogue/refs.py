@@ -63,6 +63,19 @@ def check_slug(slug: str) -> str:
     return slug
 
 
+#: what a history may be filtered by (``all``: every version)
+HISTORY_STATUSES = ("published", "draft", "retracted", "all")
+
+
+def history_status(status: str | None) -> str | None:
+    """The status a history lists (None: every version), or a one-line error naming the value."""
+    if status is None or status == "all":
+        return None
+    if status not in HISTORY_STATUSES:
+        raise CatalogueError(f"status = {str(status)[:40]!r} is not one of {', '.join(HISTORY_STATUSES)}")
+    return status
+
+
 def encode_cursor(payload: dict[str, Any]) -> str:
     raw = json.dumps(payload, separators=(",", ":"), sort_keys=True).encode()
     return base64.urlsafe_b64encode(raw).decode().rstrip("=")

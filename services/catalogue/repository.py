@@ -69,6 +69,7 @@ from .queries import (
 )
 from .refs import (
     LATEST,
+    history_status,
     MAX_PAGE,
     MAX_VERSION,
     RECOMMENDED,
@@ -449,10 +450,12 @@ class Catalogue:
             return MediumPhaseFunctions(medium=slug, version=str(parsed), channels=items)
 
     def list_versions(
-        self, slug: str, channel: Channel, *, cursor: str | None = None, limit: int = 50
+        self, slug: str, channel: Channel, *, cursor: str | None = None, limit: int = 50, status: str | None = None
     ) -> Page[PhaseFunctionVersionSummary]:
-        """A channel's history, newest first."""
+        """A channel's history, newest first; only the versions of ``status`` (``draft``, ``published``,
+        ``retracted``) unless it is None or ``all``."""
         limit = max(1, min(int(limit), MAX_PAGE))
+        status = history_status(status)
         with self.sessions() as s:
             medium = medium_or_404(s, slug)
             stmt = (
@@ -462,6 +465,8 @@ class Catalogue:
             )
             if cursor:
                 stmt = stmt.where(PhaseVersionRow.version < decode_cursor(cursor, "before", int))
+            if status is not None:
+                stmt = stmt.where(PhaseVersionRow.status == status)
             rows = list(s.scalars(stmt.limit(limit + 1)))
             more = len(rows) > limit
             rows = rows[:limit]

@@ -63,8 +63,11 @@ class CatalogueService(Protocol):
 
     def get_all_channels(self, slug: str, *, version: str | int = "latest") -> MediumPhaseFunctions: ...
 
-    def history(self, slug: str, channel: Channel | str) -> list[PhaseFunctionVersionSummary]:
-        """Every version of a channel, newest first."""
+    def history(
+        self, slug: str, channel: Channel | str, *, status: str = "published"
+    ) -> list[PhaseFunctionVersionSummary]:
+        """The versions of a channel, newest first: the published ones unless ``status`` says ``draft``,
+        ``retracted`` or ``all``."""
         ...
 
     def diff(self, slug: str, channel: Channel | str, a: str | int, b: str | int = "latest") -> VersionDiff: ...

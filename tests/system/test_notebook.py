@@ -20,13 +20,13 @@ from phasecat.testing.catalogue import free_port, hg_table
 NOTEBOOK = Path(__file__).resolve().parents[2] / "docs" / "examples" / "catalogue.ipynb"
 
 
-def _publish(db_url: str, g: float, key: str) -> None:
+def _publish(db_url: str, g: float, key: str, status: str = "published") -> None:
     result = ExtractionResult(
         method="inverse", channels=[hg_table(g, "G")], medium="milk-diluted", campaign="notebook",
         algorithm_version="test", calibration=RigCalibration(rig_id="rig-a", depth_mm=50, pixel_pitch_mm=0.1),
         result_key=key * 64, provenance=Provenance(source="extraction", method="inverse", frame_sha256=[key * 64]),
     )
-    publish_extraction_result(result, database_url=db_url, status="published", medium_name="Whole milk, diluted")
+    publish_extraction_result(result, database_url=db_url, status=status, medium_name="Whole milk, diluted")
 
 
 @pytest.mark.integration
@@ -34,6 +34,7 @@ def test_catalogue_notebook_runs(tmp_path: Path) -> None:
     db_url = f"sqlite:///{tmp_path / 'catalogue.sqlite'}"
     _publish(db_url, 0.80, "a")
     _publish(db_url, 0.85, "b")
+    _publish(db_url, 0.9, "c", status="draft")  # the newest version is a draft: the notebook must pass it by
     port = free_port()
     server = subprocess.Popen(
         [sys.executable, "-m", "phasecat.services.cli", "catalogue", "serve", "--host", "127.0.0.1",
@@ -61,6 +62,7 @@ def test_catalogue_notebook_runs(tmp_path: Path) -> None:
                 os.environ.pop(k, None)
         outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
         assert "milk-diluted" in outputs and "v2" in outputs and "v1" in outputs
+        assert "newest published: v2; drafts: [3]" in outputs, outputs
         assert "∫p dω = 1.00" in outputs or "∫p dω = 0.99" in outputs
         assert figure.stat().st_size > 10_000
     finally:

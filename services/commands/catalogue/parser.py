@@ -80,6 +80,8 @@ def _add_queries(sub: Any, common: argparse.ArgumentParser, chan: argparse.Argum
                        help="versions of one channel, newest first, with method and quality flags")
     s.add_argument("slug", help="medium slug")
     s.add_argument("channel", nargs="?", type=str.upper, choices=list(CHANNELS), help=argparse.SUPPRESS)
+    s.add_argument("--status", choices=("published", "draft", "retracted", "all"), default="published",
+                   help="which versions: published (default), draft, retracted or all")
     s.set_defaults(func=run_history)
 
     s = sub.add_parser("diff", parents=[common, chan], help="compare two versions angle by angle",

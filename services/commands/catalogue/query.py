@@ -54,7 +54,7 @@ def run_get(args: argparse.Namespace) -> int:
 
 @one_line_errors
 def run_history(args: argparse.Namespace) -> int:
-    items = open_backend(args).history(args.slug, channel_arg(args))
+    items = open_backend(args).history(args.slug, channel_arg(args), status=args.status)
     if args.json:
         print_model(items, True)
         return 0
@@ -62,7 +62,8 @@ def run_history(args: argparse.Namespace) -> int:
     from phasecat.services.catalogue.lines import summary_line
 
     if not items:
-        print(f"{args.slug}: no versions of this channel yet")
+        print(f"{args.slug}: no versions of this channel yet" if args.status == "all"
+              else f"{args.slug}: no {args.status} version of this channel (--status all lists every one)")
     for v in items:
         print(summary_line(v))
     return 0

@@ -223,6 +223,25 @@ def test_history_pages_with_cursor(client: TestClient) -> None:
     assert (d["from_version"], d["to_version"]) == (1, 5)
 
 
+def test_history_lists_published_versions_unless_asked(client: TestClient) -> None:
+    client.post(PF, json=_publish_body(hg_table(0.8, seed=1)), headers=WRITE)
+    client.post(PF, json=_publish_body(hg_table(0.8, seed=2)), headers=WRITE, params={"status": "draft"})
+    client.post(PF, json=_publish_body(hg_table(0.8, seed=3)), headers=WRITE)
+    client.post(f"{PF}/R/versions/3/retract", json={"reason": "bad frame"}, headers=WRITE)
+
+    def listed(**params: str) -> list[tuple[int, str]]:
+        answer = client.get(f"{PF}/R/versions", params=params)
+        assert answer.status_code == 200, answer.text
+        return [(v["version"], v["status"]) for v in answer.json()["items"]]
+
+    assert listed() == listed(status="published") == [(1, "published")]
+    assert listed(status="draft") == [(2, "draft")] and listed(status="retracted") == [(3, "retracted")]
+    assert listed(status="all", limit="1") == [(3, "retracted")]
+    assert listed(status="all") == [(3, "retracted"), (2, "draft"), (1, "published")]
+    bad = client.get(f"{PF}/R/versions", params={"status": "final"})
+    assert bad.status_code == 422 and "final" not in bad.text
+
+
 def test_service_endpoints(client: TestClient) -> None:
     assert client.get("/healthz").json()["status"] == "ok"
     client.post(PF, json=_publish_body(hg_table(0.8)), headers=WRITE)

@@ -80,6 +80,11 @@ def test_cli_in_embedded_mode(sqlite_url: str, tmp_path: Path, capsys: pytest.Ca
     assert main(["catalogue", "history", "milk", "R", *base]) == 0
     out = capsys.readouterr().out
     assert out.index("v2") < out.index("v1")
+    assert main(["catalogue", "history", "milk", "R", "--status", "draft", *base]) == 0
+    assert "no draft version of this channel (--status all lists every one)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["catalogue", "history", "milk", "R", "--status", "final", *base])
+    assert "--status: invalid choice: 'final'" in capsys.readouterr().err
     assert main(["catalogue", "diff", "milk", "R", "1", "2", *base]) == 0
     assert "v1 → v2" in capsys.readouterr().out
     target = tmp_path / "milk.xml"
@@ -121,8 +126,19 @@ def test_client_and_cli_against_a_live_server(sqlite_url: str, tmp_path: Path, c
         src.write_text(_result(0.65, result_key="9" * 64).model_dump_json())
         assert main(["catalogue", "publish", str(src), "--url", srv.url, "--token", "writer-token-7f3a", "--status", "draft"]) == 0
         assert "milk R v3 [draft] created" in capsys.readouterr().out
+        # history lists the published versions unless --status says otherwise
         assert main(["catalogue", "history", "milk", "R", "--url", srv.url]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert re.match(r"v2\s+published", lines[0]) and not any("draft" in line for line in lines), lines
+        assert main(["catalogue", "history", "milk", "R", "--url", srv.url, "--status", "all"]) == 0
         assert re.match(r"v3\s+draft", capsys.readouterr().out.splitlines()[0])
+        assert main(["catalogue", "history", "milk", "R", "--url", srv.url, "--status", "draft", "--json"]) == 0
+        assert [v["version"] for v in json.loads(capsys.readouterr().out)] == [3]
+        with CatalogueClient(srv.url) as c:
+            assert [v.version for v in c.history("milk", "R")] == [2, 1]
+            assert [v.version for v in c.history("milk", "R", status="draft")] == [3]
+            assert [v.version for v in c.history("milk", "R", status="all", page_size=1)] == [3, 2, 1]
+            assert [v.version for v in c.history("milk", "G", status="retracted")] == [1]
         assert main(["catalogue", "publish", str(src), "--url", srv.url]) == 2
         assert "401" in capsys.readouterr().err
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 from fastapi import APIRouter, Body, Query, Request
 from starlette.responses import Response
@@ -43,6 +43,8 @@ from ..representations import JSON_VARIANT, json_bytes, model_json_response, mod
 router = APIRouter(prefix=f"{API}/media/{{slug}}/phase-functions", tags=["phase functions"])
 Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
 RefQuery = Annotated[str, Query(pattern=VERSION_REF_PATTERN, max_length=32)]
+#: which versions a history lists (``all``: every one)
+HistoryStatus = Literal["published", "draft", "retracted", "all"]
 
 
 def _as_json(v: PhaseFunctionVersionPublic) -> tuple[bytes, str]:
@@ -110,8 +112,10 @@ def list_versions(
     channel: Channel,
     cursor: Cursor = None,
     limit: Limit = 50,
+    status: Annotated[HistoryStatus, Query(
+        description="the versions listed: published (the default), draft, retracted or all")] = "published",
 ) -> Response:
-    return model_response(request, catalogue.list_versions(slug, channel, cursor=cursor, limit=limit))
+    return model_response(request, catalogue.list_versions(slug, channel, cursor=cursor, limit=limit, status=status))
 
 
 @router.get(
