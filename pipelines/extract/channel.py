@@ -152,6 +152,19 @@ def _multiple_scattering(
     return outcome, report
 
 
+def _uncorrected_advice(coef: ChannelCoefficients | None, depth_mm: float, report: MsCorrectionReport | None) -> str:
+    """What to do about a curve that single scattering cannot explain, given why no correction ran."""
+    if coef is None or not coef.sigma_s > 0:
+        return "give σt and σs for the multiple-scattering correction, or dilute the medium"
+    why = report.reason if report is not None else "not attempted"
+    tau = f"σt = {coef.sigma_t:.4g} mm⁻¹, σs = {coef.sigma_s:.4g} mm⁻¹ given (σs·L = {coef.sigma_s * depth_mm:.3g})"
+    if why == "ms_correction=off":
+        return f"{tau}, but the multiple-scattering correction is off (ms_correction=off): run it " \
+               f"(ms_correction=auto or on), or dilute the medium"
+    return f"{tau}, but the multiple-scattering correction did not run ({why}): run it with " \
+           f"ms_correction=on, or dilute the medium"
+
+
 def run_channel(
     s: ChannelSetup, ch: str, prof: RadialProfile, coef: ChannelCoefficients | None, ref: RadialProfile | None,
 ) -> ChannelRun:
@@ -206,8 +219,8 @@ def run_channel(
             outcome.flags.append(QualityFlag(
                 code="single_scattering_inconsistent", channel=Channel(ch), severity="error",
                 message=f"the curve is no phase function: {unusable}. Multiple scattering (or another "
-                "signal that single scattering cannot explain) swamps the small-angle signal; give σt and "
-                "σs for the multiple-scattering correction, or dilute the medium",
+                f"signal that single scattering cannot explain) swamps the small-angle signal; "
+                f"{_uncorrected_advice(coef, L, ms_report)}",
             ))
     outcome.diagnostics.ms_correction = ms_report
     outcome.diagnostics.coefficients_estimated = est_coef

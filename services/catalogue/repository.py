@@ -69,7 +69,6 @@ from .queries import (
 )
 from .refs import (
     LATEST,
-    history_status,
     MAX_PAGE,
     MAX_VERSION,
     RECOMMENDED,
@@ -80,6 +79,7 @@ from .refs import (
     decode_cursor,
     encode_cursor,
     etag_matches,
+    history_status,
     parse_version_ref,
 )
 from .tables import check_table
