@@ -17,9 +17,10 @@ Pure functions on :class:`~phasecat.schemas.PhaseFunctionTable` (θ in radians, 
   flagged and dropped from the combination, and the rest are compared again.  One wrong rig therefore
   cannot get a correct one flagged by pulling their combination towards itself.
 * :func:`angle_scale` — the stretch s of the angle axis that best maps a rig's curve onto the others'
-  (pₖ(θ) ≈ c·p̄(θ/s)).  Small-angle geometry gives θ ≈ r/L, so a pixel pitch too large by δ shows as
-  s ≈ 1 + δ and a depth too large by δ as s ≈ 1/(1 + δ): a flagged rig whose disagreement this stretch
-  removes has a geometry (depth or pixel-pitch) error, and the reason says so.
+  (pₖ(θ) ≈ c·p̄(θ/s)), the small-angle picture θ ≈ r/L.
+* :func:`geometry_scale` — the depth (or pixel-pitch) error itself, with its σ, from the exact geometry
+  of the screen (see its docstring): a flagged rig whose disagreement it removes has a geometry error, and
+  the reason says how large.
 """
 
 from __future__ import annotations
@@ -262,6 +263,102 @@ def angle_scale(
     return math.exp(float(res.x)), float(cost(float(res.x))[0])
 
 
+@dataclass(frozen=True)
+class GeometryScale:
+    """A rig's curve explained by a wrong depth or pixel pitch: tan θ_true = a·tan θ_rig.
+
+    ``error`` is the fractional error of the rig's calibration value under that hypothesis (depth: the
+    rig's depth_mm is (1 + error) × the true one, error = a − 1; pitch: its pixel_pitch_mm is
+    (1 + error) × the true one, error = 1/a − 1), ``sigma`` its standard deviation (Δχ² = 1 of the fit,
+    the scale c profiled out), ``chi2_per_dof`` the misfit left, ``n`` the angles compared."""
+
+    hypothesis: str
+    a: float
+    sigma_a: float
+    chi2_per_dof: float
+    n: int
+
+    @property
+    def error(self) -> float:
+        return self.a - 1.0 if self.hypothesis == "depth" else 1.0 / self.a - 1.0
+
+    @property
+    def sigma(self) -> float:
+        return self.sigma_a if self.hypothesis == "depth" else self.sigma_a / self.a**2
+
+
+def geometry_scale(
+    table: PhaseFunctionTable,
+    others: Mapping[str, PhaseFunctionTable],
+    *,
+    hypothesis: str = "depth",
+    depth_mm: float | None = None,
+    sigma_t: float | None = None,
+    bounds: tuple[float, float] = (0.8, 1.25),
+) -> GeometryScale:
+    """How far ``table``'s rig is off in depth (or pixel pitch), fitted with the screen's exact geometry.
+
+    A screen radius r is seen at tan θ = r/L from the entry face.  The extraction reads p(θ) where light
+    scattered at the entry face lands (r = L·tan θ: r·E₁(r) = ∫ from atan(r/L) of σs·cos θ·p(θ)·e^(−σt·path) dθ,
+    so −d(r·E₁)/dr at r picks p(atan(r/L)) out), with the irradiance's cos³θ/L² and the slant attenuation
+    e^(−σt·L/cos θ).  A rig whose depth_mm states L' = a·L for the true L (or whose pixel pitch is 1/a
+    times the true one, L' = L) therefore reports, at its angle θ' with tan θ = a·tan θ',
+
+        p'(θ') = c · p(θ) · (cos θ / cos θ')³ · exp(σt·(L'/cos θ' − L/cos θ))
+
+    (the constant c absorbs L'/L, the area of a pixel and the normalisation).  The fit maps the others'
+    combination p̄ through this for each a, profiles c out by weighted least squares and minimises χ² with
+    both curves' σ; σ(a) is where χ² rises by 1.  ``depth_mm`` (the rig's L') and ``sigma_t`` (mm⁻¹) give
+    the attenuation term; without them it is left out (it matters at the 0.3 % level for σt·L = 0.4).
+    """
+    from scipy.optimize import minimize_scalar
+
+    if hypothesis not in ("depth", "pitch"):
+        raise ValueError(f"hypothesis = {hypothesis!r} must be 'depth' or 'pitch'")
+    comb = _combine(others, None)
+    log_ref = np.log(np.maximum(comb.values, 1e-300))
+    ref_rel = comb.sigma / np.maximum(comb.values, 1e-300)
+    mine = _as_curve(table, "rig")
+    st_l = 0.0 if depth_mm is None or sigma_t is None else float(sigma_t) * float(depth_mm)
+
+    def chi2(log_a: float) -> tuple[float, int]:
+        a = math.exp(log_a)
+        src = np.arctan(a * np.tan(np.minimum(mine.theta, 0.5 * math.pi - 1e-9)))
+        sel = mine.measured & (src >= comb.lo) & (src <= comb.hi) & (mine.theta < 0.5 * math.pi)
+        n = int(sel.sum())
+        if n < MIN_COMMON_ANGLES:
+            return 1e300, n
+        t, ts = mine.theta[sel], src[sel]
+        true_l = st_l / a if hypothesis == "depth" else st_l  # σt·L of the true depth
+        r = np.exp(np.interp(ts, comb.theta, log_ref)) * (np.cos(ts) / np.cos(t)) ** 3 \
+            * np.exp(st_l / np.cos(t) - true_l / np.cos(ts))
+        rs = np.interp(ts, comb.theta, ref_rel) * r
+        y, sy = mine.values[sel], mine.sigma[sel]
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            c = float(np.sum(y * r / sy**2) / np.sum(r * r / sy**2))
+            total = float(np.sum((y - c * r) ** 2 / (sy**2 + (c * rs) ** 2)))
+        return (total if math.isfinite(total) else 1e300), n
+
+    lo, hi = math.log(bounds[0]), math.log(bounds[1])
+    res = minimize_scalar(lambda x: chi2(x)[0], bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
+    x = float(res.x)
+    best, n = chi2(x)
+    # σ of ln a from the curvature of χ² (Δχ² = 1), by a central difference a step of 0.1 % wide
+    h = 1e-3
+    curvature = (chi2(x + h)[0] - 2 * best + chi2(x - h)[0]) / h**2
+    sigma_log = math.sqrt(2.0 / curvature) if curvature > 0 else math.inf
+    a = math.exp(x)
+    return GeometryScale(hypothesis=hypothesis, a=a, sigma_a=a * sigma_log, chi2_per_dof=best / max(n, 1), n=n)
+
+
+@dataclass(frozen=True)
+class RigGeometry:
+    """What the geometry fit needs of a rig: its stated depth (mm) and σt per channel (mm⁻¹)."""
+
+    depth_mm: float
+    sigma_t: Mapping[Channel, float] = field(default_factory=dict)
+
+
 @dataclass
 class RigVerdict:
     rig: str
@@ -273,6 +370,10 @@ class RigVerdict:
     angle_scale: float | None = None
     chi2_per_dof_rescaled: float | None = None
     used_in_combination: bool = True
+    depth_error: float | None = None
+    depth_error_sigma: float | None = None
+    pitch_error: float | None = None
+    pitch_error_sigma: float | None = None
 
     @property
     def chi2_per_dof(self) -> float | None:
@@ -304,11 +405,40 @@ def _pooled(rig: str, curves: Mapping[str, Mapping[Channel, PhaseFunctionTable]]
     return sum(c.chi2 for c in per.values()), sum(c.dof for c in per.values()), per
 
 
-def _geometry_hint(s: float) -> str:
-    if s >= 1.0:
-        return (f"pixel_pitch_mm ≈ {100 * (s - 1):.1f} % too large or depth_mm ≈ {100 * (1 - 1 / s):.1f} % too "
-                f"small")
-    return f"pixel_pitch_mm ≈ {100 * (1 - s):.1f} % too small or depth_mm ≈ {100 * (1 / s - 1):.1f} % too large"
+def _signed(name: str, error: float, sigma: float) -> str:
+    side = "too large" if error >= 0 else "too small"
+    return f"{name} ≈ {100 * abs(error):.1f} ± {100 * sigma:.1f} % {side}"
+
+
+def _geometry_hint(v: RigVerdict) -> str:
+    assert v.depth_error is not None and v.pitch_error is not None
+    return (f"{_signed('depth_mm', v.depth_error, v.depth_error_sigma or 0.0)} or "
+            f"{_signed('pixel_pitch_mm', v.pitch_error, v.pitch_error_sigma or 0.0)}")
+
+
+def _pooled_error(fits: Sequence[GeometryScale]) -> tuple[float, float]:
+    """The inverse-variance mean of the channels' errors and its σ."""
+    w = np.array([1.0 / f.sigma**2 if f.sigma > 0 and math.isfinite(f.sigma) else 0.0 for f in fits])
+    e = np.array([f.error for f in fits])
+    if not w.sum() > 0:
+        return float(np.median(e)), math.inf
+    return float(np.sum(w * e) / w.sum()), float(w.sum() ** -0.5)
+
+
+def _diagnose(v: RigVerdict, fits: dict[str, list[GeometryScale]], threshold: float) -> None:
+    """The geometry fit's verdict on a flagged rig, into its fields and reason."""
+    v.depth_error, v.depth_error_sigma = _pooled_error(fits["depth"])
+    v.pitch_error, v.pitch_error_sigma = _pooled_error(fits["pitch"])
+    v.angle_scale = float(1.0 / (1.0 + v.depth_error))  # the small-angle stretch: p ≈ c·p̄(θ/s)
+    v.chi2_per_dof_rescaled = float(np.mean([f.chi2_per_dof for f in fits["depth"]]))
+    per_dof = v.chi2_per_dof or 0.0
+    significant = abs(v.depth_error) > 2 * (v.depth_error_sigma or 0.0) and abs(v.depth_error) > 0.005
+    if significant and v.chi2_per_dof_rescaled < min(threshold, 0.5 * per_dof):
+        v.reason += (f"; its curve matches the others once its geometry is rescaled (χ²/dof "
+                     f"{v.chi2_per_dof_rescaled:.2f} after): a geometry error, {_geometry_hint(v)}")
+    else:
+        v.reason += (f"; rescaling its geometry does not explain it ({_geometry_hint(v)} fits best, χ²/dof "
+                     f"{v.chi2_per_dof_rescaled:.2f} after): check the coefficients, the medium and the frames")
 
 
 def check_consistency(
@@ -316,6 +446,7 @@ def check_consistency(
     *,
     threshold: float = 2.0,
     min_rigs: int = 3,
+    geometry: Mapping[str, RigGeometry] | None = None,
 ) -> ConsistencyResult:
     """Inter-rig consistency of one medium and the combination of the rigs that pass.
 
@@ -325,6 +456,8 @@ def check_consistency(
             the other (unflagged) rigs exceeds it.
         min_rigs: rigs needed to tell which one is wrong; with fewer, an inconsistent set flags every
             rig (the reason says so) and all are combined.
+        geometry: rig id → its stated depth and σt per channel, for the attenuation term of the
+            geometry diagnosis of a flagged rig (:func:`geometry_scale`); without it the term is left out.
     """
     if not curves:
         raise ValueError("curves is empty: no rig measured this medium")
@@ -378,25 +511,17 @@ def check_consistency(
             v.chi2, v.dof, v.channels = c2, d, p
             v.reason = (f"inconsistent: χ²/dof = {c2 / max(d, 1):.2f} > {threshold:g} against "
                         f"{' + '.join(active)} over {d} angles")
-        scales, after = [], []
+        rig_geometry = (geometry or {}).get(r)
+        fits: dict[str, list[GeometryScale]] = {"depth": [], "pitch": []}
         for ch in channels:
             others = {o: data[o][ch] for o in active if o != r and ch in data[o]}
             if ch in data[r] and others:
-                s, c2 = angle_scale(data[r][ch], others)
-                scales.append(s)
-                after.append(c2)
-        if scales:
-            v.angle_scale = float(np.median(scales))
-            v.chi2_per_dof_rescaled = float(np.mean(after))
-            per_dof = v.chi2_per_dof or 0.0
-            if abs(v.angle_scale - 1.0) > 0.01 and v.chi2_per_dof_rescaled < min(threshold, 0.5 * per_dof):
-                v.reason += (f"; its curve matches the others once its angles are divided by {v.angle_scale:.3f} "
-                             f"(χ²/dof {v.chi2_per_dof_rescaled:.2f} after): a geometry error, "
-                             f"{_geometry_hint(v.angle_scale)}")
-            else:
-                v.reason += (f"; stretching its angle axis does not explain it (best s = {v.angle_scale:.3f}, "
-                             f"χ²/dof {v.chi2_per_dof_rescaled:.2f} after): check the coefficients, the medium "
-                             f"and the frames")
+                st = None if rig_geometry is None else rig_geometry.sigma_t.get(ch)
+                for hypothesis, found in fits.items():
+                    found.append(geometry_scale(data[r][ch], others, hypothesis=hypothesis, sigma_t=st,
+                                                depth_mm=None if rig_geometry is None else rig_geometry.depth_mm))
+        if fits["depth"]:
+            _diagnose(v, fits, threshold)
     used = [r for r in rigs if verdicts[r].used_in_combination]
     combined = {}
     for ch in channels:
@@ -411,9 +536,12 @@ __all__ = [
     "Chi2",
     "Combination",
     "ConsistencyResult",
+    "GeometryScale",
+    "RigGeometry",
     "RigVerdict",
     "angle_scale",
     "check_consistency",
     "combine_tables",
+    "geometry_scale",
     "rig_chi2",
 ]

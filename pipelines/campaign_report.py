@@ -29,7 +29,7 @@ from ..schemas.campaign import (
     RigReport,
     RigSummary,
 )
-from .campaign import ConsistencyResult, check_consistency
+from .campaign import ConsistencyResult, RigGeometry, check_consistency
 from .plotting import Curve, plot_phase_functions
 
 
@@ -43,9 +43,11 @@ def medium_report(
     min_rigs: int = 3,
     frame_sets: Mapping[str, Sequence[str]] | None = None,
     versions: Mapping[str, Mapping[Channel, int]] | None = None,
+    geometry: Mapping[str, RigGeometry] | None = None,
 ) -> tuple[MediumReport, ConsistencyResult]:
-    """Check and combine one medium's rigs (rig id → channel → table) into its report section."""
-    result = check_consistency(curves, threshold=threshold, min_rigs=min_rigs)
+    """Check and combine one medium's rigs (rig id → channel → table) into its report section;
+    ``geometry`` (rig id → stated depth, σt per channel) completes the diagnosis of a flagged rig."""
+    result = check_consistency(curves, threshold=threshold, min_rigs=min_rigs, geometry=geometry)
     rigs = []
     for rig, verdict in result.verdicts.items():
         tables = [curves[rig][c] for c in sorted(curves[rig], key=lambda c: CHANNELS.index(Channel(c).value))]
@@ -57,6 +59,10 @@ def medium_report(
             reason=verdict.reason,
             angle_scale=verdict.angle_scale,
             chi2_per_dof_rescaled=verdict.chi2_per_dof_rescaled,
+            depth_error=verdict.depth_error,
+            depth_error_sigma=_finite(verdict.depth_error_sigma),
+            pitch_error=verdict.pitch_error,
+            pitch_error_sigma=_finite(verdict.pitch_error_sigma),
             used_in_combination=verdict.used_in_combination,
             channels=[ChannelConsistency(channel=ch, chi2=c.chi2, dof=c.dof, chi2_per_dof=c.per_dof,
                                          theta_range=c.theta_range) for ch, c in verdict.channels.items()],
@@ -71,6 +77,18 @@ def medium_report(
     report = MediumReport(slug=slug, name=name, conditions=conditions or MeasurementConditions(), rigs=rigs,
                           combined=combined, notes=list(result.notes))
     return report, result
+
+
+def _depth_cell(r: RigReport) -> str:
+    """A flagged rig's depth error and its σ in percent, else a dash."""
+    if r.depth_error is None:
+        return "—"
+    sigma = "" if r.depth_error_sigma is None else f" ± {100 * r.depth_error_sigma:.1f}"
+    return f"{100 * r.depth_error:+.1f}{sigma} %"
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
 
 
 # ---------------------------------------------------------------- html
@@ -257,13 +275,13 @@ def render_html(report: CampaignReport, *, truth: Mapping[str, Mapping[str, Any]
                 parts.append("<p>" + "; ".join(f"<b>{e(k)}</b>: {e(str(v))}" for k, v in cond.items()) + "</p>")
             parts += [f"<p class='note'>{e(n)}</p>" for n in m.notes]
             parts.append("<table><tr><th>rig</th><th>χ²/dof</th><th>angles</th><th>per channel</th>"
-                         "<th>angle scale s</th><th>verdict</th><th>reason</th></tr>")
+                         "<th>depth error (1σ)</th><th>verdict</th><th>reason</th></tr>")
             for r in m.rigs:
                 per = ", ".join(f"{c.channel.value} {_fmt(c.chi2_per_dof)}" for c in r.channels)
                 verdict = "<span class=bad>flagged</span>" if r.flagged else "<span class=ok>consistent</span>"
                 parts.append(f"<tr class='{'flagged' if r.flagged else ''}'><td>{e(r.rig)}</td>"
                              f"<td>{_fmt(r.chi2_per_dof)}</td><td>{r.dof}</td><td>{e(per)}</td>"
-                             f"<td>{_fmt(r.angle_scale, '.3f')}</td><td>{verdict}</td><td>{e(r.reason)}</td></tr>")
+                             f"<td>{_depth_cell(r)}</td><td>{verdict}</td><td>{e(r.reason)}</td></tr>")
             parts.append("</table>")
             if m.combined is not None:
                 parts.append("<table><tr><th>channel</th><th>combined from</th><th>common range (°)</th>"

@@ -493,8 +493,17 @@ class RigReport(PhasecatModel):
     flagged: bool
     reason: str
     angle_scale: FiniteFloat | None = Field(
-        default=None, description="s that best maps this rig's curve onto the others' (p_rig(θ) ≈ c·p(θ/s))")
-    chi2_per_dof_rescaled: NonNegativeFloat | None = Field(default=None, description="χ²/dof after that rescaling")
+        default=None, description="the small-angle stretch of this rig's angles against the others' "
+        "(p_rig(θ) ≈ c·p(θ/s)): 1/(1 + depth_error)")
+    chi2_per_dof_rescaled: NonNegativeFloat | None = Field(
+        default=None, description="χ²/dof after the geometry fit (depth hypothesis)")
+    depth_error: FiniteFloat | None = Field(
+        default=None, description="a flagged rig's depth_mm error as a fraction of the true depth (+: stated too "
+        "large), from the screen's exact geometry (phasecat.pipelines.campaign.geometry_scale)")
+    depth_error_sigma: NonNegativeFloat | None = Field(default=None, description="its standard deviation")
+    pitch_error: FiniteFloat | None = Field(
+        default=None, description="the same disagreement read as a pixel_pitch_mm error (+: stated too large)")
+    pitch_error_sigma: NonNegativeFloat | None = Field(default=None, description="its standard deviation")
     used_in_combination: bool = True
     channels: list[ChannelConsistency] = Field(default_factory=list)
     curves: list[PhaseFunctionTable] = Field(default_factory=list, description="this rig's extracted tables")

@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from phasecat.schemas import Channel, ExtractionResult, PhaseFunctionTable, Provenance
 from phasecat.schemas.campaign import CampaignManifest, CampaignReport, MediumReport
@@ -40,6 +40,9 @@ from .config import PhasecatSettings
 from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
 from .reextract import parent_versions_of
 from .stores import ObjectStore, open_store
+
+if TYPE_CHECKING:
+    from phasecat.pipelines.campaign import RigGeometry
 
 log = logging.getLogger(__name__)
 
@@ -299,6 +302,7 @@ def campaign_report(
         section, check = medium_report(
             m.slug, curves, name=m.name, conditions=m.conditions, threshold=manifest.consistency.chi2_threshold,
             min_rigs=manifest.consistency.min_rigs, frame_sets=frame_sets, versions=versions,
+            geometry={rig: _rig_geometry(manifest, rig, res) for rig, res in rigs.items()},
         )
         if publish and section.combined is not None and section.combined.channels:
             section.combined.catalogue_versions = publish_combination(manifest, settings, section, versions,
@@ -311,6 +315,14 @@ def campaign_report(
         return report, Path(out) / "index.html", Path(out) / "report.json"
     index, data = write_report(report, out, truth=truth, errors=errors)
     return report, index, data
+
+
+def _rig_geometry(manifest: CampaignManifest, rig: str, results: list[_SetResult]) -> RigGeometry:
+    """The rig's stated depth and the σt its extractions used, per channel (for the geometry diagnosis)."""
+    from phasecat.pipelines.campaign import RigGeometry
+
+    sigma_t = {ch: c.sigma_t for r in results for ch, c in r.result.coefficients.items()}
+    return RigGeometry(depth_mm=manifest.calibration(rig).depth_mm, sigma_t=sigma_t)
 
 
 def _versions(catalogue: CatalogueService, slug: str, results: list[_SetResult]) -> dict[Channel, int]:

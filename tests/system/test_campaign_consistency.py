@@ -13,7 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phasecat.pipelines.campaign import angle_scale, check_consistency, combine_tables, rig_chi2
+from phasecat.pipelines.campaign import (
+    RigGeometry,
+    angle_scale,
+    check_consistency,
+    combine_tables,
+    geometry_scale,
+    rig_chi2,
+)
 from phasecat.pipelines.extract import extract_frame_set
 from phasecat.pipelines.rawio import write_dng
 from phasecat.pipelines.synth import SynthFrameSet, expose, synthesize_campaign_frame
@@ -65,6 +72,8 @@ def curves(capture: SynthFrameSet, tmp_path_factory: pytest.TempPathFactory) -> 
         "rig-b": _extract(capture, root / "b", 2, good),
         "rig-depth": _extract(capture, root / "depth", 3, wrong_depth),
         "rig-pitch": _extract(capture, root / "pitch", 4, wrong_pitch),
+        "rig-good": _extract(capture, root / "good", 5, good),
+        "rig-depth-2": _extract(capture, root / "depth2", 6, wrong_depth),
     }
 
 
@@ -96,6 +105,29 @@ def test_angle_scale_recovers_the_geometry_error(curves: dict[str, PhaseFunction
     assert abs(s_depth - 1 / 1.05) < 0.02, s_depth
     assert abs(s_pitch - 1.05) < 0.02, s_pitch
     assert after_depth < THRESHOLD and after_pitch < THRESHOLD, (after_depth, after_pitch)
+
+
+@pytest.mark.parametrize("rig, depth_mm, truth", [("rig-depth", 21.0, 0.05), ("rig-depth-2", 21.0, 0.05),
+                                                   ("rig-good", 20.0, 0.0)])
+def test_geometry_scale_recovers_the_depth_error_within_its_sigma(curves: dict[str, PhaseFunctionTable], rig: str,
+                                                                  depth_mm: float, truth: float) -> None:
+    """The exact screen geometry (tan θ, cos³θ, slant attenuation): a 5 % deeper stated tank reads 5 % ± σ."""
+    good = {"rig-a": curves["rig-a"], "rig-b": curves["rig-b"]}
+    fit = geometry_scale(curves[rig], good, depth_mm=depth_mm, sigma_t=SIGMA_T)
+    assert 0.001 < fit.sigma < 0.006, fit
+    assert abs(fit.error - truth) < 2 * fit.sigma, (fit.error, fit.sigma)
+    assert fit.chi2_per_dof < 1.0 and fit.n >= 50, fit
+
+
+def test_consistency_reports_the_depth_error_with_its_sigma(curves: dict[str, PhaseFunctionTable]) -> None:
+    rigs = ("rig-a", "rig-b", "rig-depth")
+    geometry = {r: RigGeometry(depth_mm=21.0 if r == "rig-depth" else 20.0, sigma_t={Channel.G: SIGMA_T})
+                for r in rigs}
+    v = check_consistency({r: {Channel.G: curves[r]} for r in rigs}, threshold=THRESHOLD, geometry=geometry
+                          ).verdicts["rig-depth"]
+    assert v.flagged and v.depth_error is not None and v.depth_error_sigma is not None
+    assert abs(v.depth_error - 0.05) < 2 * v.depth_error_sigma < 0.012, (v.depth_error, v.depth_error_sigma)
+    assert f"depth_mm ≈ {100 * v.depth_error:.1f} ± {100 * v.depth_error_sigma:.1f} % too large" in v.reason, v.reason
 
 
 def test_combination_is_inverse_variance_over_the_common_range(curves: dict[str, PhaseFunctionTable]) -> None:
