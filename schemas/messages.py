@@ -268,6 +268,9 @@ class ChannelDiagnostics(PhasecatModel):
     normalisation_disagreement: FiniteFloat | None = Field(
         default=None, description="beam / sphere − 1"
     )
+    normalisation_disagreement_sigma: NonNegativeFloat | None = Field(
+        default=None, description="1σ of beam / sphere − 1: the beam's and the sphere normalisation's own "
+        "uncertainties; a disagreement beyond it is a warning flag")
     ms_correction: MsCorrectionReport | None = None
     coefficients_estimated: ChannelCoefficients | None = None
     chi2_reduced: NonNegativeFloat | None = None

@@ -8,7 +8,10 @@ with K the exact single-scattering kernel on hat-function nodes θ_j (the extrac
 known phase function of the reference, s_c the unknown scale (gain × beam power × σs) of each
 channel and E_ms the multiple scattering traced by the photon engine (optional).  T is one smooth
 function shared by every channel: a polynomial in sin²θ (even in θ, so T′(0) = 0), with T(0) = 1
-by construction.  Each degree 1…``max_degree`` is fitted by least squares; their results are
+by construction.  No bin sees T below the smallest measured angle (a bin at θ0 = atan(r/L) collects
+light from θ0 up), so the halo alone cannot tell the level of T from s_c; the unscattered spot can:
+where a frame of the bracket recorded it unsaturated, s_c = P_spot,c·e^(σt·L)·σs (its power minus the
+model halo under it), and each fit holds s_c to that value within its σ.  Each degree 1…``max_degree`` is fitted by least squares; their results are
 averaged with weights from the Bayesian information criterion, and the per-angle σ is the
 spread of that average plus each fit's own covariance (scaled by its χ² when above 1).  So a
 T that needs many terms gets them, and one that needs few is not made noisy by the others.
@@ -107,13 +110,13 @@ def _phase_model(phase: Any, channel: str) -> tuple[Any, str]:
 def _profiles(
     frames: Sequence[Any], calibration: RigCalibration, chans: list[str], *, dark: Any, flat: Any,
     exposure_times_s: Sequence[float] | None, radial_bin_mm: float | None, roi_radius_mm: float | None,
-) -> tuple[dict[str, Any], float, float, float, tuple[float, float]]:
+) -> tuple[dict[str, Any], float, float, float, tuple[float, float], Any]:
     """The extraction's own front end (:func:`phasecat.pipelines.extract.frontend.front_end`): decode,
     centre, merge, bin on the calibrated screen positions, the spot, select.
 
     No saturation margin; the bins keep their own noise (the extraction's centre-error and spot-noise
     terms are not part of this fit).  Returns (selection per channel, bin width in mm, r_max in mm,
-    beam radius used in mm, beam centre in px)."""
+    beam radius used in mm, beam centre in px, the front end itself)."""
     from phasecat.pipelines.extract.frames import decode
     from phasecat.pipelines.extract.frontend import CH_INDEX, core_radius, front_end, select_bins
 
@@ -125,7 +128,43 @@ def _profiles(
     r_core = core_radius(fe)
     sels = {c: select_bins(fe.profiles[CH_INDEX[c]], r_core_min=r_core, r_max=fe.r_max_mm, spot_mm=fe.spot_mm)
             for c in chans}
-    return sels, fe.bin_mm, fe.r_max_mm, float(fe.calibration.beam_radius_mm), fe.center
+    return sels, fe.bin_mm, fe.r_max_mm, float(fe.calibration.beam_radius_mm), fe.center, fe
+
+
+def _beam_scales(fe: Any, chans: list[str], models: Mapping[str, tuple[Any, str]], *, st: Mapping[str, float],
+                 ss: Mapping[str, float], L: float, beam_r: float) -> list[tuple[float, float] | None]:
+    """Per channel, (ln s_c, relative σ) from the unscattered spot, or None where it is saturated.
+
+    s_c = σs·e^(σt·L)·(P − s_c·H): P the spot's summed power, H the model halo under it per unit s_c
+    (the reference's p through the single-scattering kernel of the spot's bins, T = 1 there); solved
+    for s_c, with the spot's noise and a fifth of the halo term as its σ (as the extraction's beam
+    normalisation)."""
+    from phasecat.pipelines.extract.frontend import CH_INDEX
+    from phasecat.pipelines.extract.kernel import annulus_kernel
+    from phasecat.pipelines.extract.normalisation import spot_power
+
+    out: list[tuple[float, float] | None] = []
+    for c in chans:
+        prof = fe.profiles[CH_INDEX[c]]
+        bare = spot_power(prof, fe.spot_mm, None)
+        n_in = int(np.searchsorted(prof.edges_mm, fe.spot_mm + 1e-9))
+        if bare is None or n_in < 1:
+            out.append(None)
+            continue
+        nodes = np.linspace(0.0, math.pi / 2, 721)
+        K = annulus_kernel(prof.edges_mm[: n_in + 1], nodes, depth_mm=L, sigma_t=st[c], beam_radius_mm=beam_r)
+        halo = np.zeros(prof.mean.size)
+        halo[:n_in] = K @ np.asarray(models[c][0].pdf(nodes), np.float64)
+        net = spot_power(prof, fe.spot_mm, halo)
+        h = bare[0] - net[0] if net is not None else 0.0  # Σ (halo per unit s)·area over the spot
+        f = ss[c] * math.exp(st[c] * L)
+        s_c = f * bare[0] / (1.0 + f * h)
+        if not s_c > 0:
+            out.append(None)
+            continue
+        rel = math.hypot(bare[1] / bare[0], 0.2 * s_c * h / bare[0])
+        out.append((math.log(s_c), rel))
+    return out
 
 
 def _design(
@@ -166,10 +205,15 @@ class _DegreeFit:
     bic: float
 
 
+#: per channel, the scale s_c the unscattered spot gives (ln s_c, its relative σ), or None
+Prior = Sequence[tuple[float, float] | None]
+
+
 def _fit_degree(
-    blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], degree: int,
+    blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], degree: int, prior: Prior = (),
 ) -> _DegreeFit:
-    """Blocks per channel: (M (n, D+1) of the largest degree, offset (n,) from E_ms/σs, y, se)."""
+    """Blocks per channel: (M (n, D+1) of the largest degree, offset (n,) from E_ms/σs, y, se); ``prior``
+    holds each channel's scale to the beam's value within its σ."""
     from scipy.optimize import least_squares
 
     nc = len(blocks)
@@ -179,8 +223,11 @@ def _fit_degree(
         a = np.concatenate([[1.0], par[nc:]])
         return [math.exp(par[i]) * (M[:, : d + 1] @ a + off) for i, (M, off, _, _) in enumerate(blocks)]
 
+    held = [(i, pr) for i, pr in enumerate(prior) if pr is not None]
+
     def resid(par: np.ndarray) -> np.ndarray:
-        return np.concatenate([(y - m) / se for m, (_, _, y, se) in zip(model(par), blocks, strict=True)])
+        data = [(y - m) / se for m, (_, _, y, se) in zip(model(par), blocks, strict=True)]
+        return np.concatenate([*data, np.array([(par[i] - ln_s) / rel for i, (ln_s, rel) in held])])
 
     # start: T = 1, each scale by linear least squares
     s0 = []
@@ -252,6 +299,7 @@ def _measured_range(sels: Mapping[str, Any], L: float, min_range_deg: float) -> 
 def _fit_all(
     blocks_full: Mapping[str, tuple[np.ndarray, np.ndarray]], sels: Mapping[str, Any], chans: list[str],
     offsets: Mapping[str, np.ndarray], extra_se: Mapping[str, np.ndarray], scales: list[float], max_degree: int,
+    prior: Prior = (),
 ) -> list[_DegreeFit]:
     """Every degree 1…``max_degree`` fitted to all channels, with the traced E_ms/σs ``offsets`` and
     their noise ``extra_se`` (× each channel's scale) in the model."""
@@ -259,13 +307,14 @@ def _fit_all(
     for i, c in enumerate(chans):
         scale = scales[i] if scales else 0.0
         blocks.append((blocks_full[c][0], offsets[c], sels[c].y, np.hypot(sels[c].se, scale * extra_se[c])))
-    return [_fit_degree(blocks, d) for d in range(1, int(max_degree) + 1)]
+    return [_fit_degree(blocks, d, prior) for d in range(1, int(max_degree) + 1)]
 
 
 def _fit_with_ms(
     blocks_full: Mapping[str, tuple[np.ndarray, np.ndarray]], sels: Mapping[str, Any], chans: list[str], *,
     models: Mapping[str, tuple[Any, str]], st: Mapping[str, float], ss: Mapping[str, float], cal: RigCalibration,
     beam_r: float, bin_mm: float, th_lo: float, th_hi: float, max_degree: int, ms_photons: int, ms_seed: int,
+    prior: Prior = (),
 ) -> list[_DegreeFit]:
     """The fits with the reference's multiple scattering traced by the photon engine, weighted by T.
 
@@ -298,10 +347,22 @@ def _fit_with_ms(
             extra_se[c] = e_err[idx] / ss[c]
         if not scales:
             scales = [float(v) for v in _fit_degree(
-                [(blocks_full[c][0], offsets[c], sels[c].y, sels[c].se) for c in chans], 2).scales]
-        fits = _fit_all(blocks_full, sels, chans, offsets, extra_se, scales, max_degree)
-        tab = np.clip(_averaged(fits, grid90)[0], 0.0, None)
+                [(blocks_full[c][0], offsets[c], sels[c].y, sels[c].se) for c in chans], min(2, max_degree),
+                prior).scales]
+        fits = _fit_all(blocks_full, sels, chans, offsets, extra_se, scales, max_degree, prior)
+        tab = _tracer_table(fits, grid90, th_lo, th_hi)
     return fits
+
+
+def _tracer_table(fits: list[_DegreeFit], grid: np.ndarray, th_lo: float, th_hi: float) -> np.ndarray:
+    """T on ``grid`` for weighting the traced multiple scattering, which reaches the screen at every
+    incidence angle: the fit within the measured range, beyond it the chord's straight line in sin²θ
+    from the range's ends (the lowest-order continuation; a high degree's own continuation runs wild)."""
+    t = _averaged(fits, grid)[0]
+    ends = _averaged(fits, np.array([th_lo, th_hi]))[0]
+    x, x_lo, x_hi = np.sin(grid) ** 2, math.sin(th_lo) ** 2, math.sin(th_hi) ** 2
+    slope = (ends[1] - ends[0]) / (x_hi - x_lo) if x_hi > x_lo else 0.0
+    return np.clip(np.where(grid <= th_hi, t, ends[1] + slope * (x - x_hi)), 0.0, None)
 
 
 def _reported_to(
@@ -348,7 +409,7 @@ def calibrate_screen_response(
     radial_bin_mm: float | None = None,
     roi_radius_mm: float | None = None,
     min_range_deg: float = MIN_RANGE_DEG,
-    ms_photons: int = 1_000_000,
+    ms_photons: int = 16_000_000,
     ms_seed: int = 7,
 ) -> ScreenCalibration:
     """Measure T(θ) from frames of a reference suspension of known phase function ``phase``.
@@ -375,9 +436,10 @@ def calibrate_screen_response(
     if not (1 <= int(max_degree) <= 10):
         raise ValueError(f"max_degree must be 1–10, got {max_degree!r}")
     cal = calibration.model_copy(update={"depth_mm": L, "screen_response": None})
-    sels, bin_mm, r_max, beam_r, center = _profiles(frames, cal, chans, dark=dark, flat=flat,
-                                                    exposure_times_s=exposure_times_s, radial_bin_mm=radial_bin_mm,
-                                                    roi_radius_mm=roi_radius_mm)
+    sels, bin_mm, r_max, beam_r, center, fe = _profiles(frames, cal, chans, dark=dark, flat=flat,
+                                                        exposure_times_s=exposure_times_s,
+                                                        radial_bin_mm=radial_bin_mm, roi_radius_mm=roi_radius_mm)
+    prior = _beam_scales(fe, chans, models, st=st, ss=ss, L=L, beam_r=beam_r)
     t1 = time.perf_counter()
     th_lo, th_hi = _measured_range(sels, L, min_range_deg)
     blocks_full: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -390,11 +452,11 @@ def calibrate_screen_response(
         t2 = time.perf_counter()
         fits = _fit_with_ms(blocks_full, sels, chans, models=models, st=st, ss=ss, cal=cal, beam_r=beam_r,
                             bin_mm=bin_mm, th_lo=th_lo, th_hi=th_hi, max_degree=max_degree, ms_photons=ms_photons,
-                            ms_seed=ms_seed)
+                            ms_seed=ms_seed, prior=prior)
         t_ms = time.perf_counter() - t2
     else:
         zeros = {c: np.zeros(sels[c].y.size) for c in chans}
-        fits = _fit_all(blocks_full, sels, chans, zeros, zeros, [], max_degree)
+        fits = _fit_all(blocks_full, sels, chans, zeros, zeros, [], max_degree, prior)
     th_rep = _reported_to(blocks_full, sels, chans, models=models, st=st, L=L, beam_r=beam_r, th_lo=th_lo,
                           th_hi=th_hi, min_range_deg=min_range_deg)
     # the table runs on to the largest measured angle (the fit's continuation, which the forward model

@@ -155,6 +155,10 @@ def beam_normalisation(
         return
     ratio = beam / d.normalisation_sphere
     d.normalisation_disagreement = float(ratio - 1.0)
+    rel_beam = math.hypot(sp[1] / sp[0], (coef.sigma_s_std or 0.0) / coef.sigma_s,
+                          (coef.sigma_t_std or 0.0) * depth_mm)
+    # the sphere normalisation's own σ is the level uncertainty of the curve before the beam replaces it
+    d.normalisation_disagreement_sigma = float(ratio * math.hypot(rel_beam, outcome.scale_rel_std))
     if mode not in ("auto", "beam"):
         return
     # absolute scale from the beam: the measured samples need no extrapolation; the fill of the
@@ -178,8 +182,6 @@ def beam_normalisation(
             )
         )
         return
-    rel_beam = math.hypot(sp[1] / sp[0], (coef.sigma_s_std or 0.0) / coef.sigma_s,
-                          (coef.sigma_t_std or 0.0) * depth_mm)
     sig = np.asarray(t.sigma, float)
     new_p = np.where(m, p * ratio, p * fill_scale)
     # The table's own integral (the schema's quadrature of the interpolant) must agree: where the beam

@@ -72,6 +72,26 @@ def ms_sampling_flag(ch: str, paths_per_bin: np.ndarray) -> QualityFlag | None:
     )
 
 
+def _disagreement_flags(c: Channel, diag: ChannelDiagnostics) -> list[QualityFlag]:
+    """Beam and sphere normalisations that disagree beyond their combined σ: a warning; a disagreement
+    within it but above 10 %: a note."""
+    d, s = diag.normalisation_disagreement, diag.normalisation_disagreement_sigma
+    if d is None:
+        return []
+    if s is not None and abs(d) > s:
+        return [QualityFlag(
+            code="normalisation_disagreement", channel=c, severity="warning",
+            message=f"beam and sphere normalisations differ by {100 * d:+.1f} % ± {100 * s:.1f} % (1σ), "
+            f"{abs(d) / s:.1f}σ: the level of p, or the coefficients σt, σs it rests on, is off by more than "
+            "its uncertainty; check σs, the beam radius and the exposure of the unscattered spot",
+        )]
+    if abs(d) > 0.1:
+        within = "" if s is None else f" ± {100 * s:.1f} % (1σ), within its uncertainty"
+        return [QualityFlag(code="normalisation_disagreement", channel=c, severity="info",
+                            message=f"beam and sphere normalisations differ by {100 * d:+.1f} %{within}")]
+    return []
+
+
 def channel_flags(
     ch: str,
     diag: ChannelDiagnostics,
@@ -152,9 +172,5 @@ def channel_flags(
             severity="error" if scale_rel_std > SCALE_ERROR else "warning",
             message=f"the level of p is uncertain by ±{100 * scale_rel_std:.0f} % (1σ): it rests on {how}",
         ))
-    if diag.normalisation_disagreement is not None and abs(diag.normalisation_disagreement) > 0.1:
-        out.append(QualityFlag(
-            code="normalisation_disagreement", channel=c, severity="info",
-            message=f"beam and sphere normalisations differ by {100 * diag.normalisation_disagreement:+.0f} %",
-        ))
+    out += _disagreement_flags(c, diag)
     return out

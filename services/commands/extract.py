@@ -166,7 +166,10 @@ def summary_text(result: Any) -> str:
         if d is not None and d.g_measured is not None and d.mass_measured is not None:
             parts.append(f"({d.g_measured:.3f} of it and {d.mass_measured:.0%} of ∫p dω from measured angles)")
         if d is not None and d.normalisation_disagreement is not None:
-            parts.append(f"normalisations agree to {d.normalisation_disagreement:+.1%}")
+            s = d.normalisation_disagreement_sigma
+            parts.append(f"beam and sphere normalisations differ by {d.normalisation_disagreement:+.1%}"
+                         + ("" if s is None else f" ± {s:.1%}"
+                            + (" (beyond its σ: see the warning)" if abs(d.normalisation_disagreement) > s else "")))
         elif d is not None:
             parts.append("normalisation from the sphere only (no unsaturated beam)")
         lines.append(" ".join(parts))
