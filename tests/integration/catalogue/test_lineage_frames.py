@@ -8,6 +8,7 @@ locally and over HTTP.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -98,3 +99,24 @@ def test_every_version_lists_the_frames_behind_it(tmp_path: Path, kind: str) -> 
     with LiveServer(create_app(CatalogueSettings(database_url=url, api_tokens=TOKENS))) as srv:
         with CatalogueClient(srv.url, token=WRITER) as client:
             check(client)
+
+
+def test_the_lineage_command_prints_the_frames_behind_a_combination(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from phasecat.services.cli import main
+    from phasecat.services.config import get_settings
+
+    url = f"sqlite:///{tmp_path / 'cat'}.sqlite"
+    publish_graph(LocalCatalogue(url))
+    monkeypatch.setenv("PHASECAT_DATABASE_URL", url)
+    get_settings.cache_clear()
+    try:
+        assert main(["lineage", "milk", "--channel", "G", "--version", "5", "--json"]) == 0
+        data = json.loads(capsys.readouterr().out)
+        assert [(f["sha256"], f["file_name"], f["role"], f["rig_id"], f["version"]) for f in data["frames"]] == \
+            _expected("rig-a", "rig-b", version={"rig-a": 1, "rig-b": 2})
+        assert main(["lineage", "milk", "--channel", "G", "--version", "5"]) == 0
+        text = capsys.readouterr().out
+        assert "rig-a-d2 dark rig rig-a" in text and "rig-c" not in text.split("parent")[0], text
+    finally:
+        get_settings.cache_clear()
