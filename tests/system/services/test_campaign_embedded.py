@@ -50,6 +50,11 @@ def test_campaign_run_report_reextract_lineage(tmp_path: Path) -> None:
         verdicts = {r.rig: r for r in report.media[0].rigs}
         assert verdicts["rig-c"].flagged and not verdicts["rig-a"].flagged and not verdicts["rig-b"].flagged, \
             {r: (v.chi2_per_dof, v.reason) for r, v in verdicts.items()}
+        # the diagnosis reads rig-c's 5 % deeper stated tank with its σ
+        bad = report.media[0].rigs[[r.rig for r in report.media[0].rigs].index("rig-c")]
+        assert bad.depth_error is not None and bad.depth_error_sigma is not None
+        assert abs(bad.depth_error - 0.05) < 2 * bad.depth_error_sigma < 0.015, (bad.depth_error, bad.depth_error_sigma)
+        assert "depth_mm ≈" in bad.reason and "% too large" in bad.reason, bad.reason
         combined = report.media[0].combined
         assert combined is not None and combined.rigs == ["rig-a", "rig-b"]
         v_comb = combined.catalogue_versions[Channel.G]
