@@ -164,6 +164,10 @@ def beam_normalisation(
         return
     ratio = beam / d.normalisation_sphere
     d.normalisation_disagreement = float(ratio - 1.0)
+    rel_beam = math.hypot(sp[1] / sp[0], (coef.sigma_s_std or 0.0) / coef.sigma_s,
+                          (coef.sigma_t_std or 0.0) * depth_mm)
+    # the sphere normalisation's own σ is the level uncertainty of the curve before the beam replaces it
+    d.normalisation_disagreement_sigma = float(ratio * math.hypot(rel_beam, outcome.scale_rel_std))
     if mode not in ("auto", "beam"):
         return
     # absolute scale from the beam: the measured samples need no extrapolation; the fill of the
@@ -181,8 +185,17 @@ def beam_normalisation(
     a_near = float(np.sum((w * p * near)[~m]))
     b_far = float(np.sum((w * p * (1.0 - near))[~m]))
     fill_scale = (1.0 - measured_mass - ratio * a_near) / b_far if b_far > 0 else math.nan
-    rel_beam = math.hypot(sp[1] / sp[0], (coef.sigma_s_std or 0.0) / coef.sigma_s,
-                          (coef.sigma_t_std or 0.0) * depth_mm)
+    # the fill is an extrapolation (broad when the data are noisy); only a beam scale that leaves it
+    # almost nothing (or more than five times its mass) is implausible
+    if not (MIN_FILL_SCALE <= fill_scale <= 5.0):
+        outcome.flags.append(
+            QualityFlag(
+                code="normalisation_disagreement", channel=t.channel, severity="warning",
+                message=f"beam normalisation puts {100 * measured_mass:.0f} % of the sphere in the measured "
+                "range, which the fill cannot complete; kept the sphere normalisation",
+            )
+        )
+        return
     sig = np.asarray(t.sigma, float)
     factor = ratio * near + fill_scale * (1.0 - near)
     new_p = np.where(m, p * ratio, p * factor)

@@ -1,5 +1,6 @@
 """``phasecat lineage SLUG --channel G [--version N] [--url URL] [--json]``: everything behind a catalogue
-version — frames (sha256, object key, rig, campaign, capture time, exposure), calibration and its hash,
+version — every frame its numbers depend on, through any number of parents (sha256, file name, role,
+rig, frame set, object key, capture time, exposure), calibration and its hash,
 algorithm and options, coefficients, quality flags, parents and the reason for each version.  Each
 frame is checked against the object store: one whose object is gone is marked missing (``"missing": true``
 in the JSON).
@@ -86,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     elif not data["frames_checked"]:
         print(f"  frames not checked against the store: {data['store_error']}")
     for f in data["frames"]:
-        print(f"  frame {str(f.get('sha256'))[:12]}… {f.get('object_key', '')} {f.get('role', '')} "
+        print(f"  frame {str(f.get('sha256'))[:12]}… {f.get('file_name') or '?'} {f.get('role', '')} "
+              f"rig {f.get('rig_id')} set {f.get('frame_set_id')} (v{f.get('version')}) "
               f"t={f.get('exposure_time_s')} s captured {f.get('captured_at')}"
               + ("  MISSING from the store" if f.get("missing") else ""))
     for p in data["parents"]:
