@@ -161,6 +161,8 @@ def unreachable_message(command: str, args: argparse.Namespace, exc: BaseExcepti
     Classified by the exception's type, so that no optional package is imported to recognise it.
     """
     names = {f"{c.__module__}.{c.__qualname__}" for c in type(exc).__mro__}
+    if "phasecat.services.catalogue.errors.CatalogueUnavailable" in names:
+        return f"phasecat {command}: error: {exc}"
     if "httpx.TransportError" in names:
         request = vars(exc).get("_request")  # set by httpx when the request was built
         tried = str(request.url) if request is not None else (vars(args).get("url") or "the catalogue URL")

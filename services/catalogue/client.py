@@ -7,13 +7,21 @@
 It implements :class:`~phasecat.services.catalogue.service.CatalogueService`, as the local catalogue
 does: code written against that interface runs against a server or a database alike.
 
-Errors come back as :class:`CatalogueClientError` carrying the problem
-document (``status``, ``title``, ``detail``).  The token is sent only in the
-``Authorization`` header and never included in error messages.
+Errors are typed (:mod:`.errors`, all exported here): :class:`CatalogueUnavailable` when the server
+cannot be reached, times out or answers 5xx after the retries; :class:`NotFound` (404),
+:class:`Unauthorized` (401), :class:`Forbidden` (403), :class:`InvalidRequest` (other 4xx, with the
+problem document's detail); all are :class:`CatalogueClientError` (``status``, ``problem``, ``url``) and
+:class:`CatalogueError`.  Each message is one line naming the URL and what to do.  The token is sent
+only in the ``Authorization`` header and never included in error messages.
+
+A request that got no answer is tried again (``retries`` times, with a growing pause) when repeating it
+cannot do anything twice: a refused or timed-out connection (nothing was sent), or a timeout or 5xx
+answer of a GET, HEAD, PUT or DELETE.  A POST that was sent is not repeated.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -35,15 +43,30 @@ from phasecat.schemas.catalogue import (
 from phasecat.schemas.lineage import ResultVersions
 from phasecat.services.config import PhasecatSettings
 
-from .errors import CatalogueClientError
+from .errors import (
+    CatalogueClientError,
+    CatalogueError,
+    CatalogueUnavailable,
+    Forbidden,
+    InvalidRequest,
+    NotFound,
+    Unauthorized,
+    answer_error,
+)
 from .lines import summary_line
 from .service import CatalogueService
 
 API = "/api/v1"
+#: methods whose repetition changes nothing (RFC 9110 §9.2.2): retried after a timeout or a 5xx answer
+IDEMPOTENT = frozenset({"GET", "HEAD", "PUT", "DELETE", "OPTIONS"})
 
 
 class CatalogueClient(CatalogueService):
-    """Client of one catalogue server; ``token`` defaults to ``PHASECAT_API_TOKEN``."""
+    """Client of one catalogue server; ``token`` defaults to ``PHASECAT_API_TOKEN``.
+
+    ``timeout``: seconds per connect and per read; ``retries``: further tries of a request that got no
+    answer or a 5xx (see the module's notes), ``retry_pause_s`` the first pause (doubling, at most 2 s).
+    """
 
     def __init__(
         self,
@@ -51,8 +74,14 @@ class CatalogueClient(CatalogueService):
         *,
         token: str | None = None,
         timeout: float = 30.0,
+        retries: int = 2,
+        retry_pause_s: float = 0.25,
         http: httpx.Client | None = None,
     ) -> None:
+        if retries < 0 or retry_pause_s < 0:
+            raise ValueError(f"retries = {retries!r} and retry_pause_s = {retry_pause_s!r} must be ≥ 0")
+        self.retries = retries
+        self.retry_pause_s = retry_pause_s
         section = PhasecatSettings().catalogue  # built now: the environment of this call, not of the import
         base = base_url or section.url or "http://127.0.0.1:8080"
         if token is None and section.api_token is not None:
@@ -75,16 +104,30 @@ class CatalogueClient(CatalogueService):
     # ------------------------------------------------------------ plumbing
 
     def _request(self, method: str, url: str, **kw: Any) -> httpx.Response:
-        r = self.http.request(method, url, **kw)
-        if r.status_code >= 400:
+        tries = self.retries + 1
+        for attempt in range(1, tries + 1):
+            last = attempt == tries
             try:
-                problem = r.json()
-            except ValueError:
-                problem = {"title": r.reason_phrase, "detail": r.text[:200]}
-            raise CatalogueClientError(
-                r.status_code, problem if isinstance(problem, dict) else {"detail": problem}
-            )
-        return r
+                r = self.http.request(method, url, **kw)
+            except httpx.TransportError as exc:
+                # nothing was sent when the connection failed: any method may be tried again
+                unsent = isinstance(exc, httpx.ConnectError | httpx.ConnectTimeout)
+                if not last and (unsent or method in IDEMPOTENT):
+                    self._pause(attempt)
+                    continue
+                raise answer_error(None, {"detail": _reason(exc)}, method=method,
+                                   url=_full_url(self.http, url, exc), tries=attempt) from exc
+            if r.status_code >= 500 and not last and method in IDEMPOTENT:
+                self._pause(attempt)
+                continue
+            if r.status_code >= 400:
+                raise answer_error(r.status_code, _problem(r), method=method, url=str(r.request.url),
+                                   tries=attempt if r.status_code >= 500 else 1)
+            return r
+        raise AssertionError("unreachable: the last try returns or raises")  # pragma: no cover
+
+    def _pause(self, attempt: int) -> None:
+        time.sleep(min(2.0, self.retry_pause_s * 2 ** (attempt - 1)))
 
     # ------------------------------------------------------------ media
 
@@ -216,9 +259,7 @@ class CatalogueClient(CatalogueService):
     def _ensure_medium(self, slug: str, name: str) -> None:
         try:
             self.get_medium(slug)
-        except CatalogueClientError as exc:
-            if exc.status != 404:
-                raise
+        except NotFound:
             self.put_medium(slug, MediumCreate(name=name))
 
     def publish_draft(self, slug: str, channel: Channel | str, version: int) -> PhaseFunctionVersionSummary:
@@ -279,5 +320,45 @@ class CatalogueClient(CatalogueService):
             return False
 
 
+#: ``phasecat.catalogue.Client``: the short name of the public API
+Client = CatalogueClient
 
-__all__ = ["CatalogueClient", "CatalogueClientError", "summary_line"]
+
+def _problem(r: httpx.Response) -> dict[str, Any]:
+    """The answer's problem document (RFC 9457), or its reason phrase and the start of its text."""
+    try:
+        problem = r.json()
+    except ValueError:
+        return {"title": r.reason_phrase, "detail": r.text[:200]}
+    return problem if isinstance(problem, dict) else {"title": r.reason_phrase, "detail": problem}
+
+
+def _reason(exc: httpx.TransportError) -> str:
+    """Why no answer came, in words (httpx's own text can be empty, e.g. for a read timeout)."""
+    kind = {httpx.ConnectError: "cannot connect", httpx.ConnectTimeout: "connect timed out",
+            httpx.ReadTimeout: "read timed out", httpx.WriteTimeout: "write timed out",
+            httpx.PoolTimeout: "no free connection in time", httpx.RemoteProtocolError: "the connection broke"}
+    words = next((v for k, v in kind.items() if isinstance(exc, k)), type(exc).__name__)
+    text = str(exc).strip()
+    return f"{words} ({text})" if text and text != words else words
+
+
+def _full_url(http: httpx.Client, url: str, exc: httpx.TransportError) -> str:
+    try:
+        return str(exc.request.url)
+    except RuntimeError:  # the request was never built
+        return str(http.base_url.join(url))
+
+
+__all__ = [
+    "CatalogueClient",
+    "CatalogueClientError",
+    "CatalogueError",
+    "CatalogueUnavailable",
+    "Client",
+    "Forbidden",
+    "InvalidRequest",
+    "NotFound",
+    "Unauthorized",
+    "summary_line",
+]

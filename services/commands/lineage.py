@@ -28,12 +28,14 @@ def lineage(database_url: str | None, slug: str, channel: str, version: str, *, 
             token: str | None = None) -> dict[str, Any]:
     """The lineage of a version as JSON data, from the catalogue server at ``url`` or the database."""
     # lazy: the catalogue (SQLAlchemy, httpx: optional extras) and the schemas
-    from ..catalogue.errors import CatalogueClientError, CatalogueError
+    from ..catalogue.errors import CatalogueClientError, CatalogueError, CatalogueUnavailable
     from ..catalogue.factory import open_catalogue
 
     catalogue = open_catalogue(url, database_url=database_url, token=token)
     try:
         return catalogue.lineage(slug, channel, version).model_dump(mode="json")
+    except CatalogueUnavailable:
+        raise  # a service that cannot be reached, not bad input: the CLI's own message and status
     except CatalogueError as exc:
         raise ValueError(exc.detail) from None
     except CatalogueClientError as exc:

@@ -99,10 +99,16 @@ def one_line_errors(func: Any) -> Any:
 
     def run(args: argparse.Namespace) -> int:
         # lazy: the catalogue's errors (no dependency, but the catalogue package), not needed for --help
-        from phasecat.services.catalogue.errors import CatalogueClientError, CatalogueError
+        from phasecat.services.catalogue.errors import (
+            CatalogueClientError,
+            CatalogueError,
+            CatalogueUnavailable,
+        )
 
         try:
             return int(func(args) or 0)
+        except CatalogueUnavailable:
+            raise  # a service that cannot be reached, not bad input: the CLI's own message and status
         except CatalogueError as exc:
             raise ValueError(exc.detail) from None
         except CatalogueClientError as exc:
