@@ -11,12 +11,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .pipelines.api import extract, simulate, synth_frame
+from .pipelines.api import QualityFlagError, extract, simulate, synth_frame
 
 if TYPE_CHECKING:
     from .services.catalogue import client as catalogue
 
-__all__ = ["__version__", "catalogue", "extract", "simulate", "synth_frame"]
+__all__ = ["QualityFlagError", "__version__", "catalogue", "extract", "simulate", "synth_frame"]
 
 
 def __getattr__(name: str) -> Any:

@@ -8,6 +8,7 @@ and return typed results with NumPy arrays.  Heavy modules are imported inside e
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -35,53 +36,113 @@ def _per_channel(name: str, value: float | Sequence[float] | Mapping[str, float]
     return dict(zip(channels, values, strict=True))
 
 
+class QualityFlagError(RuntimeError):
+    """``extract(..., strict=True)``: the result carries error-severity quality flags (as ``phasecat extract
+    --strict`` exits 3).  ``result`` is the full result (written to ``out`` all the same), ``flags`` the
+    error flags."""
+
+    def __init__(self, result: ExtractionResult, flags: Sequence[Any]) -> None:
+        self.result = result
+        self.flags = list(flags)
+        codes = ", ".join(f.code + (f"[{f.channel.value}]" if f.channel else "") for f in self.flags)
+        super().__init__(f"strict: {len(self.flags)} error-severity quality flag(s): {codes}; "
+                         "see result.quality_flags, or call without strict=True to accept the result")
+
+
+#: ExtractionOptions fields that have their own keyword (``options`` does not set them), as on the CLI
+_OWN_KEYWORDS = ("method", "channels", "ms_correction", "n_theta")
+
+
 def extract(
     frames: Sequence[Any],
     *,
     depth_mm: float | None = None,
     pixel_pitch_mm: float | None = None,
     calibration: Any = None,
+    screen_radius_mm: float | None = None,
+    beam_radius_mm: float | None = None,
+    center: tuple[float, float] | None = None,
     sigma_t: float | Sequence[float] | Mapping[str, float] | None = None,
     sigma_s: float | Sequence[float] | Mapping[str, float] | None = None,
+    reference: Any = None,
     method: str = "inverse",
     channels: Sequence[str] = _CHANNELS,
     ms_correction: str = "auto",
+    n_theta: int = 181,
+    options: Mapping[str, Any] | None = None,
     exposure_times_s: Sequence[float] | None = None,
     dark: Any = None,
     flat: Any = None,
+    medium: str | None = None,
+    conditions: Mapping[str, Any] | Any = None,
+    strict: bool = False,
+    truth: Any = None,
+    out: str | Path | None = None,
+    plot: str | Path | None = None,
     progress: bool = False,
 ) -> ExtractionResult:
     """Per-channel phase functions from one capture (one frame or an exposure bracket).
+
+    The keywords are the options of ``phasecat extract`` (``--exposures`` is ``exposure_times_s``,
+    ``--option KEY=VALUE`` is ``options={KEY: VALUE}``, ``--no-progress`` is ``progress=False``); only
+    ``--json`` has none: the result is the return value.
 
     Parameters
     ----------
     frames : sequence
         RAW file paths, bytes, or CFA mosaics (``numpy`` uint16 arrays) of one capture.
     depth_mm : float, optional
-        Liquid depth L above the screen, mm.  Required unless ``calibration`` is given.
+        Liquid depth L above the screen, mm.  Required unless ``calibration`` gives it.
     pixel_pitch_mm : float, optional
-        One pixel's size on the screen, mm.  Required unless ``calibration`` is given.
+        One pixel's size on the screen, mm.  Required unless ``calibration`` gives it; a calibrated
+        mapping wins over it (an ``info`` flag says so).
     calibration : RigCalibration or path, optional
-        A rig calibration (object, or a YAML/JSON file); overrides ``depth_mm`` / ``pixel_pitch_mm``.
+        A rig calibration (object, or a YAML/JSON file); the geometry keywords override it.
+    screen_radius_mm, beam_radius_mm : float, optional
+        Usable screen radius and the (top-hat) beam's radius, mm.
+    center : (float, float), optional
+        Beam centre (x, y) in pixels; found in the image when not given.
     sigma_t, sigma_s : float or per-channel values, optional
         Extinction and scattering coefficients, mm⁻¹.  Without them the phase functions are
         normalised on the sphere and the multiple-scattering correction cannot run.
+    reference : optional
+        A clear-water frame of the same rig: σt and σs are estimated from it.
     method : {"inverse", "exact", "paper"}
         Estimator (``paper`` is the published Eq. 8).
-    channels : sequence of {"R", "G", "B"}
-    ms_correction : {"auto", "on", "off"}
+    channels : sequence of {"R", "G", "B"}; ms_correction : {"auto", "on", "off"}; n_theta : int (θ grid)
+    options : mapping, optional
+        Estimator tuning, the other fields of ``ExtractionOptions``: ``regularisation_rule``,
+        ``normalisation``, ``ms_method``, ``ms_max_iterations``, ``ms_seed``, ``ms_photons``,
+        ``ms_max_ratio``, ``ms_final_photons`` …  An unknown key is refused with the nearest valid one.
     exposure_times_s : sequence of float, optional
         Per frame, when arrays are given (RAW files carry their own).
     dark, flat : optional
         Dark frame and flat field of the same sensor.
-    progress : bool
-        Show progress bars on stderr.
+    medium : str, optional
+        Catalogue slug of the medium, kept in the result (for publishing).
+    conditions : mapping or MeasurementConditions, optional
+        Measurement conditions kept in the result, e.g. ``{"dilution": "1/100", "temperature_c": 20}``.
+    strict : bool
+        Raise :class:`QualityFlagError` when a quality flag has error severity (after writing ``out``
+        and ``plot``); its ``result`` attribute holds the result.
+    truth : optional
+        The true phase function(s) of a synthetic capture, drawn dashed on ``plot``: a sidecar JSON
+        written with the frames, a spec such as ``"hg:0.9"``, a model or a mapping channel → either.
+    out, plot : path, optional
+        Also write the result as JSON (atomically) / its figure as PNG.
+    progress : bool (progress bars on stderr)
 
     Returns
     -------
     ExtractionResult
         ``result.channels[i]`` holds θ (radians), p (sr⁻¹, ∫p dω = 1), σ and the measured mask;
-        ``result.table(channel)`` returns them as NumPy arrays.
+        ``result.table(channel)`` returns them as NumPy arrays, ``result.plot()`` draws them and
+        ``result.to_csv()`` / ``result.to_dataframe()`` tabulate them.
+
+    Raises
+    ------
+    ValueError
+        A refused option, in one line naming it (``QualityFlagError``: see ``strict``).
 
     Examples
     --------
@@ -97,31 +158,49 @@ def extract(
     >>> table.channel.value, abs(table.g - 0.85) < 0.05          # truth: HG g = 0.85
     ('G', True)
     """
-    from ..schemas import (
-        ChannelCoefficients,
-        EstimatorMethod,
-        ExtractionOptions,
-        MsCorrection,
-        RigCalibration,
-    )
-    from .extract import extract_frame_set
+    from ._extract_api import run_extraction
 
-    if calibration is None:
-        if depth_mm is None or pixel_pitch_mm is None:
-            raise ValueError("depth_mm and pixel_pitch_mm are required when no calibration is given")
-        calibration = RigCalibration(rig_id="python-api", depth_mm=depth_mm, pixel_pitch_mm=pixel_pitch_mm)
-    elif not isinstance(calibration, RigCalibration):
-        calibration = RigCalibration.from_file(calibration)
-    coefficients = None
+    result = run_extraction(
+        list(frames), depth_mm=depth_mm, pixel_pitch_mm=pixel_pitch_mm, calibration=calibration,
+        screen_radius_mm=screen_radius_mm, beam_radius_mm=beam_radius_mm, center=center,
+        coefficients=_coefficients(sigma_t, sigma_s, channels), reference=reference,
+        options=_options(options, method=method, channels=channels, ms_correction=ms_correction, n_theta=n_theta),
+        exposure_times_s=exposure_times_s, dark=dark, flat=flat, medium=medium, conditions=conditions,
+        truth=truth, out=out, plot=plot, progress=progress,
+    )
+    errors = [f for f in result.quality_flags if f.severity == "error"]
+    if strict and errors:
+        raise QualityFlagError(result, errors)
+    return result
+
+
+def _coefficients(sigma_t: Any, sigma_s: Any, channels: Sequence[str]) -> dict[str, Any] | None:
+    from ..schemas import ChannelCoefficients
+
     if (sigma_t is None) != (sigma_s is None):
         raise ValueError("give both sigma_t and sigma_s, or neither")
-    if sigma_t is not None and sigma_s is not None:
-        st, ss = _per_channel("sigma_t", sigma_t, channels), _per_channel("sigma_s", sigma_s, channels)
-        coefficients = {c: ChannelCoefficients(sigma_t=st[c], sigma_s=ss[c]) for c in channels}
-    options = ExtractionOptions(method=EstimatorMethod(method), channels=list(channels),
-                                ms_correction=MsCorrection(ms_correction))
-    return extract_frame_set(list(frames), calibration=calibration, options=options, coefficients=coefficients,
-                             exposure_times_s=exposure_times_s, dark=dark, flat=flat, progress=progress)
+    if sigma_t is None or sigma_s is None:
+        return None
+    st, ss = _per_channel("sigma_t", sigma_t, channels), _per_channel("sigma_s", sigma_s, channels)
+    return {c: ChannelCoefficients(sigma_t=st[c], sigma_s=ss[c]) for c in channels}
+
+
+def _options(options: Mapping[str, Any] | None, **own: Any) -> Any:
+    """ExtractionOptions of the keywords and ``options``; a refused value is one line naming it."""
+    from pydantic import ValidationError
+
+    from ..schemas import ExtractionOptions
+    from ..schemas.common import one_line
+
+    given = dict(options or {})
+    for key in _OWN_KEYWORDS:
+        if key in given:
+            raise ValueError(f"options[{key!r}]: pass it as the keyword {key}=")
+    data = {**own, "channels": list(own["channels"]), **given}
+    try:
+        return ExtractionOptions.model_validate(data)
+    except ValidationError as exc:
+        raise ValueError(one_line(exc, prefix="options.")) from None
 
 
 def simulate(

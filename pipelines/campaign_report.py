@@ -92,7 +92,7 @@ def _ratio_png(medium: MediumReport, channel: Channel) -> str:
     th = comb.theta_array()
     cv = comb.values_array()
     common = np.asarray(comb.measured, bool)
-    fig, ax = plt.subplots(figsize=(6.2, 3.2))
+    fig, ax = plt.subplots(figsize=(7.4, 3.2), layout="constrained")
     for i, rig in enumerate(medium.rigs):
         table = next((t for t in rig.curves if t.channel == channel), None)
         if table is None:
@@ -102,7 +102,7 @@ def _ratio_png(medium: MediumReport, channel: Channel) -> str:
         r = np.where(common, v / np.maximum(cv, 1e-300), np.nan)
         band = np.where(common, 2 * s / np.maximum(cv, 1e-300), np.nan)
         deg = np.degrees(th)
-        style = "--" if rig.flagged else "-"
+        style = "-." if rig.flagged else "-"
         ax.plot(deg, r, style, color=f"C{i}", lw=1.4, label=f"{rig.rig}{' (flagged)' if rig.flagged else ''}")
         ax.fill_between(deg, r - band, r + band, color=f"C{i}", alpha=0.15, lw=0)
     ax.axhline(1.0, color="k", lw=0.8)
@@ -113,12 +113,12 @@ def _ratio_png(medium: MediumReport, channel: Channel) -> str:
 
     ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
     ax.xaxis.set_minor_formatter(NullFormatter())
-    ax.set_xlabel("θ (degrees, common measured range)")
+    ax.set_xlabel("θ (degrees, common measured range, log scale)")
     ax.set_ylabel("p_rig / p_combined")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    # outside the data, as every phase-function figure (pipelines.plotting)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
     ax.set_title(f"{medium.slug} {channel.value}: each rig against the combination (±2σ)", fontsize=9)
-    fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
@@ -134,7 +134,7 @@ def _curves_png(medium: MediumReport, channel: Channel, scratch: Path, truth: An
             curves.append(Curve(f"{rig.rig}{' (flagged)' if rig.flagged else ''}", table.theta_array(),
                                 table.values_array(), sigma=np.asarray(table.sigma) if table.sigma else None,
                                 measured=np.asarray(table.measured) if table.measured else None,
-                                style="--" if rig.flagged else "-"))
+                                style="-." if rig.flagged else "-"))
     comb = next(t for t in medium.combined.channels if t.channel == channel)
     curves.append(Curve("combined", comb.theta_array(), comb.values_array(), sigma=np.asarray(comb.sigma),
                         measured=np.asarray(comb.measured), style="-"))
@@ -142,7 +142,7 @@ def _curves_png(medium: MediumReport, channel: Channel, scratch: Path, truth: An
         from .phase import phase_grid
 
         theta = phase_grid(g=min(max(float(truth.mean_cosine()), 0.0), 0.99), n=721)
-        curves.append(Curve("truth", theta, truth.pdf(theta), style=":"))
+        curves.append(Curve("truth", theta, truth.pdf(theta), style=":", reference=True))
     path = plot_phase_functions(curves, scratch / f"{medium.slug}_{channel.value}.png",
                                 title=f"{medium.name or medium.slug} — channel {channel.value}")
     return _png_data_uri(path)
@@ -184,7 +184,7 @@ def _response_png(rigs: Sequence[RigSummary]) -> str:
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(5.5, 3.4), dpi=100)
+    fig = Figure(figsize=(7.0, 3.4), dpi=100, layout="constrained")
     ax = fig.add_subplot()
     for r in rigs:
         t = r.screen_response
@@ -199,9 +199,8 @@ def _response_png(rigs: Sequence[RigSummary]) -> str:
         ax.fill_between(deg, v - s, v + s, color=line.get_color(), alpha=0.25, linewidth=0)
     ax.set_xlabel("incidence angle θ (°)")
     ax.set_ylabel("screen response T(θ)")
-    ax.set_title("diffuser response per rig (±1σ band; dotted: extrapolated)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    ax.set_title("diffuser response per rig (±1σ band; dotted: extrapolated)", fontsize=9)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
@@ -231,7 +230,7 @@ def render_html(report: CampaignReport, *, truth: Mapping[str, Mapping[str, Any]
                 errors: Mapping[str, Mapping[str, Mapping[str, float]]] | None = None) -> str:
     """The report as one self-contained HTML page.
 
-    ``truth``: slug → channel → PhaseModel drawn dashed (synthetic campaigns); ``errors``: slug →
+    ``truth``: slug → channel → PhaseModel drawn dotted (synthetic campaigns); ``errors``: slug →
     channel → {label: relative rms error} shown as a table.
     """
     e = html.escape

@@ -8,6 +8,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+from collections.abc import Sequence
 from datetime import datetime
 from enum import StrEnum
 from typing import Any, ClassVar, Literal, Self
@@ -328,6 +330,34 @@ class ExtractionResult(PhasecatModel):
             if t.channel == Channel(channel):
                 return t
         raise KeyError(f"no table for channel {channel!r}")
+
+    # The views below import their modules (matplotlib, pandas) on the call: the schemas stay light.
+
+    def plot(self, path: str | os.PathLike[str] | None = None, *, channels: Sequence[str] | None = None,
+             log_theta: bool = False, polar: bool = False, ax: Any = None, truth: Any = None,
+             title: str | None = None) -> Any:
+        """The phase functions as a figure (matplotlib ``Figure``, returned; a PNG at ``path`` too):
+        p(θ) on a log axis against θ in degrees over the measured range and some fill (``log_theta``:
+        a log angle axis for the forward peak), the fill dashed, the ±1σ band, the legend outside;
+        ``polar``: log₁₀ p on a polar plot.  ``ax``: draw into these axes (polar ones for ``polar``);
+        ``channels``: a subset; ``truth``: channel → phase model drawn dotted."""
+        from ..pipelines.plotting import plot_result
+
+        return plot_result(self, path, channels=channels, log_theta=log_theta, polar=polar, ax=ax,
+                           truth=truth, title=title)
+
+    def to_csv(self, path: str | os.PathLike[str] | None = None) -> str:
+        """CSV text, one row per channel and sample (written to ``path`` too): channel, theta_deg,
+        theta_rad, p_sr, sigma_sr, measured; ``#`` lines first state the units."""
+        from ..pipelines.result_tables import result_csv
+
+        return result_csv(self, path)
+
+    def to_dataframe(self) -> Any:
+        """The rows of :meth:`to_csv` as a pandas ``DataFrame`` (needs ``pip install 'phasecat[pandas]'``)."""
+        from ..pipelines.result_tables import result_dataframe
+
+        return result_dataframe(self)
 
 
 # ---------------------------------------------------------------- simulation
