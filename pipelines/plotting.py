@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -320,7 +321,7 @@ def draw_curves(
         ax.set_ylim(*decade_limits(min(lo_all), max(hi_all)))
     ax.yaxis.set_major_locator(LogLocator(base=10, numticks=MAX_DECADES + 2))
     ax.yaxis.set_major_formatter(LogFormatterMathtext(base=10, labelOnlyBase=True))
-    ax.yaxis.set_minor_locator(LogLocator(base=10, subs=np.arange(2, 10), numticks=12 * MAX_DECADES))
+    ax.yaxis.set_minor_locator(LogLocator(base=10, subs=[float(k) for k in range(2, 10)], numticks=12 * MAX_DECADES))
     ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("scattering angle θ (degrees" + (", log scale)" if log_theta else ")"))
     ax.set_ylabel("p(θ)  [sr⁻¹, ∫p dω = 1]")
@@ -464,7 +465,7 @@ def render_png(
 
 def plot_result(
     result: Any,
-    path: str | Path | None = None,
+    path: str | os.PathLike[str] | None = None,
     *,
     channels: Sequence[str] | None = None,
     log_theta: bool = False,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ def result_rows(result: Any) -> list[tuple[str, float, float, float, float | Non
     return rows
 
 
-def result_csv(result: Any, path: str | Path | None = None) -> str:
+def result_csv(result: Any, path: str | os.PathLike[str] | None = None) -> str:
     """The CSV text of ``result`` (written to ``path`` too, when given)."""
     buf = io.StringIO()
     buf.write("# phasecat extraction result: p(θ) per colour channel, one row per sample\n")

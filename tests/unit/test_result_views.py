@@ -76,3 +76,13 @@ def test_schemas_and_csv_stay_light() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          cwd=Path(__file__).resolve().parents[2])
     assert out.returncode == 0, out.stderr
+
+
+def test_the_named_extra_installs_pandas() -> None:
+    import tomllib
+
+    from phasecat.pipelines.result_tables import PANDAS_HINT
+
+    project = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]
+    assert PANDAS_HINT == "pip install 'phasecat[pandas]'"
+    assert any(d.startswith("pandas") for d in project["optional-dependencies"]["pandas"])
