@@ -98,8 +98,10 @@ class Curve:
 
 
 def curve_from_table(table: Any, *, label: str | None = None, style: str = "-", g_std: float | None = None,
-                     g_measured: float | None = None) -> Curve:
-    """A :class:`Curve` from a ``PhaseFunctionTable`` (its θ, values, σ, measured mask, channel, g)."""
+                     g_measured: float | None = None, channel_colours: bool = True) -> Curve:
+    """A :class:`Curve` from a ``PhaseFunctionTable`` (its θ, values, σ, measured mask, channel, g);
+    ``channel_colours=False``: matplotlib's colour cycle instead of the channel's colour (to compare
+    tables of one channel, e.g. two versions)."""
     ch = getattr(table.channel, "value", table.channel)
     return Curve(
         label=label or str(ch),
@@ -107,7 +109,7 @@ def curve_from_table(table: Any, *, label: str | None = None, style: str = "-", 
         values=np.asarray(table.values, float),
         sigma=None if table.sigma is None else np.asarray(table.sigma, float),
         measured=None if table.measured is None else np.asarray(table.measured, bool),
-        channel=str(ch),
+        channel=str(ch) if channel_colours else None,
         style=style,
         g=getattr(table, "g", None),
         g_std=g_std,
