@@ -12,7 +12,6 @@ import base64
 import html
 import io
 import math
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ from ..schemas.campaign import (
     RigSummary,
 )
 from .campaign import ConsistencyResult, check_consistency
-from .plotting import Curve, plot_phase_functions
+from .plotting import Curve, draw_phase_functions
 
 
 def medium_report(
@@ -76,23 +75,25 @@ def medium_report(
 # ---------------------------------------------------------------- html
 
 
-def _png_data_uri(path: Path) -> str:
-    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+def _figure_uri(fig: Any) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _ratio_png(medium: MediumReport, channel: Channel) -> str:
-    """Each rig's curve divided by the combination over the common range, with its ±2σ band."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+def ratio_figure(medium: MediumReport, channel: Channel) -> Any:
+    """Each rig's curve divided by the combination over the common range (log θ), with its ±2σ band;
+    a matplotlib ``Figure``, the legend outside the data."""
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
 
     assert medium.combined is not None
     comb = next(t for t in medium.combined.channels if t.channel == channel)
     th = comb.theta_array()
     cv = comb.values_array()
     common = np.asarray(comb.measured, bool)
-    fig, ax = plt.subplots(figsize=(7.4, 3.2), layout="constrained")
+    fig = Figure(figsize=(7.4, 3.2), layout="constrained")
+    ax = fig.add_subplot()
     for i, rig in enumerate(medium.rigs):
         table = next((t for t in rig.curves if t.channel == channel), None)
         if table is None:
@@ -109,9 +110,7 @@ def _ratio_png(medium: MediumReport, channel: Channel) -> str:
     lo, hi = np.degrees(th[common][[0, -1]])
     ax.set_xlim(lo, hi)
     ax.set_xscale("log")
-    from matplotlib.ticker import FormatStrFormatter, NullFormatter
-
-    ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_major_formatter(FormatStrFormatter("%g°"))
     ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("θ (degrees, common measured range, log scale)")
     ax.set_ylabel("p_rig / p_combined")
@@ -119,13 +118,14 @@ def _ratio_png(medium: MediumReport, channel: Channel) -> str:
     # outside the data, as every phase-function figure (pipelines.plotting)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
     ax.set_title(f"{medium.slug} {channel.value}: each rig against the combination (±2σ)", fontsize=9)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    return fig
 
 
-def _curves_png(medium: MediumReport, channel: Channel, scratch: Path, truth: Any | None) -> str:
+def curves_figure(medium: MediumReport, channel: Channel, truth: Any | None = None) -> Any:
+    """Every rig's curve (a flagged one dash-dotted), the combination and the truth (dotted) of one
+    channel, drawn by :func:`~phasecat.pipelines.plotting.draw_phase_functions`: a matplotlib ``Figure``."""
+    from .plotting import new_figure
+
     assert medium.combined is not None
     curves = []
     for rig in medium.rigs:
@@ -143,9 +143,9 @@ def _curves_png(medium: MediumReport, channel: Channel, scratch: Path, truth: An
 
         theta = phase_grid(g=min(max(float(truth.mean_cosine()), 0.0), 0.99), n=721)
         curves.append(Curve("truth", theta, truth.pdf(theta), style=":", reference=True))
-    path = plot_phase_functions(curves, scratch / f"{medium.slug}_{channel.value}.png",
-                                title=f"{medium.name or medium.slug} — channel {channel.value}")
-    return _png_data_uri(path)
+    fig = new_figure(True)
+    draw_phase_functions(fig, curves, title=f"{medium.name or medium.slug} — channel {channel.value}")
+    return fig
 
 
 def _fmt(x: float | None, spec: str = ".2f") -> str:
@@ -160,6 +160,7 @@ th { background: #f3f3f3; }
 tr.flagged td { background: #fde8e8; }
 .ok { color: #1a7f37; font-weight: 600; } .bad { color: #b42318; font-weight: 600; }
 img { max-width: 100%; } .plots { display: flex; flex-wrap: wrap; gap: 1em; }
+figure.channel-plots { margin: 0; padding: 0.4em; background: #fff; }
 .note { color: #555; font-size: 0.9em; }
 """
 
@@ -247,49 +248,51 @@ def render_html(report: CampaignReport, *, truth: Mapping[str, Mapping[str, Any]
     parts.append("<ul>" + "".join(f"<li><a href='#{e(m.slug)}'>{e(m.name or m.slug)}</a>"
                                   f"{' — <span class=bad>flagged: ' + e(', '.join(r.rig for r in m.rigs if r.flagged)) + '</span>' if any(r.flagged for r in m.rigs) else ''}"
                                   f"</li>" for m in report.media) + "</ul>")
-    with tempfile.TemporaryDirectory(prefix="phasecat-report-") as tmp:
-        scratch = Path(tmp)
-        for m in report.media:
-            parts.append(f"<h2 id='{e(m.slug)}'>{e(m.name or m.slug)} <code>{e(m.slug)}</code></h2>")
-            cond = m.conditions.model_dump(exclude_none=True)
-            if cond:
-                parts.append("<p>" + "; ".join(f"<b>{e(k)}</b>: {e(str(v))}" for k, v in cond.items()) + "</p>")
-            parts += [f"<p class='note'>{e(n)}</p>" for n in m.notes]
-            parts.append("<table><tr><th>rig</th><th>χ²/dof</th><th>angles</th><th>per channel</th>"
-                         "<th>angle scale s</th><th>verdict</th><th>reason</th></tr>")
-            for r in m.rigs:
-                per = ", ".join(f"{c.channel.value} {_fmt(c.chi2_per_dof)}" for c in r.channels)
-                verdict = "<span class=bad>flagged</span>" if r.flagged else "<span class=ok>consistent</span>"
-                parts.append(f"<tr class='{'flagged' if r.flagged else ''}'><td>{e(r.rig)}</td>"
-                             f"<td>{_fmt(r.chi2_per_dof)}</td><td>{r.dof}</td><td>{e(per)}</td>"
-                             f"<td>{_fmt(r.angle_scale, '.3f')}</td><td>{verdict}</td><td>{e(r.reason)}</td></tr>")
+    for m in report.media:
+        parts.append(f"<h2 id='{e(m.slug)}'>{e(m.name or m.slug)} <code>{e(m.slug)}</code></h2>")
+        cond = m.conditions.model_dump(exclude_none=True)
+        if cond:
+            parts.append("<p>" + "; ".join(f"<b>{e(k)}</b>: {e(str(v))}" for k, v in cond.items()) + "</p>")
+        parts += [f"<p class='note'>{e(n)}</p>" for n in m.notes]
+        parts.append("<table><tr><th>rig</th><th>χ²/dof</th><th>angles</th><th>per channel</th>"
+                     "<th>angle scale s</th><th>verdict</th><th>reason</th></tr>")
+        for r in m.rigs:
+            per = ", ".join(f"{c.channel.value} {_fmt(c.chi2_per_dof)}" for c in r.channels)
+            verdict = "<span class=bad>flagged</span>" if r.flagged else "<span class=ok>consistent</span>"
+            parts.append(f"<tr class='{'flagged' if r.flagged else ''}'><td>{e(r.rig)}</td>"
+                         f"<td>{_fmt(r.chi2_per_dof)}</td><td>{r.dof}</td><td>{e(per)}</td>"
+                         f"<td>{_fmt(r.angle_scale, '.3f')}</td><td>{verdict}</td><td>{e(r.reason)}</td></tr>")
+        parts.append("</table>")
+        if m.combined is not None:
+            parts.append("<table><tr><th>channel</th><th>combined from</th><th>common range (°)</th>"
+                         "<th>g</th><th>median σ/p in range</th></tr>")
+            for t in m.combined.channels:
+                meas = np.asarray(t.measured, bool)
+                th = np.degrees(t.theta_array()[meas])
+                rel = np.asarray(t.sigma)[meas] / np.maximum(t.values_array()[meas], 1e-300)
+                parts.append(f"<tr><td>{t.channel.value}</td><td>{e(', '.join(m.combined.rigs))}</td>"
+                             f"<td>{th[0]:.2f}–{th[-1]:.2f}</td><td>{t.g:.4f}</td>"
+                             f"<td>{100 * float(np.median(rel)):.1f} %</td></tr>")
             parts.append("</table>")
-            if m.combined is not None:
-                parts.append("<table><tr><th>channel</th><th>combined from</th><th>common range (°)</th>"
-                             "<th>g</th><th>median σ/p in range</th></tr>")
-                for t in m.combined.channels:
-                    meas = np.asarray(t.measured, bool)
-                    th = np.degrees(t.theta_array()[meas])
-                    rel = np.asarray(t.sigma)[meas] / np.maximum(t.values_array()[meas], 1e-300)
-                    parts.append(f"<tr><td>{t.channel.value}</td><td>{e(', '.join(m.combined.rigs))}</td>"
-                                 f"<td>{th[0]:.2f}–{th[-1]:.2f}</td><td>{t.g:.4f}</td>"
-                                 f"<td>{100 * float(np.median(rel)):.1f} %</td></tr>")
-                parts.append("</table>")
-                if errors and m.slug in errors:
-                    labels = sorted({k for ch in errors[m.slug].values() for k in ch})
-                    parts.append("<table><tr><th>channel</th>" + "".join(f"<th>{e(k)}</th>" for k in labels) + "</tr>")
-                    for ch, row in errors[m.slug].items():
-                        parts.append(f"<tr><td>{e(ch)}</td>" + "".join(
-                            f"<td>{_fmt(100 * row[k], '.1f') + ' %' if k in row else '—'}</td>" for k in labels) + "</tr>")
-                    parts.append("</table><p class='note'>relative rms error against the truth over the measured "
-                                 "range.</p>")
-                parts.append("<div class='plots'>")
-                for t in m.combined.channels:
-                    model = (truth or {}).get(m.slug, {}).get(t.channel.value)
-                    parts.append(f"<img alt='{e(m.slug)} {t.channel.value} curves' "
-                                 f"src='{_curves_png(m, t.channel, scratch, model)}'>")
-                    parts.append(f"<img alt='{e(m.slug)} {t.channel.value} ratios' src='{_ratio_png(m, t.channel)}'>")
-                parts.append("</div>")
+            if errors and m.slug in errors:
+                labels = sorted({k for ch in errors[m.slug].values() for k in ch})
+                parts.append("<table><tr><th>channel</th>" + "".join(f"<th>{e(k)}</th>" for k in labels) + "</tr>")
+                for ch, row in errors[m.slug].items():
+                    parts.append(f"<tr><td>{e(ch)}</td>" + "".join(
+                        f"<td>{_fmt(100 * row[k], '.1f') + ' %' if k in row else '—'}</td>" for k in labels) + "</tr>")
+                parts.append("</table><p class='note'>relative rms error against the truth over the measured "
+                             "range.</p>")
+            parts.append(f"<div class='plots' id='plots-{e(m.slug)}'>")
+            for t in m.combined.channels:
+                model = (truth or {}).get(m.slug, {}).get(t.channel.value)
+                # one block per channel (an anchor to link to, and to take a screenshot of)
+                parts.append(f"<figure class='channel-plots' id='plots-{e(m.slug)}-{t.channel.value}'>")
+                parts.append(f"<img alt='{e(m.slug)} {t.channel.value} curves' "
+                             f"src='{_figure_uri(curves_figure(m, t.channel, model))}'>")
+                parts.append(f"<img alt='{e(m.slug)} {t.channel.value} ratios' "
+                             f"src='{_figure_uri(ratio_figure(m, t.channel))}'>")
+                parts.append("</figure>")
+            parts.append("</div>")
     parts.append("</body></html>")
     return "\n".join(parts)
 

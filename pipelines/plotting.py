@@ -429,7 +429,8 @@ def ring_label(exponent: int) -> str:
     return f"10$^{{{exponent}}}$"
 
 
-def _figure(polar: bool) -> Any:
+def new_figure(polar: bool) -> Any:
+    """A figure of the size and layout of :func:`plot_phase_functions` (two panels with ``polar``)."""
     from matplotlib.figure import Figure
 
     return Figure(figsize=(12.8, 6.0) if polar else (8.4, 4.6), layout="constrained")
@@ -446,7 +447,7 @@ def plot_phase_functions(
 ) -> Path:
     """Write a PNG of :func:`draw_phase_functions` to ``path``; returns the path."""
     path = Path(path)
-    fig = _figure(polar)
+    fig = new_figure(polar)
     draw_phase_functions(fig, curves, title=title, polar=polar, log_theta=log_theta)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, format="png")
@@ -458,7 +459,7 @@ def render_png(
     dpi: int = 110,
 ) -> bytes:
     """PNG bytes of :func:`draw_phase_functions` (no pyplot state: safe in threads with one figure each)."""
-    fig = _figure(polar)
+    fig = new_figure(polar)
     draw_phase_functions(fig, curves, title=title, polar=polar, log_theta=log_theta)
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format="png")
