@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 
 .DEFAULT_GOAL := help
 
-.PHONY: help venv demo test test-fast bench lint schemas clean up down check-deploy
+.PHONY: help venv demo screenshot test test-fast bench lint schemas clean up down check-deploy
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  make %-10s %s\n", $$1, $$2}'
@@ -26,6 +26,12 @@ venv: $(STAMP) ## create .venv and install Phasecat with its test extras
 
 demo: $(STAMP) ## run a whole synthetic campaign in embedded mode (no servers) into demo-output/
 	$(PY) -m phasecat.services.demo --out demo-output
+
+# the plots of one medium's channel in the campaign report that `make demo` wrote, for docs/campaigns.md
+REPORT_PLOTS ?= \#plots-milk-diluted-G
+screenshot: $(STAMP) ## docs/campaign-report.png from demo-output/campaign-report/ (run `make demo` first)
+	$(PY) -m phasecat.testing.screenshot demo-output/campaign-report/index.html docs/campaign-report.png \
+		--selector '$(REPORT_PLOTS)'
 
 test: $(STAMP) ## run every test: tests/unit, tests/integration, tests/system (starts its own servers)
 	$(PY) -m pytest $(PYTEST_ARGS)
