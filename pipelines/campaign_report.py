@@ -85,7 +85,7 @@ def ratio_figure(medium: MediumReport, channel: Channel) -> Any:
     """Each rig's curve divided by the combination over the common range (log θ), with its ±2σ band;
     a matplotlib ``Figure``, the legend outside the data."""
     from matplotlib.figure import Figure
-    from matplotlib.ticker import FormatStrFormatter, NullFormatter
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
     assert medium.combined is not None
     comb = next(t for t in medium.combined.channels if t.channel == channel)
@@ -110,6 +110,7 @@ def ratio_figure(medium: MediumReport, channel: Channel) -> Any:
     lo, hi = np.degrees(th[common][[0, -1]])
     ax.set_xlim(lo, hi)
     ax.set_xscale("log")
+    ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))  # 1°, 2°, 5°, 10°, 20°, 50°
     ax.xaxis.set_major_formatter(FormatStrFormatter("%g°"))
     ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("θ (degrees, common measured range, log scale)")

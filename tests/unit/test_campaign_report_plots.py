@@ -58,6 +58,10 @@ def test_ratio_figure() -> None:
     comb = m.combined.channels[0]
     common = np.degrees(np.asarray(comb.theta)[np.asarray(comb.measured, bool)])
     assert ax.get_xlim() == pytest.approx((common[0], common[-1]))
+    FigureCanvasAgg(fig).draw()
+    lo, hi = ax.get_xlim()
+    labelled = [lab.get_text() for t, lab in zip(ax.get_xticks(), ax.get_xticklabels(), strict=True) if lo <= t <= hi]
+    assert len(labelled) >= 3 and all(t.endswith("°") for t in labelled), labelled  # 2–50°: 2°, 5°, 10°, 20°
 
 
 def test_each_channel_has_its_plot_block(tmp_path: Path) -> None:
