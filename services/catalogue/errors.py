@@ -67,6 +67,10 @@ class CatalogueClientError(CatalogueError):
         self.tries = tries
         super().__init__(self._message())
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # picklable (a task queue's result backend, multiprocessing), keyword arguments included
+        return (_rebuild, (type(self), self.status, self.problem, self.method, self.url, self.tries))
+
     def _message(self) -> str:
         request = f"{self.method} {self.url}".strip() or "catalogue request"
         title = _flat(self.problem.get("title", ""))
@@ -77,6 +81,11 @@ class CatalogueClientError(CatalogueError):
         if self.tries > 1:
             answer += f" (after {self.tries} tries)"
         return f"{request}: {answer}; {self.hint}"
+
+
+def _rebuild(cls: type[CatalogueClientError], status: int | None, problem: dict[str, Any], method: str, url: str,
+             tries: int) -> CatalogueClientError:
+    return cls(status, problem, method=method, url=url, tries=tries)
 
 
 def _flat(text: Any, limit: int = 300) -> str:

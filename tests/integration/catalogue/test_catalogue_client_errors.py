@@ -6,6 +6,7 @@ Every message is one line naming the URL and what to do; no token in it."""
 from __future__ import annotations
 
 import json
+import pickle
 import socket
 import threading
 from collections.abc import Iterator
@@ -57,6 +58,7 @@ def test_answers_of_a_live_server_are_typed(server: str) -> None:
         with pytest.raises(cat.NotFound) as nf:
             c.get_medium("no-such-medium")
         assert isinstance(nf.value, cat.CatalogueClientError) and nf.value.status == 404
+        assert str(pickle.loads(pickle.dumps(nf.value))) == str(nf.value)
         _one_line(nf.value, f"{server}/api/v1/media/no-such-medium", "404", "no medium 'no-such-medium'",
                   "phasecat catalogue ls")
 
@@ -102,6 +104,8 @@ def test_a_closed_port_is_unavailable_after_the_retries() -> None:
         c.list_media()
     exc = info.value
     assert exc.status is None and exc.tries == 3 and isinstance(exc, cat.CatalogueError)
+    copy = pickle.loads(pickle.dumps(exc))
+    assert type(copy) is type(exc) and str(copy) == str(exc) and copy.url == exc.url
     _one_line(exc, f"GET {url}/api/v1/media", "cannot connect", "after 3 tries", "phasecat catalogue serve",
               "PHASECAT_CATALOGUE_URL")
 
