@@ -62,7 +62,7 @@ def extract_frame_set(
     coefficients: Mapping[Any, ChannelCoefficients] | None = None,
     dark: FrameInput | None = None,
     flat: FrameInput | None = None,
-    reference: FrameInput | None = None,
+    reference: FrameInput | Sequence[FrameInput] | None = None,
     exposure_times_s: Sequence[float] | None = None,
     truth: Mapping[Any, Any] | None = None,
     progress: bool = False,
@@ -76,7 +76,8 @@ def extract_frame_set(
         options: estimator, channels, multiple-scattering correction, grid sizes.
         coefficients: σt, σs per channel (mm⁻¹) when known.
         dark, flat: optional dark frame and flat field (same sensor size).
-        reference: optional clear-water frame of the same rig (same gain): σt and σs from it.
+        reference: optional clear-water frame of the same rig (same gain), or a bracket of them (a
+            list): σt and σs from it.
         exposure_times_s: per frame, when the files do not carry them.
         truth: only used by plots/benchmarks (ignored here).
         progress: tqdm progress bars (on stderr) for brackets and for the rounds of the
@@ -108,7 +109,7 @@ def _extract(
     coefficients: Mapping[Any, ChannelCoefficients] | None,
     dark: FrameInput | None,
     flat: FrameInput | None,
-    reference: FrameInput | None,
+    reference: FrameInput | Sequence[FrameInput] | None,
     exposure_times_s: Sequence[float] | None,
     progress: bool,
     ms_progress: RoundCallback | None = None,
@@ -128,7 +129,8 @@ def _extract(
     decoded = decode(frames, channels=chans, exposure_times_s=exposure_times_s, progress=progress)
     dark_f = decode([dark], channels=chans, role="dark frame")[0] if dark is not None else None
     flat_f = decode([flat], channels=chans, role="flat field")[0] if flat is not None else None
-    ref_f = decode([reference], channels=chans, role="reference frame")[0] if reference is not None else None
+    refs = list(reference) if isinstance(reference, (list, tuple)) else [reference]
+    ref_f = decode(refs, channels=chans, role="reference frame") if reference is not None else None
     timings["decode"] = time.perf_counter() - t0
 
     # 2. the front end: centre, region, mosaic, radial profiles, the spot (and the beam radius used)

@@ -354,23 +354,25 @@ def add_center_error(
 
 
 def reference_profiles(
-    ref: Any, calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float
+    ref: Any | Sequence[Any], calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float
 ) -> dict[int, RadialProfile]:
-    """Radial profiles of a clear-water reference frame, out to where its spot power is measured.
+    """Radial profiles of a clear-water reference frame (or a bracket of them, merged like the sample's),
+    out to where its spot power is measured.
 
     Its own centre, the nominal pitch, the sample's bin width ``bin_mm`` (mm) and at most ``r_max``
     (mm); with the rig's noise model in the spot bins.
     """
-    check_signal([ref], margin=margin)
-    h, w = ref.shape
-    bc = find_beam_center([ref])
+    refs = list(ref) if isinstance(ref, (list, tuple)) else [ref]
+    check_signal(refs, margin=margin)
+    h, w = refs[0].shape
+    bc = find_beam_center(refs)
     pitch = float(calibration.pixel_pitch_mm)
     rp = min(r_max, 20 * bin_mm + spot_extent_mm(calibration, pitch) * 3) / pitch + 2
     box = (
         max(0, int(math.floor(bc.y - rp))), min(h, int(math.ceil(bc.y + rp)) + 1),
         max(0, int(math.floor(bc.x - rp))), min(w, int(math.ceil(bc.x + rp)) + 1),
     )
-    mos: Mosaic = merge([ref], box, channels=chans, margin=margin)
+    mos: Mosaic = merge(refs, box, channels=chans, margin=margin)
     profs = radial_profiles(
         mos, center_xy=(bc.x, bc.y), pixel_pitch_mm=pitch, bin_mm=bin_mm,
         r_max_mm=min(r_max, rp * pitch - pitch), channels=tuple(CH_INDEX[c] for c in chans),

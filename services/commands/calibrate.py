@@ -2,9 +2,11 @@
 
 'geometry' fits the image → screen mapping (lens distortion, tilt, pitch) from one photograph of a
 chessboard lying on the screen; 'screen' measures the diffuser's angular response T(θ) from frames of
-a reference suspension whose phase function is known; 'show' prints a calibration file. Both write a
-RigCalibration (YAML or JSON by the suffix of --out); they refuse bad input with a message that names
-the cause and write nothing, and replace the output atomically.
+a reference suspension whose phase function is known; 'coefficients' measures σt and σs of a medium
+against a clear-water reference; 'bracket' proposes exposure times from a test shot; 'show' prints a
+calibration file. 'geometry' and 'screen' write a RigCalibration (YAML or JSON by the suffix of --out);
+they refuse bad input with a message that names the cause and write nothing, and replace the output
+atomically.
 """
 
 from __future__ import annotations
@@ -18,7 +20,9 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from . import calibrate_capture
 from ._argtypes import CHANNELS, channels, coefficients
+from ._calfile import load_calibration_dict
 from ._output import write_output, write_with_plot
 
 
@@ -58,36 +62,14 @@ def register(subparsers: Any) -> None:
     s.add_argument("--plot", default=None, help="also write a plot of T(θ) (PNG)")
     s.set_defaults(func=run_screen)
 
+    calibrate_capture.register(sub)
+
     w = sub.add_parser("show", help="print a calibration file readably")
     w.add_argument("calibration", metavar="FILE", help="calibration file (YAML/JSON)")
     w.set_defaults(func=run_show)
 
 
 # ---------------------------------------------------------------------------------------------
-
-
-def load_calibration_dict(path: str) -> dict[str, Any]:
-    """A calibration file (YAML or JSON, bare or under ``calibration``) as a dict; a geometry-only file
-    may lack the depth."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"calibration file not found: {path!r}")
-    text = p.read_text(encoding="utf-8")
-    try:
-        if p.suffix.lower() in (".yaml", ".yml"):
-            # lazy: PyYAML, only for YAML files
-            import yaml
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
-    except Exception as exc:  # noqa: BLE001 - YAML and JSON errors both mean "unreadable"
-        raise ValueError(f"calibration file {path!r} is not valid {p.suffix.lstrip('.') or 'JSON'}: {exc}") from exc
-    if isinstance(data, dict) and isinstance(data.get("calibration"), dict):
-        data = data["calibration"]
-    if not isinstance(data, dict):
-        raise ValueError(f"calibration file {path!r}: expected a RigCalibration object")
-    return dict(data)
 
 
 def _validated(data: dict[str, Any], what: str) -> Any:
