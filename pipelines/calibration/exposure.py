@@ -43,6 +43,11 @@ MIN_RING_SAMPLES = 50
 #: Stops below the white level at which the shortest frame is put when the test shot's spot saturates.
 SATURATED_SPOT_STOPS = 3
 
+#: The halo just outside the spot (3 px beyond its edge) may reach this fraction of the RAW range in the
+#: longest frame: the extraction needs it unsaturated there (a saturated ring around the spot hides the
+#: small angles of every frame merged with it).
+NEAR_HALO_FRACTION = 0.5
+
 
 def shutter_label(t: float) -> str:
     """``t`` seconds as a camera shows it: the standard speed when it is one, else a short decimal."""
@@ -71,6 +76,8 @@ class BracketProposal:
     halo_detected: bool
     spot_fraction_shortest: float
     halo_fraction_longest: float
+    near_radius_px: float = 0.0
+    limited_by_near_halo: bool = False
     warnings: tuple[str, ...] = ()
 
     @property
@@ -121,8 +128,10 @@ def _ring_radius(shape: tuple[int, int], cx: float, cy: float, *, radius_px: flo
     return float(radius_px)
 
 
-def _ring_level(signal: np.ndarray, chmap: np.ndarray, cx: float, cy: float, r: float) -> tuple[float, float]:
-    """Mean level above black (DN) on the ring at ``r`` px and its standard error, of the weakest channel."""
+def _ring_level(signal: np.ndarray, chmap: np.ndarray, cx: float, cy: float, r: float, *,
+                brightest: bool = False) -> tuple[float, float]:
+    """Mean level above black (DN) on the ring at ``r`` px and its standard error, of the weakest channel
+    (``brightest``: of the brightest)."""
     h, w = signal.shape
     half = max(2.0, 0.02 * r)
     y0, y1 = max(0, int(cy - r - half)), min(h, int(cy + r + half) + 1)
@@ -137,7 +146,7 @@ def _ring_level(signal: np.ndarray, chmap: np.ndarray, cx: float, cy: float, r: 
         if v.size < MIN_RING_SAMPLES:
             continue
         level = (float(np.mean(v)), float(np.std(v)) / math.sqrt(v.size))
-        if best is None or level[0] < best[0]:
+        if best is None or (level[0] > best[0] if brightest else level[0] < best[0]):
             best = level
     if best is None:
         raise ValueError(f"the ring at r = {r:.0f} px about the spot lies (almost) outside the frame "
@@ -195,7 +204,7 @@ def propose_bracket(
     depth_mm: float | None = None,
     pixel_pitch_mm: float | None = None,
     spot_fraction: float = 0.5,
-    halo_fraction: float = 0.05,
+    halo_fraction: float = 0.02,
     max_step: float = 10.0,
 ) -> BracketProposal:
     """Propose an exposure bracket from RAW test shots of the sample (the beam on).
@@ -236,6 +245,7 @@ def propose_bracket(
         if spot is None or (spot[2] and not saturated):
             spot = (peak, float(fr.exposure_time_s), saturated)
     assert spot is not None
+    t_cap, near_px = _near_halo_cap(frames, bc.x, bc.y)
     longest = frames[-1]
     t_ring = float(longest.exposure_time_s)
     halo, halo_se = _ring_level(_above_black(longest), longest.channel_map, bc.x, bc.y, r)
@@ -258,6 +268,13 @@ def propose_bracket(
     if not detected:
         warnings.append(f"at {where} the test shot shows no light above the noise (≤ {level:.2g} DN): the "
                         f"longest exposure is a lower bound; add a test shot that long and run this again")
+    limited = t_cap is not None and t_cap < t_long
+    if t_cap is not None and limited:
+        warnings.append(f"at {where} the longest exposure would be {t_long:.3g} s, but the halo just outside the "
+                        f"spot (r = {near_px:.0f} px) saturates beyond {t_cap:.3g} s: the bracket stops there, where "
+                        f"that ring reaches {100 * halo_fraction * t_cap / t_long:.2g} % of the range (its radial bins "
+                        "average many samples; --halo-fraction says what is enough)")
+        t_long = t_cap
     if t_long > _SPEEDS_S[-1]:
         warnings.append(f"at {where} the longest exposure would be {t_long:.3g} s; the bracket stops at 30 s, "
                         f"where that ring reaches {100 * halo_fraction * _SPEEDS_S[-1] / t_long:.2g} % of the range")
@@ -268,7 +285,33 @@ def propose_bracket(
         spot_saturated=saturated, radius_px=r, theta_deg=theta, halo_dn=halo,
         halo_std_dn=halo_se, halo_detected=detected,
         spot_fraction_shortest=(span if saturated else peak) * times[0] / t_spot / span,
-        halo_fraction_longest=level * times[-1] / t_ring / span, warnings=tuple(warnings))
+        halo_fraction_longest=level * times[-1] / t_ring / span, near_radius_px=near_px,
+        limited_by_near_halo=limited, warnings=tuple(warnings))
+
+
+def _near_halo_cap(frames: list[Any], cx: float, cy: float) -> tuple[float | None, float]:
+    """The longest exposure (s) at which the halo 3 px beyond the spot's edge stays at
+    :data:`NEAR_HALO_FRACTION` of the range, from the longest shot that records that ring unsaturated
+    (None when none does), and that ring's radius (px)."""
+    short = frames[0]
+    sig = _above_black(short)
+    peak = float(np.partition(sig.ravel(), -5)[-5])
+    # the spot's radius: the disc of the samples above half its peak (each sample one pixel), plus blur
+    r_spot = math.sqrt(float(np.count_nonzero(sig >= 0.5 * peak)) / math.pi)
+    r_near = r_spot + 3.0 + 3.0
+    for fr in reversed(frames):
+        signal = _above_black(fr)
+        span = float(fr.white_level) - (float(np.max(fr.raw_black)) if fr.raw_black else 0.0)
+        try:
+            level, se = _ring_level(signal, fr.channel_map, cx, cy, r_near, brightest=True)
+        except ValueError:
+            return None, r_near
+        yy, xx = np.indices(fr.shape)
+        ring = np.abs(np.hypot(xx - cx, yy - cy) - r_near) <= 2.0
+        if np.any(fr.cfa[ring] >= fr.white_level) or not level > 3.0 * se:
+            continue
+        return float(fr.exposure_time_s) * NEAR_HALO_FRACTION * span / level, r_near
+    return None, r_near
 
 
 def _above_black(fr: Any) -> np.ndarray:

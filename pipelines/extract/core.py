@@ -142,7 +142,8 @@ def _extract(
     _add_profile_noise(fe, (w, h))
     ref_profiles = None
     if ref_f is not None:
-        ref_profiles = reference_profiles(ref_f, fe.calibration, chans, margin, fe.bin_mm, fe.r_max_mm)
+        ref_profiles = reference_profiles(ref_f, fe.calibration, chans, margin, fe.bin_mm, fe.r_max_mm, flat=flat_f,
+                                          sample_box=fe.box)
     flags += _center_flags(fe)
 
     # 4. per channel: estimate, coefficients from the reference, multiple-scattering correction

@@ -354,13 +354,16 @@ def add_center_error(
 
 
 def reference_profiles(
-    ref: Any | Sequence[Any], calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float
+    ref: Any | Sequence[Any], calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float,
+    *, flat: Any | None = None, sample_box: tuple[int, int, int, int] | None = None,
 ) -> dict[int, RadialProfile]:
     """Radial profiles of a clear-water reference frame (or a bracket of them, merged like the sample's),
     out to where its spot power is measured.
 
     Its own centre, the nominal pitch, the sample's bin width ``bin_mm`` (mm) and at most ``r_max``
-    (mm); with the rig's noise model in the spot bins.
+    (mm); with the rig's noise model in the spot bins.  ``flat``: the sample's flat field, divided out
+    here too over the sample's crop ``sample_box`` (the flat is normalised over the crop, so only the same
+    crop gives the spot the same gain in both).
     """
     refs = list(ref) if isinstance(ref, (list, tuple)) else [ref]
     check_signal(refs, margin=margin)
@@ -372,7 +375,9 @@ def reference_profiles(
         max(0, int(math.floor(bc.y - rp))), min(h, int(math.ceil(bc.y + rp)) + 1),
         max(0, int(math.floor(bc.x - rp))), min(w, int(math.ceil(bc.x + rp)) + 1),
     )
-    mos: Mosaic = merge(refs, box, channels=chans, margin=margin)
+    if flat is not None and sample_box is not None:
+        box = sample_box
+    mos: Mosaic = merge(refs, box, channels=chans, margin=margin, flat=flat)
     profs = radial_profiles(
         mos, center_xy=(bc.x, bc.y), pixel_pitch_mm=pitch, bin_mm=bin_mm,
         r_max_mm=min(r_max, rp * pitch - pitch), channels=tuple(CH_INDEX[c] for c in chans),

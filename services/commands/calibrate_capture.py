@@ -52,8 +52,8 @@ def register(sub: Any) -> None:
     b.add_argument("--pixel-pitch-mm", type=float, default=None, help="pixel size on the screen, mm")
     b.add_argument("--spot-fraction", type=float, default=0.5,
                    help="the spot's peak in the shortest frame, fraction of the RAW range (0.5)")
-    b.add_argument("--halo-fraction", type=float, default=0.05,
-                   help="the level at the widest radius in the longest frame, fraction of the RAW range (0.05)")
+    b.add_argument("--halo-fraction", type=float, default=0.02,
+                   help="the level at the widest radius in the longest frame, fraction of the RAW range (0.02)")
     b.add_argument("--max-step", type=float, default=10.0, help="largest ratio between neighbouring exposures (10)")
     b.add_argument("--json", action="store_true", help="machine-readable output")
     b.set_defaults(func=run_bracket)

@@ -122,9 +122,17 @@ def test_bracket_from_a_test_shot_records_spot_and_wide_angle(tmp_path: Path, t0
     short, long_ = read_raw(taken[0]), read_raw(taken[-1])
     assert int(short.cfa.max()) < short.white_level, "the spot saturates the shortest frame"
     span = long_.white_level - max(long_.raw_black)
-    assert _ring_mean(taken[-1], p.radius_px) >= 0.8 * 0.05 * span
-    # and not absurdly long: one ⅓-stop rounding above what was asked, with the noise of the estimate
-    assert _ring_mean(taken[-1], p.radius_px) <= 0.05 * span * 2 ** (1 / 3) * 1.5
+    wide = _ring_mean(taken[-1], p.radius_px)
+    # the ring at 12° gets what the proposal says (its level scales with the time: within the noise)
+    assert 0.8 * p.halo_fraction_longest * span <= wide <= 1.25 * p.halo_fraction_longest * span, (wide, p)
+    if p.limited_by_near_halo:
+        # the halo just outside the spot stays unsaturated in the longest frame, and the proposal says so
+        assert any("saturates beyond" in w for w in p.warnings)
+        yy, xx = np.indices(long_.shape)
+        near = np.abs(np.hypot(xx - CENTER[0], yy - CENTER[1]) - p.near_radius_px) <= 2.0
+        assert int(long_.cfa[near].max()) < long_.white_level
+    else:
+        assert p.halo_fraction_longest >= 0.05
 
 
 def test_bracket_command_and_refusals(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -142,3 +150,25 @@ def test_bracket_command_and_refusals(tmp_path: Path, capsys: pytest.CaptureFixt
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, err
     assert shutter_label(1 / 500) == "1/500" and shutter_label(1.6) == "1.6"
+
+
+def test_coefficients_through_a_vignetting_camera_with_a_flat(tmp_path: Path) -> None:
+    """The clear reference is divided by the same flat over the same crop as the sample: with cos⁴
+    vignetting, a flat normalised over a different crop would scale one spot and not the other (a
+    σt bias of 0.0005 mm⁻¹ at L = 10 mm, ten times the noise of this test)."""
+    cam = "distortion=-0.03,tilt=2.5,vignetting=cos4"
+    common = ["--size", "600x400", "--pixel-pitch-mm", "0.08", "--camera", cam, "--depth-mm", "10",
+              "--gain", "2e7", "--exposures", "1/3200,1/320,1/30,0.3", "--orders", "single"]
+    assert main(["synth-frame", "--chessboard", "11x8", "--square-mm", "3.8", "--size", "600x400",
+                 "--pixel-pitch-mm", "0.08", "--camera", cam, "--flat", "--out", str(tmp_path / "board.dng")]) == 0
+    assert main(["synth-frame", "--phase", "hg:0", "--sigma-t", "0", "--sigma-s", "0", *common, "--seed", "3",
+                 "--out", str(tmp_path / "water.dng")]) == 0
+    assert main(["synth-frame", "--phase", "hg:0.85", "--sigma-t", "0.02", "--sigma-s", "0.002", *common,
+                 "--seed", "4", "--out", str(tmp_path / "s.dng")]) == 0
+    rig = RigCalibration(rig_id="t", depth_mm=10.0, pixel_pitch_mm=0.08, beam_radius_mm=0.5, read_noise_dn=2.0,
+                         gain_e_per_dn=3.0)
+    frames = [str(tmp_path / f"s_e{i}.dng") for i in range(4)]
+    water = [str(tmp_path / f"water_e{i}.dng") for i in range(4)]
+    m = measure_coefficients(frames, reference=water, calibration=rig, flat=str(tmp_path / "board_flat.dng"))
+    for c in m.channels:
+        assert c.sigma_t_std < 0.002 and abs(c.sigma_t - 0.02) <= 3 * c.sigma_t_std, c
