@@ -10,7 +10,7 @@ media:
     tags: [milk, dairy]
     conditions: {temperature_c: 21.5, dilution: 400, base: "whole milk, 3.5 % fat", camera: "rig-1 camera, RAW"}
     # σt, σs per channel (R, G, B) in mm⁻¹, from `phasecat calibrate coefficients` against clear water
-    coefficients: {sigma_t: [0.0115, 0.0104, 0.0105], sigma_s: [0.0102, 0.0097, 0.0099]}
+    coefficients: {sigma_t: [0.0049, 0.0051, 0.0051], sigma_s: [0.00452, 0.00452, 0.00452]}
 rigs:
   - {id: rig-1, calibration: rig-1.yaml, description: "10 mm cell, camera 300 mm under the screen"}
 captures:

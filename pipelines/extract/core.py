@@ -129,7 +129,7 @@ def _extract(
     decoded = decode(frames, channels=chans, exposure_times_s=exposure_times_s, progress=progress)
     dark_f = decode([dark], channels=chans, role="dark frame")[0] if dark is not None else None
     flat_f = decode([flat], channels=chans, role="flat field")[0] if flat is not None else None
-    refs = list(reference) if isinstance(reference, (list, tuple)) else [reference]
+    refs: list[Any] = list(reference) if isinstance(reference, (list, tuple)) else [reference]
     ref_f = decode(refs, channels=chans, role="reference frame") if reference is not None else None
     timings["decode"] = time.perf_counter() - t0
 

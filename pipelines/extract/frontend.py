@@ -354,7 +354,7 @@ def add_center_error(
 
 
 def reference_profiles(
-    ref: Any | Sequence[Any], calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float,
+    ref: Any, calibration: RigCalibration, chans: list[str], margin: float, bin_mm: float, r_max: float,
     *, flat: Any | None = None, sample_box: tuple[int, int, int, int] | None = None,
 ) -> dict[int, RadialProfile]:
     """Radial profiles of a clear-water reference frame (or a bracket of them, merged like the sample's),
@@ -365,7 +365,7 @@ def reference_profiles(
     here too over the sample's crop ``sample_box`` (the flat is normalised over the crop, so only the same
     crop gives the spot the same gain in both).
     """
-    refs = list(ref) if isinstance(ref, (list, tuple)) else [ref]
+    refs: list[Any] = list(ref) if isinstance(ref, (list, tuple)) else [ref]
     check_signal(refs, margin=margin)
     h, w = refs[0].shape
     bc = find_beam_center(refs)

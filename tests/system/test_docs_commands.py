@@ -29,7 +29,7 @@ GUIDE = ROOT / "docs" / "rig-guide.md"
 README_BLOCK = re.compile(r"(?:<!-- readme-test: (?P<mode>[a-z]+) -->\s*\n)?```bash\n(?P<body>.*?)```", re.S)
 BASH_BLOCK = re.compile(r"```bash\n(?P<body>.*?)```", re.S)
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]
+pytestmark = pytest.mark.slow
 
 
 def readme_blocks() -> list[str]:

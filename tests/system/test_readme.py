@@ -69,9 +69,18 @@ def test_every_readme_block_runs(tmp_path: Path) -> None:
                          check=True).stdout
     assert "-m pytest" in dry, dry
     shutil.rmtree(ROOT / "demo-output", ignore_errors=True)
+    before = _untracked()
     demo = _run("make demo", ROOT, timeout=1500)
     assert (ROOT / "demo-output" / "campaign-report" / "index.html").exists(), demo.stdout[-2000:]
     for i, (mode, script) in enumerate(blocks()[1:], start=1):
         cwd = ROOT if mode == "repo" else tmp_path / f"block{i}"
         cwd.mkdir(exist_ok=True)
         _run(script, cwd, timeout=1200)
+    # what the commands write goes to folders git ignores (demo-output/, .stack/, work/)
+    assert sorted(set(_untracked()) - set(before)) == [], "the README's commands left files git does not ignore"
+
+
+def _untracked() -> list[str]:
+    """``git status --porcelain`` of the checkout, untracked files listed one by one."""
+    return subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=ROOT, text=True,
+                          capture_output=True, check=True).stdout.splitlines()
