@@ -22,8 +22,8 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from ._argtypes import CHANNELS, center, channels, coefficients, numbers
+from ._calfile import load_calibration_dict
 from ._output import check_output_path, write_output, write_with_plot
-from .calibrate import load_calibration_dict
 
 ARCHIVE_SUFFIXES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz")
 
