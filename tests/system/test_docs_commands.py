@@ -10,6 +10,7 @@ into a git repository of its own.  The README's blocks that need ``make demo`` o
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -135,4 +136,7 @@ def test_guide_commands_run_and_regenerate_the_example_rig(checkout: Path) -> No
     _close(produced, committed, "rig-1", problems)
     assert not problems, "docs/examples/rig-1.yaml is not what the guide's commands make:\n" + "\n".join(problems[:20])
     assert produced["mapping"]["residual_rms_px"] < 0.1 and produced["screen_response"]["values"][0] == 1.0
+    # the first extraction of the guide carries only the flag the guide names
+    result = json.loads((checkout / "work" / "rig-1" / "milk-result.json").read_text("utf-8"))
+    assert [f["code"] for f in result["quality_flags"]] == ["screen_response_extrapolated"], result["quality_flags"]
     assert _untracked(checkout) == [], "the guide's commands left files git does not ignore"
