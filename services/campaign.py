@@ -37,7 +37,7 @@ from phasecat.schemas.lineage import ReextractedSet, source_frame_set
 from .catalogue.factory import local_catalogue
 from .catalogue.service import CatalogueService
 from .config import PhasecatSettings
-from .jobs import FrameSetStatus, JobStore, State, wait_for_sets
+from .jobs import FrameSetStatus, JobStore, State, WaitProgress, wait_for_sets
 from .reextract import parent_versions_of
 from .stores import ObjectStore, open_store
 
@@ -155,7 +155,7 @@ def run_campaign(
     settings: PhasecatSettings,
     *,
     wait: bool = False,
-    progress: bool = False,
+    progress: WaitProgress = False,
     timeout_s: float = 3600.0,
     check: Callable[[], None] | None = None,
     log_line: Callable[[str], None] = lambda s: None,

@@ -17,6 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from phasecat.services.commands._exit import BAD_INPUT, INTERRUPTED, UNAVAILABLE, ServiceUnavailable
+
 #: Sub-command modules, in the order ``phasecat --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.synth",
@@ -178,6 +180,11 @@ def unreachable_message(command: str, args: argparse.Namespace, exc: BaseExcepti
                 "at a reachable one")
     if "phasecat.pipelines.photon.opencl.OpenCLDeviceError" in names:
         return f"phasecat {command}: error: {exc}; 'phasecat devices' lists what works here"
+    if "phasecat.services.stores.base.StoreUnavailable" in names:
+        from phasecat.services.config import get_settings
+
+        return (f"phasecat {command}: error: cannot reach the object store {_redacted(get_settings().store.url)} "
+                f"({exc}); start it (versitygw, MinIO, S3) or fix PHASECAT_STORE_URL")
     if "redis.exceptions.ConnectionError" in names or "kombu.exceptions.OperationalError" in names:
         from phasecat.services.config import get_settings
 
@@ -237,28 +244,66 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        # Ctrl-C: one line, no traceback; what was written stays whole (outputs are renamed into place)
+        command = command_named(argv)
+        end = "\n" if sys.stderr.isatty() else ""  # a terminal shows ^C where a progress line stood
+        print(f"{end}phasecat{' ' + command if command else ''}: interrupted", file=sys.stderr)
+        return INTERRUPTED
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command as typed, down to its action: ``catalogue ls``, ``campaign run``, ``calibrate geometry``."""
+    words = [args.command]
+    for dest in ("catalogue_command", "medium_command", "campaign_command", "calibrate_command", "agent_command"):
+        if isinstance(vars(args).get(dest), str):
+            words.append(vars(args)[dest])
+    return " ".join(words)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of a refused input in one line: a pydantic ValidationError as ``field: message`` (the
+    schemas' own wording), never its multi-line dump."""
+    if any(c.__name__ == "ValidationError" and c.__module__.startswith("pydantic") for c in type(exc).__mro__):
+        from phasecat.schemas.common import one_line
+
+        return one_line(exc)  # type: ignore[arg-type]
+    return " ".join(str(exc).split("\n"))
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser(only=command_named(argv))
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    name = command_line(args)
     try:
         return int(args.func(args) or 0)
+    except ServiceUnavailable as exc:
+        print(f"phasecat {name}: error: {exc}", file=sys.stderr)
+        return UNAVAILABLE
     except (ValueError, FileNotFoundError) as exc:
         # Bad input is the user's to fix: one readable line, no traceback.
-        print(f"phasecat {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"phasecat {name}: error: {_one_line(exc)}", file=sys.stderr)
+        return BAD_INPUT
     except ModuleNotFoundError as exc:
-        message = missing_extra_message(args.command, exc)
+        message = missing_extra_message(name, exc)
         if message is None:
             raise
         print(message, file=sys.stderr)
-        return 2
+        return BAD_INPUT
     except Exception as exc:
-        message = read_only_message(args.command, args, exc) or unreachable_message(args.command, args, exc)
+        message = read_only_message(name, args, exc)
+        if message is not None:
+            print(message, file=sys.stderr)
+            return BAD_INPUT
+        message = unreachable_message(name, args, exc)
         if message is None:
             raise
         print(message, file=sys.stderr)
-        return 2
+        return BAD_INPUT if "OpenCLDeviceError" in {c.__name__ for c in type(exc).__mro__} else UNAVAILABLE
 
 
 if __name__ == "__main__":  # pragma: no cover

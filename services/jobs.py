@@ -501,16 +501,23 @@ def _status(row: FrameSetRow) -> FrameSetStatus:
     return FrameSetStatus(**values)
 
 
-def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: bool = False,
+#: what a wait shows: True for a tqdm bar, or a callable given every set's latest status at each poll
+WaitProgress = bool | Callable[[list[FrameSetStatus]], None]
+
+
+def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: WaitProgress = False,
                   check: Callable[[], None] | None = None, desc: str = "extracting",
                   on_finished: Callable[[FrameSetStatus], None] | None = None) -> dict[str, str]:
-    """Block until every set is done or failed (a tqdm bar with ``progress``); returns id → state.
+    """Block until every set is done or failed; returns id → state.
 
-    ``check()`` runs between polls (it raises when a worker it watches died); ``on_finished(status)`` is
-    called once per set as it finishes.
+    ``progress``: True for a tqdm bar, or a callable that receives the latest status of every set seen so
+    far at each poll (a status line).  ``check()`` runs between polls (it raises when a worker it watches
+    died); ``on_finished(status)`` is called once per set as it finishes.
     """
     bar = None
-    if progress and ids:
+    watch = progress if callable(progress) else None
+    latest: dict[str, FrameSetStatus] = {}
+    if progress is True and ids:
         from tqdm import tqdm
 
         bar = tqdm(total=len(ids), desc=desc, unit="set")
@@ -522,12 +529,16 @@ def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress:
                 if i in finished:
                     continue
                 st = jobs.get(i)
+                if st is not None:
+                    latest[i] = st
                 if st is not None and st.state in TERMINAL:
                     finished[i] = str(st.state)
                     if on_finished is not None:
                         on_finished(st)
                     if bar is not None:
                         bar.update(1)
+            if watch is not None:
+                watch(list(latest.values()))
             if len(finished) == len(ids):
                 return finished
             if check is not None:

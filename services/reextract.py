@@ -52,7 +52,17 @@ from . import metrics
 from .catalogue.factory import local_catalogue
 from .catalogue.service import CatalogueService, versions_by_channel
 from .config import PhasecatSettings
-from .jobs import TERMINAL, FrameSetStatus, JobStore, PipelineBase, SetColumns, State, now, wait_for_sets
+from .jobs import (
+    TERMINAL,
+    FrameSetStatus,
+    JobStore,
+    PipelineBase,
+    SetColumns,
+    State,
+    WaitProgress,
+    now,
+    wait_for_sets,
+)
 from .keys import request_object_key, result_object_key
 from .sql import get_engine
 from .stores import ObjectStore
@@ -181,7 +191,9 @@ class ReextractReport:
     wall_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
-        return {"items": len(self.items), "submitted": self.submitted, "skipped": self.skipped,
+        # a dry run sends nothing: what it would send is ``would_submit``, and ``submitted`` stays 0
+        return {"items": len(self.items), "submitted": 0 if self.dry_run else self.submitted,
+                "would_submit": self.submitted if self.dry_run else 0, "skipped": self.skipped,
                 "failed": self.failed, "done": self.done, "elsewhere": self.elsewhere, "dry_run": self.dry_run, "wall_s": round(self.wall_s, 3),
                 "detail": [i.as_dict() for i in self.items]}
 
@@ -354,7 +366,7 @@ def wait_for_items(
     *,
     jobs: JobStore,
     timeout_s: float = 3600.0,
-    progress: bool = False,
+    progress: WaitProgress = False,
     check: Callable[[], None] | None = None,
 ) -> ReextractReport:
     """Wait until every submitted item is done or failed; record each in the items table as it finishes."""
@@ -406,7 +418,7 @@ def reextract(
     settings: PhasecatSettings,
     *,
     wait: bool = False,
-    progress: bool = False,
+    progress: WaitProgress = False,
     timeout_s: float = 3600.0,
     check: Callable[[], None] | None = None,
     **plan: Unpack[PlanOptions],

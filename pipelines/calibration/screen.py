@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -266,10 +266,12 @@ def _fit_with_ms(
     blocks_full: Mapping[str, tuple[np.ndarray, np.ndarray]], sels: Mapping[str, Any], chans: list[str], *,
     models: Mapping[str, tuple[Any, str]], st: Mapping[str, float], ss: Mapping[str, float], cal: RigCalibration,
     beam_r: float, bin_mm: float, th_lo: float, th_hi: float, max_degree: int, ms_photons: int, ms_seed: int,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[_DegreeFit]:
     """The fits with the reference's multiple scattering traced by the photon engine, weighted by T.
 
-    E_ms depends on T only weakly: traced with T = 1 first, then twice with the fitted T."""
+    E_ms depends on T only weakly: traced with T = 1 first, then twice with the fitted T; ``progress(done,
+    total)`` after each of the 3 × channels traces."""
     from phasecat.pipelines.extract.ms import simulate_ms_profile
     from phasecat.schemas import ChannelCoefficients
 
@@ -279,6 +281,8 @@ def _fit_with_ms(
     grid90 = np.linspace(0.0, math.pi / 2, 91)
     tab = np.ones(grid90.size)
     fits: list[_DegreeFit] = []
+    if progress is not None:
+        progress(0, 3 * len(chans))
     for _round in range(3):
         resp = ScreenResponse(theta=grid90.tolist(), values=np.clip(tab, 0.0, None).tolist(), sigma=[0.0] * 91,
                               theta_min=th_lo, theta_max=th_hi)
@@ -296,6 +300,8 @@ def _fit_with_ms(
             idx = np.clip(np.rint(sel.lo / bin_mm).astype(int), 0, e_ms.size - 1)
             offsets[c] = e_ms[idx] / ss[c]
             extra_se[c] = e_err[idx] / ss[c]
+            if progress is not None:
+                progress(_round * len(chans) + chans.index(c) + 1, 3 * len(chans))
         if not scales:
             scales = [float(v) for v in _fit_degree(
                 [(blocks_full[c][0], offsets[c], sels[c].y, sels[c].se) for c in chans], 2).scales]
@@ -350,6 +356,7 @@ def calibrate_screen_response(
     min_range_deg: float = MIN_RANGE_DEG,
     ms_photons: int = 1_000_000,
     ms_seed: int = 7,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ScreenCalibration:
     """Measure T(θ) from frames of a reference suspension of known phase function ``phase``.
 
@@ -364,6 +371,7 @@ def calibrate_screen_response(
         max_degree: largest degree in sin²θ tried.
         n_theta: samples of the stored T(θ) from 0 to the largest measured angle.
         roi_radius_mm: limit the radius used (mm).
+        progress: ``progress(done, total)`` after each trace of the multiple-scattering correction.
 
     Raises:
         ValueError: naming the cause — an invalid phase function, bad coefficients, frames that
@@ -390,7 +398,7 @@ def calibrate_screen_response(
         t2 = time.perf_counter()
         fits = _fit_with_ms(blocks_full, sels, chans, models=models, st=st, ss=ss, cal=cal, beam_r=beam_r,
                             bin_mm=bin_mm, th_lo=th_lo, th_hi=th_hi, max_degree=max_degree, ms_photons=ms_photons,
-                            ms_seed=ms_seed)
+                            ms_seed=ms_seed, progress=progress)
         t_ms = time.perf_counter() - t2
     else:
         zeros = {c: np.zeros(sels[c].y.size) for c in chans}

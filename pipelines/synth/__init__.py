@@ -60,6 +60,7 @@ from .irradiance import BeamProfile as BeamProfile
 from .irradiance import render_screen
 from .irradiance import render_screen_camera as render_screen_camera
 from .profiles import ProfileLike, RadialProfile
+from .progress import SynthStep as SynthStep
 from .sensor import SensorModel, dark_frame, expose, expose_bracket
 
 __all__ = [

@@ -28,6 +28,7 @@ from .halo import (
 )
 from .irradiance import BeamProfile, _spot_extent_mm, render_screen, render_screen_camera
 from .profiles import ProfileLike, RadialProfile, _as_profile
+from .progress import SynthProgress, report
 from .sensor import SensorModel, dark_frame, expose_bracket
 
 # θ samples of the truth tables in the sidecar (the phase module's grid refined near the peak).
@@ -101,6 +102,7 @@ def synthesize_campaign_frame(
     camera: Any | None = None,
     screen_response: Any | None = None,
     beam_center_mm: tuple[float, float] | None = None,
+    progress: SynthProgress | None = None,
 ) -> SynthFrameSet:
     """Simulate one capture (an exposure bracket, optional dark frames) with its truth.
 
@@ -133,6 +135,8 @@ def synthesize_campaign_frame(
         screen_response: the diffuser's T(θ) — a callable θ → T or a spec (``1-0.3sin2``,
             ``cos:0.5``, ``table:FILE``): every scattering order reaching the screen at incidence θ is
             weighted by T(θ); the unscattered spot arrives at normal incidence (T = 1).
+        progress: called with a :class:`~phasecat.pipelines.synth.progress.SynthStep` as each stage
+            advances (E1 per channel, photons traced, the screen, each frame exposed).
 
     Returns:
         :class:`SynthFrameSet`; ``truth`` holds: ``channels``, ``phase`` (PhaseFunctionTable JSON per
@@ -151,21 +155,26 @@ def synthesize_campaign_frame(
     geometry = _frame_geometry(width=width, height=height, pixel_pitch_mm=pixel_pitch_mm, center_px=center_px,
                                camera=camera, beam_center_mm=beam_center_mm)
     tabs, source = _halo_profiles(capture, geometry, profiles=profiles, profile_source=profile_source,
-                                  orders=orders, ms_photons=ms_photons, ms_seed=ms_seed)
+                                  orders=orders, ms_photons=ms_photons, ms_seed=ms_seed, progress=progress)
     spot = _unscattered_powers(capture)
+    report(progress, "screen", 0, 1, "image")
     irradiance = _render_irradiance(tabs, capture, geometry, camera=camera, cfa_pattern=cfa_pattern, spot=spot)
+    report(progress, "screen", 1, 1, "image")
     sensor = _campaign_sensor(
         tabs, capture, geometry, gain=gain, e_per_dn=e_per_dn, read_noise_dn=read_noise_dn,
         black_level=black_level, white_level=white_level, dark_current_dn_per_s=dark_current_dn_per_s,
         cfa_pattern=cfa_pattern, camera_model=camera_model,
     )
     times = capture.times
-    frames = expose_bracket(irradiance, sensor=sensor, exposure_times_s=times, seed=seed)
-    darks = (
-        [dark_frame(sensor, width=geometry.width, height=geometry.height, exposure_time_s=t, seed=seed, index=i)
-         for i, t in enumerate(times)]
-        if dark else []
-    )
+    n_frames = len(times) * (2 if dark else 1)
+    report(progress, "exposures", 0, n_frames, "frame")
+    frames = expose_bracket(irradiance, sensor=sensor, exposure_times_s=times, seed=seed,
+                            on_frame=lambda i: report(progress, "exposures", i + 1, n_frames, "frame"))
+    darks = []
+    for i, t in enumerate(times if dark else []):
+        darks.append(dark_frame(sensor, width=geometry.width, height=geometry.height, exposure_time_s=t, seed=seed,
+                                index=i))
+        report(progress, "exposures", len(times) + i + 1, n_frames, "frame")
     medium = _true_medium(capture, medium_slug=medium_slug)
     calibration = _true_calibration(capture, geometry, rig_id=rig_id, camera_model=camera_model,
                                     read_noise_dn=read_noise_dn, e_per_dn=e_per_dn, camera=camera)
@@ -294,6 +303,7 @@ def _halo_profiles(
     orders: Literal["single", "all", "auto"],
     ms_photons: int,
     ms_seed: int,
+    progress: SynthProgress | None = None,
 ) -> tuple[dict[str, RadialProfile], str]:
     """The halo per channel and where it came from: the given ``profiles``, or E1(r) of the forward
     model (computed once per distinct channel) plus, for ``orders`` "all" or "auto", multiple
@@ -312,7 +322,7 @@ def _halo_profiles(
     tabs = _single_scattering_profiles(
         channels=capture.channels, models=capture.models, specs=capture.specs, sigma_t=capture.sigma_t,
         sigma_s=capture.sigma_s, depth_mm=capture.depth_mm, power=capture.power, beam_radius_mm=beam_radius_mm,
-        screen_response=capture.response_fn, r_min=r_min, r_max=r_max,
+        screen_response=capture.response_fn, r_min=r_min, r_max=r_max, progress=progress,
     )
     if orders not in ("single", "all", "auto"):
         raise ValueError(f"orders = {orders!r} must be 'single', 'all' or 'auto'")
@@ -324,6 +334,7 @@ def _halo_profiles(
         power=capture.power, beam_radius_mm=beam_radius_mm, beam_profile=capture.beam_profile,
         r_min=r_min, r_max=r_max, pitch_mm=h, engine="mc" if orders == "all" else "auto", photons=ms_photons,
         seed=ms_seed, screen_weights=None if response_fn is None else _screen_weight_table(response_fn),
+        progress=progress,
     )
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from .irradiance import BeamProfile
 from .profiles import RadialProfile
+from .progress import SynthProgress, report
 
 
 def _model_spec(model: Any) -> str:
@@ -37,6 +38,7 @@ def _single_scattering_profiles(
     screen_response: Callable[[np.ndarray], np.ndarray] | None,
     r_min: float,
     r_max: float,
+    progress: SynthProgress | None = None,
 ) -> dict[str, RadialProfile]:
     """E1(r), the exact single-scattering halo of the forward model, per channel, tabulated from
     ``r_min`` to ``r_max`` (mm) for a beam of ``power`` and radius ``beam_radius_mm`` (mm) through
@@ -45,9 +47,15 @@ def _single_scattering_profiles(
 
     tabs: dict[str, RadialProfile] = {}
     cache: dict[tuple[str, float, float], RadialProfile] = {}
-    for c in channels:
+
+    def key_of(c: str) -> tuple[str, float, float]:
         # Channels with the same model and coefficients share one E1 evaluation.
-        key = (specs[c] if hasattr(models[c], "spec") else f"id:{id(models[c])}", sigma_t[c], sigma_s[c])
+        return (specs[c] if hasattr(models[c], "spec") else f"id:{id(models[c])}", sigma_t[c], sigma_s[c])
+
+    distinct = len({key_of(c) for c in channels})
+    report(progress, "single scattering", 0, distinct, "channel")
+    for c in channels:
+        key = key_of(c)
         if key not in cache:
             model, sig_t, sig_s = models[c], sigma_t[c], sigma_s[c]
 
@@ -65,6 +73,7 @@ def _single_scattering_profiles(
                 breakpoints=[beam_radius_mm] if beam_radius_mm > 0 else [],
                 finite_at_zero=beam_radius_mm > 0, name=f"E1[{c!r}]",
             )
+            report(progress, "single scattering", len(cache), distinct, "channel")
         tabs[c] = cache[key]
     return tabs
 
@@ -85,6 +94,7 @@ def _add_multiple_scattering(
     photons: int,
     seed: int,
     screen_weights: tuple[float, ...] | None = None,
+    progress: SynthProgress | None = None,
 ) -> tuple[dict[str, RadialProfile], str]:
     """E1 (exact, already in ``tabs``) + E_ms traced by the photon engine, per channel.
 
@@ -111,7 +121,17 @@ def _add_multiple_scattering(
     chosen, reason = choose_engine(scene, engine)
     if chosen != "mc":
         return tabs, f"single_scattering ({reason})"
-    out = simulate(scene, photons=photons, seed=seed, engine="mc")
+    total = photons * len({m.key() for m in scene.media})  # identical media are traced once
+    traced = [0]
+
+    def photons_traced(n: int) -> None:
+        traced[0] += n
+        report(progress, "multiple scattering", min(traced[0], total), total, "photon")
+
+    report(progress, "multiple scattering", 0, total, "photon")
+    out = simulate(scene, photons=photons, seed=seed, engine="mc",
+                   progress=photons_traced if progress is not None else None)
+    report(progress, "multiple scattering", total, total, "photon")
     new: dict[str, RadialProfile] = {}
     for ch in out.channels:
         e_ms, _ = smooth_radial(ch.radial[2], ch.radial_stderr[2])

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,14 +124,18 @@ def expose_bracket(
     sensor: SensorModel,
     exposure_times_s: Sequence[float],
     seed: int | None = 0,
+    on_frame: Callable[[int], None] | None = None,
 ) -> list[np.ndarray]:
-    """The same scene at several exposure times, independent noise per frame (stream (0, i))."""
+    """The same scene at several exposure times, independent noise per frame (stream (0, i));
+    ``on_frame(i)`` is called once frame ``i`` is exposed."""
     if len(exposure_times_s) == 0:
         raise ValueError("exposure_times_s is empty")
-    return [
-        expose(irradiance, sensor=sensor, exposure_time_s=float(t), rng=_frame_rng(seed, 0, i))
-        for i, t in enumerate(exposure_times_s)
-    ]
+    frames = []
+    for i, t in enumerate(exposure_times_s):
+        frames.append(expose(irradiance, sensor=sensor, exposure_time_s=float(t), rng=_frame_rng(seed, 0, i)))
+        if on_frame is not None:
+            on_frame(i)
+    return frames
 
 
 def dark_frame(

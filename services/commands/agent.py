@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ._argtypes import CHANNELS, coefficients, port
+from ._exit import BAD_INPUT, INTERRUPTED
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--metrics-host", default="127.0.0.1", help="address of the Prometheus /metrics endpoint")
     p.add_argument("--retry-max-s", type=float, default=30.0, help="longest backoff after a store/broker error, s")
     p.add_argument("--timeout-s", type=float, help="with --drain: give up (exit 1) after this long, s")
+    p.add_argument("--json", action="store_true", help='print the outbox depth at exit as JSON ({"outbox": {…}})')
 
 
 def register(subparsers: Any) -> None:
@@ -156,10 +158,12 @@ def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:
 
 
 def _install_stop() -> list[bool]:
-    stopping = [False]
+    """``[stopping, interrupted]``: set by SIGTERM (a clean stop, exit 0) or SIGINT (Ctrl-C, exit 130)."""
+    stopping = [False, False]
 
-    def handler(_sig: int, _frame: Any) -> None:
+    def handler(sig: int, _frame: Any) -> None:
         stopping[0] = True
+        stopping[1] = stopping[1] or sig == signal.SIGINT
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
@@ -175,9 +179,15 @@ def _run(agent: Any, args: argparse.Namespace) -> int:
         rc = int(agent.run(drain=args.drain, stop=lambda: stopping[0], timeout_s=args.timeout_s))
     except AgentFatal as exc:
         print(f"phasecat capture-agent: STOPPED: {exc}", file=sys.stderr)
-        return 3
+        return BAD_INPUT
     depth = agent.outbox.depth()
-    print(json.dumps({"outbox": depth}), flush=True)
+    if args.json:
+        print(json.dumps({"outbox": depth}), flush=True)
+    else:
+        print("outbox: " + (", ".join(f"{n} {state}" for state, n in depth.items()) or "empty"), flush=True)
+    if stopping[1]:
+        print("phasecat capture-agent: interrupted; the outbox keeps what is not uploaded yet", file=sys.stderr)
+        return INTERRUPTED
     return rc
 
 
@@ -196,5 +206,5 @@ def run_upload(args: argparse.Namespace) -> int:
         agent.add_files(args.files)
     except AgentFatal as exc:
         print(f"phasecat capture-agent: STOPPED: {exc}", file=sys.stderr)
-        return 3
+        return BAD_INPUT
     return _run(agent, args)

@@ -20,6 +20,7 @@ from pydantic import ValidationError
 
 from ._argtypes import CHANNELS, channels, coefficients
 from ._output import write_output, write_with_plot
+from ._progress import StageBars
 
 
 def register(subparsers: Any) -> None:
@@ -38,6 +39,7 @@ def register(subparsers: Any) -> None:
                    help="radial distortion terms (default: chosen by BIC)")
     g.add_argument("--out", required=True, help="output calibration (.yaml/.yml or .json)")
     g.add_argument("--plot", default=None, help="also write a check plot (PNG)")
+    g.add_argument("--json", action="store_true", help="print the fit's numbers as JSON on stdout")
     g.set_defaults(func=run_geometry)
 
     s = sub.add_parser("screen", help="diffuser angular response T(θ) from a reference of known phase function")
@@ -56,6 +58,9 @@ def register(subparsers: Any) -> None:
     s.add_argument("--max-degree", type=int, default=6, help="largest degree in sin²θ of T")
     s.add_argument("--out", required=True, help="output calibration (.yaml/.yml or .json)")
     s.add_argument("--plot", default=None, help="also write a plot of T(θ) (PNG)")
+    s.add_argument("--json", action="store_true", help="print the fit's numbers as JSON on stdout")
+    s.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on stderr (the traces of the multiple-scattering correction)")
     s.set_defaults(func=run_screen)
 
     w = sub.add_parser("show", help="print a calibration file readably")
@@ -133,11 +138,45 @@ def _set_depth(base: dict[str, Any], depth_mm: float | None) -> None:
     base["depth_mm"] = depth_mm
 
 
-def _print_summary(summary: dict[str, Any]) -> int:
-    """The command's summary as indented JSON on stdout; the exit status 0."""
-    json.dump(summary, sys.stdout, indent=1)
-    sys.stdout.write("\n")
+def _print_summary(summary: dict[str, Any], as_json: bool, text: str) -> int:
+    """The command's summary: ``text`` for a person, or (``as_json``) indented JSON on stdout; exit status 0."""
+    if as_json:
+        json.dump(summary, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(text)
     return 0
+
+
+def geometry_text(s: dict[str, Any]) -> str:
+    """The geometry fit for a person: where it went, the pitch, the residual, the distortion."""
+    pc = s["pitch_corners_mm"] or []
+    k = ", ".join(f"k{i + 1} = {v:+.3g}" for i, v in enumerate(s["radial"])) or "no radial terms"
+    p1, p2 = (list(s["tangential"]) + [0.0, 0.0])[:2]
+    return "\n".join([
+        f"wrote {s['out']}: rig {s['rig_id']}, geometry from {s['corners']} corners",
+        f"  pitch {s['pitch_center_mm']:.5g} mm at the image centre"
+        + (f" ({min(pc):.5g}–{max(pc):.5g} mm at the corners)" if pc else ""),
+        f"  residual rms {s['residual_rms_mm'] * 1e3:.1f} µm ({s['residual_rms_px']:.3f} px), "
+        f"max {s['residual_max_mm'] * 1e3:.1f} µm",
+        f"  distortion {k}; p1 = {p1:+.3g}, p2 = {p2:+.3g}",
+    ])
+
+
+def screen_text(s: dict[str, Any], response: Any) -> str:
+    """The screen-response fit for a person: where it went, the range, T(θ) at a few angles, the fit."""
+    lo, hi = s["theta_range_deg"]
+    lines = [f"wrote {s['out']}: screen response T(θ) calibrated over {lo:.1f}–{hi:.1f}°"
+             + (" (multiple scattering traced)" if s["ms_correction"] else ""),
+             f"  {s['model']}; χ²/dof {s['chi2_reduced']:.3g}"]
+    th = [math.degrees(t) for t in response.theta]
+    cols = []
+    for deg in range(10, int(hi) + 1, 10):
+        i = min(range(len(th)), key=lambda j: abs(th[j] - deg))
+        cols.append(f"T({deg}°) = {response.values[i]:.3f} ± {response.sigma[i]:.3f}")
+    cols.append(f"T({hi:.0f}°) = {s['T_at_max']:.3f} ± {s['sigma_at_max']:.3f}")
+    lines.append("  " + ", ".join(cols))
+    return "\n".join(lines)
 
 
 # What a camera-to-screen rig can be. The screen faces a liquid cell a few centimetres to a few decimetres
@@ -195,7 +234,7 @@ def run_geometry(args: argparse.Namespace) -> int:
         "pitch_corners_mm": m.pitch_corners_mm, "radial": m.radial, "tangential": list(m.tangential),
         "timings_s": cal.timings_s,
     }
-    return _print_summary(summary)
+    return _print_summary(summary, args.json, geometry_text(summary))
 
 
 def run_screen(args: argparse.Namespace) -> int:
@@ -212,10 +251,15 @@ def run_screen(args: argparse.Namespace) -> int:
         if not Path(f).is_file():
             raise FileNotFoundError(f"frame file not found: {f!r}")
     cal = RigCalibration.model_validate(base)
-    sc = calibrate_screen_response(
-        list(args.frames), calibration=cal, phase=args.phase, sigma_t=args.sigma_t, sigma_s=args.sigma_s,
-        channels=args.channels, flat=args.flat, dark=args.dark, ms_correction=args.ms_correction,
-        max_degree=args.max_degree)
+    bars = StageBars(not args.no_progress)
+    try:
+        sc = calibrate_screen_response(
+            list(args.frames), calibration=cal, phase=args.phase, sigma_t=args.sigma_t, sigma_s=args.sigma_s,
+            channels=args.channels, flat=args.flat, dark=args.dark, ms_correction=args.ms_correction,
+            max_degree=args.max_degree,
+            progress=lambda done, total: bars.step("multiple-scattering traces", done, total, "trace"))
+    finally:
+        bars.close()
     base["screen_response"] = sc.response.model_dump(mode="json")
     data = _validated(base, "--out")
     write_with_plot(lambda: _write(args.out, data), args.plot,
@@ -226,7 +270,7 @@ def run_screen(args: argparse.Namespace) -> int:
         "T_at_max": r.values[-1], "sigma_at_max": r.sigma[-1], "model": r.model, "chi2_reduced": r.chi2_reduced,
         "ms_correction": bool(r.reference and r.reference.ms_correction), "timings_s": sc.timings_s,
     }
-    return _print_summary(summary)
+    return _print_summary(summary, args.json, screen_text(summary, r))
 
 
 def describe(data: dict[str, Any]) -> str:

@@ -17,6 +17,8 @@ import sys
 from typing import Any
 
 from ._embedded import embedded_worker
+from ._exit import BAD_INPUT, FAILED, OK
+from ._progress import WaitStatus
 
 
 def register(subparsers: Any) -> None:
@@ -32,6 +34,8 @@ def register(subparsers: Any) -> None:
     r.add_argument("--no-worker", action="store_true",
                    help="embedded mode: do not start a worker for the run (one is already running)")
     r.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
+    r.add_argument("--no-progress", action="store_true",
+                   help="with --wait: no status line on stderr (frame sets done/failed/running per rig)")
     _action(sub, "status", run_status, help="progress by state per (medium, rig)",
             json_help="print the progress as JSON (for scripts)")
     o = _action(sub, "report", run_report,
@@ -81,10 +85,11 @@ def run_run(args: argparse.Namespace) -> int:
 
     m = _manifest(args.manifest)
     settings = get_settings()
+    status = WaitStatus("campaign run", enabled=args.wait and not args.no_progress)
     try:
         with embedded_worker(settings, wanted=args.wait and not args.no_worker,
                              concurrency=args.concurrency) as worker:
-            result = run_campaign(m, settings, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
+            result = run_campaign(m, settings, wait=args.wait, progress=status,
                                   timeout_s=args.timeout_s, check=worker.check if worker else None,
                                   log_line=(lambda s: None) if args.json else _say)
     except Exception as exc:
@@ -92,7 +97,9 @@ def run_run(args: argparse.Namespace) -> int:
         if line is None:
             raise
         print(f"phasecat campaign run: error: {line}", file=sys.stderr)
-        return 2
+        return FAILED if isinstance(exc, TimeoutError) else BAD_INPUT
+    finally:
+        status.close()
     if args.json:
         print(json.dumps(result.as_dict(), indent=1))
     else:
@@ -102,7 +109,7 @@ def run_run(args: argparse.Namespace) -> int:
             print(f"{n} frame set(s): {n - len(failed)} done, {len(failed)} failed in {result.wall_s:.0f} s")
         else:
             print(f"{n} frame set(s) queued; follow them with: phasecat campaign status {args.manifest}")
-    return 1 if any(st == "failed" for st in result.states.values()) else 0
+    return FAILED if any(st == "failed" for st in result.states.values()) else OK
 
 
 def _say(line: str) -> None:

@@ -328,10 +328,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give --sigma-t and --sigma-s together")
     coefficients = None
     if args.sigma_t is not None:
-        coefficients = {
-            Channel(c): ChannelCoefficients(sigma_t=st, sigma_s=ss)
-            for c, st, ss in zip(CHANNELS, args.sigma_t, args.sigma_s, strict=True)
-        }
+        coefficients = {}
+        for c, st, ss in zip(CHANNELS, args.sigma_t, args.sigma_s, strict=True):
+            try:
+                coefficients[Channel(c)] = ChannelCoefficients(sigma_t=st, sigma_s=ss)
+            except ValidationError as exc:
+                # lazy: the schemas (pydantic models): slow to import, not needed for --help
+                from phasecat.schemas.common import one_line
+
+                raise ValueError(f"--sigma-t/--sigma-s, channel {c}: {one_line(exc)}") from None
     sidecar = _read_json(args.truth, "--truth") if args.truth else None
     frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)
     result = extract_frame_set(

@@ -31,6 +31,10 @@ def lineage(database_url: str | None, slug: str, channel: str, version: str, *, 
     from ..catalogue.errors import CatalogueClientError, CatalogueError
     from ..catalogue.factory import open_catalogue
 
+    if not url and database_url:
+        from .catalogue.common import require_existing_sqlite
+
+        require_existing_sqlite(database_url)  # reading never creates a database
     catalogue = open_catalogue(url, database_url=database_url, token=token)
     try:
         return catalogue.lineage(slug, channel, version).model_dump(mode="json")
@@ -54,19 +58,42 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(data, indent=1, default=str))
         return 0
-    print(f"{data['medium']} {data['channel']} v{data['version']} ({data['status']}, {data['source'] or '?'})"
-          f"{': ' + data['reason'] if data['reason'] else ''}")
-    print(f"  campaign {data['campaign']}, rig {data['rig_id']}, frame set {data['frame_set_id']}")
-    print(f"  algorithm {data['algorithm_version']}, method {data['method']}, calibration {str(data['calibration_sha256'])[:12]}…")
-    for f in data["frames"]:
-        print(f"  frame {str(f.get('sha256'))[:12]}… {f.get('object_key', '')} {f.get('role', '')} "
-              f"t={f.get('exposure_time_s')} s captured {f.get('captured_at')}")
-    for p in data["parents"]:
-        print(f"  parent v{p['version']} ({p.get('role', 'parent')}, rig {p.get('rig_id')}, {p.get('method')}): "
-              f"{p.get('reason') or ''}")
-    for p in data["ancestry"]:
-        print(f"  ancestor v{p['version']} ({p.get('rig_id')}, {p.get('algorithm_version')}, {p.get('method')}): "
-              f"{p.get('reason') or ''}")
-    for q in data["quality_flags"]:
-        print(f"  flag {q.get('severity')}: {q.get('code')} — {q.get('message')}")
+    print(lineage_text(data))
     return 0
+
+
+def _joined(*parts: tuple[str, Any]) -> str:
+    """``label value`` pairs joined by commas, leaving out every value that is not known (None, empty)."""
+    return ", ".join(f"{label} {value}".strip() for label, value in parts if value not in (None, "", []))
+
+
+def lineage_text(data: dict[str, Any]) -> str:
+    """The lineage for a person: one line per fact that is known (nothing printed as ``None``)."""
+    head = f"{data['medium']} {data['channel']} v{data['version']} ({_joined(('', data['status']), ('', data['source']))})"
+    lines = [head + (f": {data['reason']}" if data.get("reason") else "")]
+    where = _joined(("campaign", data.get("campaign")), ("rig", data.get("rig_id")),
+                    ("frame set", data.get("frame_set_id")))
+    if where:
+        lines.append(f"  {where}")
+    cal = data.get("calibration_sha256")
+    how = _joined(("algorithm", data.get("algorithm_version")), ("method", data.get("method")),
+                  ("calibration", f"{cal[:12]}…" if cal else None))
+    if how:
+        lines.append(f"  {how}")
+    for f in data["frames"]:
+        sha = f.get("sha256")
+        t = f.get("exposure_time_s")
+        lines.append("  frame " + " ".join(str(x) for x in (
+            f"{sha[:12]}…" if sha else None, f.get("object_key"), f.get("role"),
+            f"t={t:g} s" if isinstance(t, (int, float)) else None,
+            f"captured {f['captured_at']}" if f.get("captured_at") else None) if x))
+    for p in data["parents"]:
+        kind = _joined(("", p.get("role") or "parent"), ("rig", p.get("rig_id")), ("", p.get("method")))
+        lines.append(f"  parent v{p['version']} ({kind})" + (f": {p['reason']}" if p.get("reason") else ""))
+    for p in data["ancestry"]:
+        kind = _joined(("rig", p.get("rig_id")), ("", p.get("algorithm_version")), ("", p.get("method")))
+        lines.append(f"  ancestor v{p['version']}" + (f" ({kind})" if kind else "")
+                     + (f": {p['reason']}" if p.get("reason") else ""))
+    for q in data["quality_flags"]:
+        lines.append(f"  flag {q.get('severity')}: {q.get('code')} — {q.get('message')}")
+    return "\n".join(lines)

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from datetime import UTC, datetime
 from typing import Any
 
 from ._argtypes import port
 from ._embedded import embedded_worker
+from ._exit import FAILED, OK
+from ._progress import WaitStatus
 
 
 def _date(text: str) -> datetime:
@@ -44,7 +45,10 @@ def register(subparsers: Any) -> None:
                    help="embedded mode with --wait: do not start a worker (one is already running)")
     p.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
     p.add_argument("--metrics-port", type=port, help="serve the items gauges on /metrics while waiting")
-    p.add_argument("--json", action="store_true", help='print {"items", "submitted", "skipped", "failed", …}')
+    p.add_argument("--no-progress", action="store_true",
+                   help="with --wait: no status line on stderr (frame sets done/failed/running per rig)")
+    p.add_argument("--json", action="store_true",
+                   help='print {"items", "submitted", "would_submit", "skipped", "failed", …}')
     p.set_defaults(func=run)
 
 
@@ -62,14 +66,18 @@ def run(args: argparse.Namespace) -> int:
 
         metrics.serve(args.metrics_port, collectors=[items_collector(settings.database.url)])
     wanted = args.wait and not args.dry_run and not args.no_worker
+    status = WaitStatus("reextract", enabled=args.wait and not args.dry_run and not args.no_progress)
     with embedded_worker(settings, wanted=wanted, concurrency=args.concurrency) as worker:
-        report = reextract(
-            settings, campaign=None if args.all else args.campaign, since=args.since,
-            method=EstimatorMethod(args.method) if args.method else None,
-            ms_correction=MsCorrection(args.ms_correction) if args.ms_correction else None,
-            dry_run=args.dry_run, publish_status=args.publish, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
-            timeout_s=args.timeout_s, check=worker.check if worker else None,
-        )
+        try:
+            report = reextract(
+                settings, campaign=None if args.all else args.campaign, since=args.since,
+                method=EstimatorMethod(args.method) if args.method else None,
+                ms_correction=MsCorrection(args.ms_correction) if args.ms_correction else None,
+                dry_run=args.dry_run, publish_status=args.publish, wait=args.wait, progress=status,
+                timeout_s=args.timeout_s, check=worker.check if worker else None,
+            )
+        finally:
+            status.close()
     if args.json:
         print(json.dumps(report.as_dict(), indent=1))
     else:
@@ -79,5 +87,6 @@ def run(args: argparse.Namespace) -> int:
               + (f", {report.elsewhere} already planned by another run (not sent again)" if report.elsewhere else ""))
         for i in report.items:
             if args.dry_run or i.action in ("failed",):
-                print(f"  {i.action:<9} {i.source}  {i.why or i.reason or ''}")
-    return 1 if report.failed else 0
+                action = f"would {i.action}" if args.dry_run and i.action in ("submit", "resubmit") else i.action
+                print(f"  {action:<15} {i.source}  {i.why or i.reason or ''}")
+    return FAILED if report.failed else OK

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from typing import Any
 
 from ._embedded import embedded_worker
+from ._exit import FAILED, OK
+from ._progress import WaitStatus
 
 
 def register(subparsers: Any) -> None:
@@ -30,6 +31,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--timeout-s", type=float, default=3600.0, help="with --wait: give up after this many seconds")
     p.add_argument("--no-worker", action="store_true",
                    help="embedded mode with --wait: do not start a worker (one is already running)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="with --wait: no status line on stderr (frame sets done/failed/running per rig)")
     p.add_argument("--json", action="store_true", help='print {"requeued": N, "items": [...]}')
     p.set_defaults(func=run)
 
@@ -47,10 +50,13 @@ def run(args: argparse.Namespace) -> int:
                                    frame_set_ids=args.frame_sets, dry_run=args.dry_run)
     states: dict[str, str] = {}
     if args.wait and report.requeued:
+        status = WaitStatus("requeue", enabled=not args.no_progress)
         with embedded_worker(settings, wanted=not args.no_worker, concurrency=1) as worker:
-            states = wait_for_sets(JobStore(settings.database.url), report.requeued, timeout_s=args.timeout_s,
-                                   progress=not args.json and sys.stderr.isatty(),
-                                   check=worker.check if worker else None)
+            try:
+                states = wait_for_sets(JobStore(settings.database.url), report.requeued, timeout_s=args.timeout_s,
+                                       progress=status, check=worker.check if worker else None)
+            finally:
+                status.close()
     if args.json:
         print(json.dumps({**report.as_dict(), "states": states}, indent=1))
     else:
@@ -60,4 +66,4 @@ def run(args: argparse.Namespace) -> int:
         for i in report.items:
             detail = i.reason or ", ".join(i.tasks)
             print(f"  {i.action:<13} {i.frame_set_id}  {states.get(i.frame_set_id, '')} {detail}".rstrip())
-    return 1 if any(st != "done" for st in states.values()) else 0
+    return FAILED if any(st != "done" for st in states.values()) else OK

@@ -8,6 +8,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from ..urls import sqlite_path
+from ._exit import ServiceUnavailable
 
 
 def register(subparsers: Any) -> None:
@@ -43,12 +44,9 @@ def run(args: argparse.Namespace) -> int:
     db_file = sqlite_path(settings.database.url)
     if db_file is not None and not db_file.exists() and not args.outbox:
         # nothing has run here yet: say so rather than create an empty database by looking
-        if args.json:
-            print(json.dumps({"counts": {}, "frame_sets": [], "outbox": None, "database": None}, indent=1))
-        else:
-            print(f"0 frame set(s): no pipeline database at {db_file} yet (set PHASECAT_DATA_DIR or "
-                  "PHASECAT_DATABASE_URL to the one the capture-agent and workers use)")
-        return 0
+        raise ServiceUnavailable(
+            f"no pipeline database at {db_file} yet (nothing was captured here; set PHASECAT_DATA_DIR or "
+            "PHASECAT_DATABASE_URL to the one the capture-agent and workers use)")
     jobs = JobStore(settings.database.url)
     if args.frame_set:
         one = jobs.get(args.frame_set)
@@ -77,13 +75,14 @@ def run(args: argparse.Namespace) -> int:
         print("outbox: " + ", ".join(f"{k} {v}" for k, v in outbox.items()))
     if sets:
         width = max(len(s.frame_set_id) for s in sets)
+        rw = max(3, *(len(s.rig_id or "-") for s in sets))
         labels = {s.frame_set_id: f"{s.state} ({kinds[s.frame_set_id]})" if s.frame_set_id in kinds else str(s.state)
                   for s in sets}
         sw = max(10, *(len(v) for v in labels.values()))
-        print(f"{'FRAME SET':<{width}}  {'STATE':<{sw}}  FRAMES  UPDATED     REASON")
+        print(f"{'FRAME SET':<{width}}  {'RIG':<{rw}}  {'STATE':<{sw}}  FRAMES  UPDATED     REASON")
         for s in sets:
             frames = f"{s.frames_uploaded}/{s.frames_expected}"
             reason = (s.reason or "").replace("\n", " ")
-            print(f"{s.frame_set_id:<{width}}  {labels[s.frame_set_id]:<{sw}}  {frames:>6}  {_age(s.updated_at):<10}  "
-                  f"{reason}")
+            print(f"{s.frame_set_id:<{width}}  {s.rig_id or '-':<{rw}}  {labels[s.frame_set_id]:<{sw}}  {frames:>6}  "
+                  f"{_age(s.updated_at):<10}  {reason}".rstrip())
     return 0

@@ -15,6 +15,7 @@ from typing import Any
 
 from ._argtypes import center, coefficients, numbers, size_type
 from ._output import check_output_path
+from ._progress import StageBars
 
 
 def _exposures(text: str) -> list[float]:
@@ -78,23 +79,33 @@ def register(subparsers: Any) -> None:
                    help="with --chessboard: position X,Y (mm) of its first inner corner (default: centred)")
     p.add_argument("--flat", action="store_true",
                    help="also write a flat field through the same camera (NAME_flat.dng)")
-    p.add_argument("--out", required=True, help="output NAME.dng (or a directory)")
+    p.add_argument("--out", required=True, metavar="NAME.dng",
+                   help="output file NAME.dng, not a folder: a bracket becomes NAME_e0.dng, NAME_e1.dng…, darks "
+                   "NAME_dark*.dng, the flat NAME_flat.dng, the truth NAME.json, all next to it")
+    p.add_argument("--json", action="store_true",
+                   help="print what was written (files, exposures, gain, beam centre, saturation) as JSON on stdout")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     p.set_defaults(func=run)
 
 
 def _flat_path(out: str) -> Any:
     target = Path(out)
-    if target.suffix.lower() == ".dng":
-        return target.with_name(f"{target.stem}_flat.dng")
-    return target / "frame_flat.dng"
+    return target.with_name(f"{target.stem}_flat.dng")
+
+
+def check_dng_out(out: str) -> None:
+    """``--out`` is a file ``NAME.dng`` (the other files are named after it): a folder is refused."""
+    check_output_path(out, option="--out")
+    if Path(out).suffix.lower() != ".dng":
+        raise ValueError(f"--out {out!r} is not a NAME.dng file name (the frames are written as NAME.dng, "
+                         "NAME_e0.dng…, the truth as NAME.json)")
 
 
 def run(args: argparse.Namespace) -> int:
     # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
     from phasecat.pipelines.synth import synthesize_campaign_frame, write_frame_set
 
-    # NAME.dng, or a directory that receives frame*.dng
-    check_output_path(args.out, option="--out", directory=not str(args.out).lower().endswith(".dng"))
+    check_dng_out(args.out)
     if args.pixel_pitch_mm is None:
         args.pixel_pitch_mm = 0.1
         if args.chessboard is not None:
@@ -117,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
                                                     pitch_mm=args.pixel_pitch_mm, vignetting="none"))
     if args.chessboard is not None:
         return _run_chessboard(args, camera)
+    bars = StageBars(not args.no_progress)
     missing = [flag for flag, v in (("--phase", args.phase), ("--depth-mm", args.depth_mm),
                                     ("--sigma-t", args.sigma_t), ("--sigma-s", args.sigma_s)) if v is None]
     if missing:
@@ -147,7 +159,9 @@ def run(args: argparse.Namespace) -> int:
         camera=camera,
         screen_response=args.screen_response,
         beam_center_mm=args.beam_center_mm,
+        progress=bars,
     )
+    bars.close()
     written = write_frame_set(args.out, frame_set)
     flat = _write_flat(args, camera, frame_set.sensor) if args.flat else None
     truth = frame_set.truth
@@ -162,9 +176,43 @@ def run(args: argparse.Namespace) -> int:
     }
     if flat is not None:
         summary["flat"] = str(flat)
-    json.dump(summary, sys.stdout, indent=1)
-    sys.stdout.write("\n")
+    if args.json:
+        json.dump(summary, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(summary_text(summary, truth))
     return 0
+
+
+def _seconds(t: float) -> str:
+    """An exposure time as a photographer writes it: 1/100 s, 0.3 s, 2 s."""
+    if 0 < t < 1 and abs(1 / t - round(1 / t)) < 1e-6 * (1 / t):
+        return f"1/{round(1 / t)} s"
+    return f"{t:g} s"
+
+
+def summary_text(summary: dict[str, Any], truth: dict[str, Any]) -> str:
+    """What synth-frame wrote, for a person: the files, the exposures, the truth per channel, the sensor."""
+    frames = summary["frames"]
+    shown = ", ".join(frames) if len(frames) <= 3 else f"{frames[0]} … {frames[-1]}"
+    lines = [f"wrote {len(frames)} frame(s): {shown}; truth in {summary['sidecar']}"]
+    extra = [f"{len(summary.get('darks') or [])} dark(s)"] if summary.get("darks") else []
+    if summary.get("flat"):
+        extra.append(f"flat {summary['flat']}")
+    if extra:
+        lines.append("  also " + ", ".join(extra))
+    sat = ", ".join(f"{f:.2%}" for f in summary["saturated_fraction"])
+    lines.append(f"  exposures {', '.join(_seconds(t) for t in summary['exposures_s'])} (saturated {sat}); "
+                 f"gain {summary['gain']:.4g} DN per unit irradiance·s")
+    geo = truth["geometry"]
+    cx, cy = summary["beam_center_px"]
+    lines.append(f"  {geo['width']}x{geo['height']} samples, {geo['pixel_pitch_mm']:g} mm pitch, "
+                 f"L = {geo['depth_mm']:g} mm, beam centre ({cx:.1f}, {cy:.1f}) px; halo: {truth['profile']['source']}")
+    for c in truth["channels"]:
+        co = truth["coefficients"][c]
+        lines.append(f"  {c}: truth g = {truth['phase'][c]['g']:.4f} ({truth['phase_spec'][c]}), "
+                     f"σt = {co['sigma_t']:g}, σs = {co['sigma_s']:g} mm⁻¹")
+    return "\n".join(lines)
 
 
 def _write_flat(args: argparse.Namespace, camera: Any, sensor: Any) -> Any:
@@ -205,6 +253,11 @@ def _run_chessboard(args: argparse.Namespace, camera: Any) -> int:
                "pixel_pitch_mm": args.pixel_pitch_mm}
     if flat is not None:
         summary["flat"] = str(flat)
-    json.dump(summary, sys.stdout, indent=1)
-    sys.stdout.write("\n")
+    if args.json:
+        json.dump(summary, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+        return 0
+    print(f"wrote {summary['frames'][0]}: a {pattern[0]}x{pattern[1]} chessboard (inner corners) of "
+          f"{args.square_mm:g} mm squares, {args.pixel_pitch_mm:.4g} mm pitch; truth in {summary['sidecar']}"
+          + (f"; flat {flat}" if flat is not None else ""))
     return 0

@@ -36,7 +36,7 @@ def test_status_with_the_database_down_is_one_line() -> None:
     port = _free_port()  # nothing listens there
     env = dict(os.environ, PHASECAT_DATABASE_URL=f"postgresql+psycopg://phasecat:s3cret-pass@127.0.0.1:{port}/pc")
     proc = _phasecat("status", env=env)
-    assert proc.returncode == 2, proc.stderr
+    assert proc.returncode == 4, proc.stderr  # a service that cannot be reached
     err = proc.stderr.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert f"127.0.0.1:{port}" in err and "PostgreSQL" in err and "PHASECAT_DATABASE_URL" in err
@@ -232,9 +232,10 @@ def test_reading_commands_create_no_database(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("PHASECAT_")}
     env["PHASECAT_DATA_DIR"] = str(data)
     status = _phasecat("status", env=env, cwd=str(tmp_path))
-    assert status.returncode == 0 and "no pipeline database" in status.stdout, status.stderr
-    assert json.loads(_phasecat("status", "--json", env=env, cwd=str(tmp_path)).stdout)["frame_sets"] == []
+    assert status.returncode == 4 and "no pipeline database" in status.stderr, status.stderr
+    assert len(status.stderr.strip().splitlines()) == 1 and status.stdout == ""
+    assert _phasecat("status", "--json", env=env, cwd=str(tmp_path)).returncode == 4
     render = _phasecat("render", "--medium", "milk", "--out", str(tmp_path / "p.png"), env=env, cwd=str(tmp_path))
-    assert render.returncode == 2 and "no catalogue database" in render.stderr, render.stderr
+    assert render.returncode == 4 and "no catalogue database" in render.stderr, render.stderr
     assert len(render.stderr.strip().splitlines()) == 1
     assert list(tmp_path.rglob("*.sqlite")) == []

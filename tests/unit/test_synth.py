@@ -267,7 +267,7 @@ def test_cli_writes_one_dng_per_exposure(tmp_path: Path, capsys: pytest.CaptureF
     out = tmp_path / "frame.dng"
     rc = main(["synth-frame", "--phase", "2hg:0.8,0.9,-0.3", "--depth-mm", "50", "--sigma-t", "0.01",
                "--sigma-s", "0.008,0.009,0.0095", "--pixel-pitch-mm", "0.2", "--size", "120x80",
-               "--center", "50.5,40.25", "--seed", "1", "--out", str(out)])
+               "--center", "50.5,40.25", "--seed", "1", "--out", str(out), "--json"])
     assert rc == 0
     assert out.exists() and (tmp_path / "frame.json").exists()
     doc = json.loads((tmp_path / "frame.json").read_text())

@@ -68,7 +68,10 @@ def require_existing_sqlite(database_url: str) -> None:
         return
     path = Path(url.database)
     if not path.is_file():
-        raise ValueError(
+        # lazy: the exit statuses (no dependency), only on this error
+        from .._exit import ServiceUnavailable
+
+        raise ServiceUnavailable(
             f"no catalogue database at {str(path.resolve())!r}; point the command at an existing one with "
             f"--database-url (the demo's: --database-url {DEMO_DATABASE_URL}, "
             "or PHASECAT_DATA_DIR=demo-output/phasecat-data) or at a server with --url"

@@ -147,7 +147,7 @@ def test_unreachable_server_is_one_line() -> None:
         [sys.executable, "-m", "phasecat.services.cli", "catalogue", "ls", "--url", url],
         capture_output=True, text=True, timeout=120, env=dict(os.environ),
     )
-    assert proc.returncode == 2, proc.stderr
+    assert proc.returncode == 4, proc.stderr
     err = proc.stderr.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert url in err and "phasecat catalogue serve" in err

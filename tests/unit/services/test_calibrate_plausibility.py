@@ -25,7 +25,7 @@ def test_an_impossible_square_size_is_refused_before_the_fit(square: str, tmp_pa
     assert main(["calibrate", "geometry", str(tmp_path / "board.dng"), "--pattern", "11x8", "--square-mm", square,
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith("phasecat calibrate: error: --square-mm = "), err
+    assert len(err.splitlines()) == 1 and err.startswith("phasecat calibrate geometry: error: --square-mm = "), err
     assert "impossible for a camera-to-screen rig" in err and "millimetres" in err, err
     assert not out.exists()
 
