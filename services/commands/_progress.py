@@ -31,6 +31,7 @@ class StageBars:
         self.stream = stream if stream is not None else sys.stderr
         self.stage: str | None = None
         self.bar: Any = None
+        self.opening = False  # a bar being created has drawn its first line but is not ours yet
 
     def __call__(self, step: Any) -> None:
         """A step object with ``stage``, ``done``, ``total`` and ``unit`` (e.g. a ``SynthStep``)."""
@@ -44,17 +45,22 @@ class StageBars:
             # lazy: tqdm, only with a progress bar
             from tqdm import tqdm
 
-            self.stage = stage
+            self.stage, self.opening = stage, True
             self.bar = tqdm(total=total, desc=stage, unit=unit, unit_scale=unit == "photon", file=self.stream,
                             mininterval=0.5, dynamic_ncols=True)
+            self.opening = False
         if self.bar.total != total:
             self.bar.total = total
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:
+        """Close the current bar; the next line of stderr starts on a line of its own."""
         if self.bar is not None:
             self.bar.close()
-        self.bar, self.stage = None, None
+        elif self.opening:  # interrupted while the bar was being drawn: end its line
+            self.stream.write("\n")
+            self.stream.flush()
+        self.bar, self.stage, self.opening = None, None, False
 
 
 def rig_counts(sets: Sequence[Any]) -> dict[str, dict[str, int]]:

@@ -103,7 +103,7 @@ def check_dng_out(out: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
-    from phasecat.pipelines.synth import synthesize_campaign_frame, write_frame_set
+    from phasecat.pipelines.synth import write_frame_set
 
     check_dng_out(args.out)
     if args.pixel_pitch_mm is None:
@@ -133,7 +133,37 @@ def run(args: argparse.Namespace) -> int:
                                     ("--sigma-t", args.sigma_t), ("--sigma-s", args.sigma_s)) if v is None]
     if missing:
         raise ValueError(f"{', '.join(missing)} required (unless --chessboard)")
-    frame_set = synthesize_campaign_frame(
+    try:
+        frame_set = _synthesize(args, camera, bars)
+    finally:
+        bars.close()  # before any message that follows (an error, "interrupted")
+    written = write_frame_set(args.out, frame_set)
+    flat = _write_flat(args, camera, frame_set.sensor) if args.flat else None
+    truth = frame_set.truth
+    summary = {
+        "frames": [str(p) for p in written.frames],
+        "darks": [str(p) for p in written.darks],
+        "sidecar": str(written.sidecar),
+        "exposures_s": frame_set.exposure_times_s,
+        "gain": frame_set.sensor.gain,
+        "beam_center_px": truth["geometry"]["beam_center_px"],
+        "saturated_fraction": truth["saturated_fraction"],
+    }
+    if flat is not None:
+        summary["flat"] = str(flat)
+    if args.json:
+        json.dump(summary, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(summary_text(summary, truth))
+    return 0
+
+
+def _synthesize(args: argparse.Namespace, camera: Any, bars: StageBars) -> Any:
+    # lazy: the science modules (NumPy, SciPy): slow to import, not needed for --help
+    from phasecat.pipelines.synth import synthesize_campaign_frame
+
+    return synthesize_campaign_frame(
         phase=args.phase,
         depth_mm=args.depth_mm,
         sigma_t=args.sigma_t,
@@ -161,27 +191,6 @@ def run(args: argparse.Namespace) -> int:
         beam_center_mm=args.beam_center_mm,
         progress=bars,
     )
-    bars.close()
-    written = write_frame_set(args.out, frame_set)
-    flat = _write_flat(args, camera, frame_set.sensor) if args.flat else None
-    truth = frame_set.truth
-    summary = {
-        "frames": [str(p) for p in written.frames],
-        "darks": [str(p) for p in written.darks],
-        "sidecar": str(written.sidecar),
-        "exposures_s": frame_set.exposure_times_s,
-        "gain": frame_set.sensor.gain,
-        "beam_center_px": truth["geometry"]["beam_center_px"],
-        "saturated_fraction": truth["saturated_fraction"],
-    }
-    if flat is not None:
-        summary["flat"] = str(flat)
-    if args.json:
-        json.dump(summary, sys.stdout, indent=1)
-        sys.stdout.write("\n")
-    else:
-        print(summary_text(summary, truth))
-    return 0
 
 
 def _seconds(t: float) -> str:
