@@ -14,8 +14,8 @@ from typing import Any
 def check_output_path(path: str | os.PathLike[str] | None, *, option: str = "--out", directory: bool = False) -> None:
     """Raise ``ValueError`` naming ``option`` when ``path`` cannot be written.
 
-    ``directory``: the option also accepts a directory (created when missing).  Otherwise an existing
-    directory is refused.  Missing parents are fine when the nearest existing ancestor is a writable
+    ``directory``: the option names a folder (created when missing), and an existing file is refused.
+    Otherwise it names a file, and an existing directory is refused.  Missing parents are fine when the nearest existing ancestor is a writable
     directory (the command creates them); writability is probed by creating and removing a temporary
     file there, which catches read-only filesystems and permissions alike.
     """
@@ -24,6 +24,8 @@ def check_output_path(path: str | os.PathLike[str] | None, *, option: str = "--o
     target = Path(path)
     if target.is_dir() and not directory:
         raise ValueError(f"{option} {str(path)!r} is an existing directory; give a file name")
+    if directory and target.exists() and not target.is_dir():
+        raise ValueError(f"{option} {str(path)!r} is an existing file; give a folder")
     probe_dir = target if (directory and target.is_dir()) else target.parent
     ancestor = probe_dir
     while not ancestor.exists():

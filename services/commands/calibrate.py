@@ -19,7 +19,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from ._argtypes import CHANNELS, channels, coefficients
-from ._output import write_output, write_with_plot
+from ._output import check_output_path, write_output, write_with_plot
 from ._progress import StageBars
 
 
@@ -37,7 +37,7 @@ def register(subparsers: Any) -> None:
     g.add_argument("--depth-mm", type=float, default=None, help="liquid depth L, mm, if the file should carry it")
     g.add_argument("--radial-terms", type=int, choices=(1, 2, 3), default=None,
                    help="radial distortion terms (default: chosen by BIC)")
-    g.add_argument("--out", required=True, help="output calibration (.yaml/.yml or .json)")
+    g.add_argument("--out", required=True, metavar="FILE", help="output calibration file (.yaml/.yml or .json)")
     g.add_argument("--plot", default=None, help="also write a check plot (PNG)")
     g.add_argument("--json", action="store_true", help="print the fit's numbers as JSON on stdout")
     g.set_defaults(func=run_geometry)
@@ -56,7 +56,7 @@ def register(subparsers: Any) -> None:
     s.add_argument("--ms-correction", choices=("auto", "on", "off"), default="auto",
                    help="trace the reference's multiple scattering (weighted by T) and fit with it")
     s.add_argument("--max-degree", type=int, default=6, help="largest degree in sin²θ of T")
-    s.add_argument("--out", required=True, help="output calibration (.yaml/.yml or .json)")
+    s.add_argument("--out", required=True, metavar="FILE", help="output calibration file (.yaml/.yml or .json)")
     s.add_argument("--plot", default=None, help="also write a plot of T(θ) (PNG)")
     s.add_argument("--json", action="store_true", help="print the fit's numbers as JSON on stdout")
     s.add_argument("--no-progress", action="store_true",
@@ -125,6 +125,7 @@ def _write(path: str, data: dict[str, Any]) -> None:
 
 
 def _check_out(path: str) -> None:
+    check_output_path(path, option="--out")
     if Path(path).suffix.lower() not in (".yaml", ".yml", ".json"):
         raise ValueError(f"--out {path!r}: use a .yaml, .yml or .json file name")
 

@@ -18,6 +18,7 @@ from typing import Any
 
 from ._embedded import embedded_worker
 from ._exit import BAD_INPUT, FAILED, OK
+from ._output import check_output_path
 from ._progress import WaitStatus
 
 
@@ -41,7 +42,7 @@ def register(subparsers: Any) -> None:
     o = _action(sub, "report", run_report,
                 help="combine the rigs, check their consistency, write DIR/index.html + report.json",
                 json_help="print report.json on stdout too")
-    o.add_argument("--out", required=True, help="output folder")
+    o.add_argument("--out", required=True, metavar="DIR", help="output folder (created when missing; not a file)")
     o.add_argument("--no-publish", action="store_true", help="do not publish the combinations to the catalogue")
 
 
@@ -154,6 +155,7 @@ def run_report(args: argparse.Namespace) -> int:
     from ..campaign import campaign_report
     from ..config import get_settings
 
+    check_output_path(args.out, option="--out", directory=True)
     report, index, data = campaign_report(_manifest(args.manifest), get_settings(), args.out,
                                           publish=not args.no_publish)
     if args.json:

@@ -57,7 +57,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--exposures", type=lambda t: numbers(t, "exposures"), default=None,
                    help="exposure times, s, one per frame, when the files do not carry them")
     p.add_argument("--truth", default=None, help="synthetic truth sidecar JSON (for the plot and the error report)")
-    p.add_argument("--out", required=True, help="output ExtractionResult JSON")
+    p.add_argument("--out", required=True, metavar="FILE", help="output file: the ExtractionResult JSON")
     p.add_argument("--plot", default=None, help="also write a PNG plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--medium", default=None, metavar="SLUG",

@@ -74,7 +74,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--linear", type=Path, default=None, help="also write the linear HxWx3 float32 image (.npy)")
     p.add_argument("--submit", action="store_true", help="with --medium: send to the render queue, print the task id")
     p.add_argument("--wait", type=float, default=None, help="with --submit: wait this many seconds for the result")
-    p.add_argument("--out", type=Path, default=None, help="output PNG (required unless --submit)")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE", help="output file, PNG (required unless --submit)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)

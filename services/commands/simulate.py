@@ -67,7 +67,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--max-photons", type=_photons, default=None, help="photon cap of adaptive runs")
     p.add_argument("--backend", choices=("opencl", "numpy"), default="opencl",
                    help="opencl kernel, or the slow float64 NumPy reference tracer")
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="write the SimulationResult JSON to this file (without it, the JSON goes to stdout)")
     p.add_argument("--json", action="store_true",
                    help="print the SimulationResult JSON on stdout (also when --out is given)")

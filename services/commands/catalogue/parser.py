@@ -44,7 +44,7 @@ def register(subparsers: Any) -> None:
     _add_edits(sub, common, chan)
     s = sub.add_parser("snapshot", parents=[common],
                        help="write the catalogue as static HTML pages, plots and exports")
-    s.add_argument("--out", required=True, metavar="DIR", help="folder to write (created when missing)")
+    s.add_argument("--out", required=True, metavar="DIR", help="folder to write (created when missing; not a file)")
     s.set_defaults(func=run_snapshot)
 
 

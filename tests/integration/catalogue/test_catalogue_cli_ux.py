@@ -95,7 +95,7 @@ def test_reading_never_creates_a_database(
 
     get_settings.cache_clear()
     try:
-        assert main(["catalogue", *argv]) == 2
+        assert main(["catalogue", *argv]) == 4  # a database that does not exist: a service not there
     finally:
         get_settings.cache_clear()  # the next test reads its own environment
     err = capsys.readouterr().err.strip()
@@ -200,5 +200,20 @@ def test_medium_retract_alias_and_snapshot_commands(
     assert main(["catalogue", "snapshot", "--out", str(snap), *base]) == 0
     assert (snap / "index.html").is_file() and (snap / "media/milk-diluted/index.html").is_file()
     assert main(["catalogue", "snapshot", "--out", str(snap), "--database-url",
-                 f"sqlite:///{tmp_path / 'none.sqlite'}"]) == 2
+                 f"sqlite:///{tmp_path / 'none.sqlite'}"]) == 4
     assert not (tmp_path / "none.sqlite").exists()
+
+
+def test_lineage_of_a_published_file_prints_no_unknown_as_none(sqlite_url: str, tmp_path: Path) -> None:
+    """A result published from a file has no frame set and no frames: its lineage leaves them out."""
+    src = tmp_path / "a.json"
+    src.write_text(_result().model_dump_json())
+    assert main(["catalogue", "publish", str(src), "--database-url", sqlite_url]) == 0
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PHASECAT_")}
+    env["PHASECAT_DATABASE_URL"] = sqlite_url
+    proc = subprocess.run([sys.executable, "-m", "phasecat.services.cli", "lineage", "milk-diluted", "--channel", "G"],
+                          capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("milk-diluted G v1 (published"), proc.stdout
+    assert "None" not in proc.stdout and "frame set" not in proc.stdout, proc.stdout
+    assert "algorithm 1.0, method inverse" in proc.stdout, proc.stdout

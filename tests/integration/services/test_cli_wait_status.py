@@ -4,6 +4,7 @@ stderr read as a log (a pipe), and :class:`WaitStatus` on a terminal, fed real j
 from __future__ import annotations
 
 import io
+import json
 import os
 import re
 import subprocess
@@ -44,8 +45,16 @@ def test_campaign_run_and_reextract_show_the_sets_per_rig_while_they_wait(tmp_pa
     assert all(f"{rig} 1 done, 0 failed, 0 running, 0 waiting" in summary for rig in RIGS), summary
     assert "3 done, 0 failed" in run.stdout  # the result itself stays on stdout
 
-    quiet = _phasecat("reextract", "--all", "--method", "exact", "--dry-run", env=env, cwd=tmp_path)
+    table = _phasecat("status", env=env, cwd=tmp_path).stdout.splitlines()
+    assert table[1].split()[:3] == ["FRAME", "SET", "RIG"], table
+    assert sorted(ln.split()[1] for ln in table[2:]) == list(RIGS), table
+
+    quiet = _phasecat("reextract", "--all", "--method", "exact", "--dry-run", "--json", env=env, cwd=tmp_path)
     assert quiet.returncode == 0 and "reextract: " not in quiet.stderr, "a dry run waits for nothing"
+    planned = json.loads(quiet.stdout)
+    assert (planned["dry_run"], planned["submitted"], planned["would_submit"]) == (True, 0, 3), planned
+    text = _phasecat("reextract", "--all", "--method", "exact", "--dry-run", env=env, cwd=tmp_path).stdout
+    assert text.startswith("3 item(s): 3 would submit") and "  would submit " in text, text
     rx = _phasecat("reextract", "--all", "--method", "exact", "--wait", "--json", env=env, cwd=tmp_path)
     assert rx.returncode == 0, rx.stderr[-3000:]
     status = [ln for ln in rx.stderr.splitlines() if ln.startswith("reextract: ")]

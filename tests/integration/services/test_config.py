@@ -99,7 +99,7 @@ def test_a_misspelt_variable_is_a_warning_on_stderr(tmp_path: Path) -> None:
     env = pipeline_env(data_dir=tmp_path / "data", extra={"PHASECAT_TRANSIENT_RETRY_HORIZON": "60"})
     out = subprocess.run([sys.executable, "-m", "phasecat.services.cli", "status"], env=env, cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out
+    assert out.returncode == 4, out  # nothing ran here yet: no pipeline database (the warning comes first)
     line = "PHASECAT_TRANSIENT_RETRY_HORIZON: not a Phasecat setting (did you mean PHASECAT_TRANSIENT_RETRY_HORIZON_S?)"
     assert out.stderr.count(line) == 1, out.stderr
     assert line not in out.stdout
