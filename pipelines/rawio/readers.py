@@ -143,7 +143,7 @@ def read_raw(
     try:
         raw = rawpy.imread(io.BytesIO(data)) if isinstance(data, bytes) else rawpy.imread(data)
     except rawpy.LibRawFileUnsupportedError as exc:
-        raise ValueError(f"{name} is not a RAW/DNG frame (LibRaw does not recognise its format); give camera "
+        raise ValueError(f"{name} is not a RAW/DNG frame (LibRaw: unsupported format); give camera "
                          "RAW files (DNG, NEF, CR2, ARW…) or linear TIFF/EXR/PNG images") from exc
     except (rawpy.LibRawError, OSError) as exc:
         raise ValueError(f"{name}: cannot open RAW file (truncated or corrupt?): {exc}") from exc
