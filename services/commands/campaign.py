@@ -17,9 +17,10 @@ import sys
 from typing import Any
 
 from ._embedded import embedded_worker
-from ._exit import BAD_INPUT, FAILED, OK
+from ._exit import BAD_INPUT, FAILED, FLAGGED, OK
 from ._output import check_output_path
 from ._progress import WaitStatus
+from ._strict import error_flags, report_flagged
 
 
 def register(subparsers: Any) -> None:
@@ -35,6 +36,9 @@ def register(subparsers: Any) -> None:
     r.add_argument("--no-worker", action="store_true",
                    help="embedded mode: do not start a worker for the run (one is already running)")
     r.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
+    r.add_argument("--strict", action="store_true",
+                   help=f"with --wait: exit with status {FLAGGED} when a finished frame set's result carries a quality "
+                   "flag of severity error (the results are still stored and published)")
     r.add_argument("--no-progress", action="store_true",
                    help="with --wait: no status line on stderr (frame sets done/failed/running per rig)")
     _action(sub, "status", run_status, help="progress by state per (medium, rig)",
@@ -84,6 +88,8 @@ def run_run(args: argparse.Namespace) -> int:
     from ..campaign import run_campaign
     from ..config import get_settings
 
+    if args.strict and not args.wait:
+        raise ValueError("--strict needs --wait: the flags are known once the frame sets are done")
     m = _manifest(args.manifest)
     settings = get_settings()
     status = WaitStatus("campaign run", enabled=args.wait and not args.no_progress)
@@ -110,7 +116,12 @@ def run_run(args: argparse.Namespace) -> int:
             print(f"{n} frame set(s): {n - len(failed)} done, {len(failed)} failed in {result.wall_s:.0f} s")
         else:
             print(f"{n} frame set(s) queued; follow them with: phasecat campaign status {args.manifest}")
-    return FAILED if any(st == "failed" for st in result.states.values()) else OK
+    if any(st == "failed" for st in result.states.values()):
+        return FAILED
+    if args.strict and (flagged := error_flags(settings, result.frame_set_ids)):
+        report_flagged("campaign run", flagged)
+        return FLAGGED
+    return OK
 
 
 def _say(line: str) -> None:

@@ -15,8 +15,9 @@ from typing import Any
 
 from ._argtypes import port
 from ._embedded import embedded_worker
-from ._exit import FAILED, OK
+from ._exit import FAILED, FLAGGED, OK
 from ._progress import WaitStatus
+from ._strict import error_flags, report_flagged
 
 
 def _date(text: str) -> datetime:
@@ -45,6 +46,9 @@ def register(subparsers: Any) -> None:
                    help="embedded mode with --wait: do not start a worker (one is already running)")
     p.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
     p.add_argument("--metrics-port", type=port, help="serve the items gauges on /metrics while waiting")
+    p.add_argument("--strict", action="store_true",
+                   help=f"with --wait: exit with status {FLAGGED} when a new result carries a quality flag of severity "
+                   "error (the results are still stored)")
     p.add_argument("--no-progress", action="store_true",
                    help="with --wait: no status line on stderr (frame sets done/failed/running per rig)")
     p.add_argument("--json", action="store_true",
@@ -59,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
     from ..config import get_settings
     from ..reextract import items_collector, reextract
 
+    if args.strict and not (args.wait and not args.dry_run):
+        raise ValueError("--strict needs --wait (and no --dry-run): the flags are known once the items are done")
     settings = get_settings()
     if args.metrics_port:
         # lazy: prometheus_client (optional extras, not in the core install)
@@ -89,4 +95,10 @@ def run(args: argparse.Namespace) -> int:
             if args.dry_run or i.action in ("failed",):
                 action = f"would {i.action}" if args.dry_run and i.action in ("submit", "resubmit") else i.action
                 print(f"  {action:<15} {i.source}  {i.why or i.reason or ''}")
-    return FAILED if report.failed else OK
+    if report.failed:
+        return FAILED
+    done = [i.frame_set_id for i in report.items if i.frame_set_id and i.action != "failed"]
+    if args.strict and (flagged := error_flags(settings, done)):
+        report_flagged("reextract", flagged)
+        return FLAGGED
+    return OK

@@ -7,6 +7,7 @@ import io
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -105,3 +106,56 @@ def test_a_disabled_status_writes_nothing(jobs: JobStore) -> None:
     status([jobs.get("s0")])
     status.close()
     assert term.getvalue() == ""
+
+
+def _noise_campaign(root: Path) -> Path:
+    """One capture of a frame of noise and a spot: its extraction is done, with error-severity flags."""
+    import numpy as np
+
+    from phasecat.pipelines.rawio import write_dng
+
+    (root / "frames").mkdir(parents=True)
+    img = 512 + np.random.default_rng(0).normal(0, 2, (60, 80))
+    img[28:32, 38:42] += 5000
+    write_dng(root / "frames" / "noise.dng", np.clip(np.rint(img), 0, 16383).astype(np.uint16), black_level=512,
+              white_level=16383, exposure_time_s=0.01)
+    (root / "frames" / "noise.json").write_text(json.dumps(
+        {"frames": [{"file": "noise.dng", "exposure_time_s": 0.01, "role": "signal"}], "darks": []}))
+    manifest = root / "campaign.yaml"
+    manifest.write_text("campaign: flagged\nchannels: [G]\nmedia:\n"
+                        "  - {slug: noise, name: Noise, coefficients: {sigma_t: [0.02], sigma_s: [0.018]}}\n"
+                        "rigs:\n  - {id: rig-a, calibration: {depth_mm: 50, pixel_pitch_mm: 0.1}}\n"
+                        "captures:\n  - {medium: noise, rig: rig-a, frames: \"frames/*.dng\"}\n", encoding="utf-8")
+    return manifest
+
+
+def test_strict_flags_a_flagged_run_and_ctrl_c_ends_a_wait_in_one_line(tmp_path: Path) -> None:
+    manifest = _noise_campaign(tmp_path)
+    env = _env(tmp_path / "data")
+    plain = ["campaign", "run", str(manifest), "--wait"]
+    assert _phasecat(*plain, "--strict", "--no-progress", env=env, cwd=tmp_path).returncode == 3
+    strict = _phasecat(*plain, "--strict", env=env, cwd=tmp_path)  # run again: nothing new, the same flags
+    assert strict.returncode == 3, strict.stderr[-3000:]
+    line = strict.stderr.strip().splitlines()[-1]
+    assert line.startswith("phasecat campaign run: --strict: 1 frame set(s) with error-severity quality flags: "), line
+    assert _phasecat(*plain, env=env, cwd=tmp_path).returncode == 0, "without --strict a flagged result is done"
+    assert _phasecat("campaign", "run", str(manifest), "--strict", env=env, cwd=tmp_path).returncode == 2
+
+    rx = _phasecat("reextract", "--all", "--method", "paper", "--wait", "--strict", env=env, cwd=tmp_path)
+    assert rx.returncode == 3 and "phasecat reextract: --strict: 1 frame set(s)" in rx.stderr, rx.stderr[-3000:]
+
+    proc = subprocess.Popen([sys.executable, "-m", "phasecat.services.cli", "reextract", "--all", "--method", "exact",
+                             "--wait"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=tmp_path)
+    assert proc.stderr is not None
+    seen = b""
+    while b"reextract: " not in seen:  # the wait has begun
+        chunk = os.read(proc.stderr.fileno(), 4096)
+        assert chunk, seen[-2000:]
+        seen += chunk
+    proc.send_signal(signal.SIGINT)
+    _, rest = proc.communicate(timeout=120)
+    err = (seen + rest).decode()
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    lines = err.strip().splitlines()
+    assert lines[-1] == "phasecat reextract: interrupted", err[-3000:]
+    assert lines[-2].startswith("reextract: ") and " of 1 frame set(s) in " in lines[-2], err[-3000:]
