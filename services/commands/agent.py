@@ -158,7 +158,7 @@ def build_agent(args: argparse.Namespace, *, watch_dir: Path | None) -> Any:
 
 
 def _install_stop() -> list[bool]:
-    """``[stopping, interrupted]``: set by SIGTERM (a clean stop, exit 0) or SIGINT (Ctrl-C, exit 130)."""
+    """``[stopping, interrupted]``: set by SIGTERM (a clean stop) or SIGINT (Ctrl-C)."""
     stopping = [False, False]
 
     def handler(sig: int, _frame: Any) -> None:
@@ -184,17 +184,31 @@ def _run(agent: Any, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"outbox": depth}), flush=True)
     else:
-        print("outbox: " + (", ".join(f"{n} {state}" for state, n in depth.items()) or "empty"), flush=True)
-    if stopping[1]:
+        print(outbox_text(depth), flush=True)
+    if stopping[1] and args.drain:
+        # a run to its end (upload, watch --drain) cut short; a watch that runs until stopped stops cleanly (0)
         print("phasecat capture-agent: interrupted; the outbox keeps what is not uploaded yet", file=sys.stderr)
         return INTERRUPTED
     return rc
 
 
+def outbox_text(depth: dict[str, int]) -> str:
+    """The outbox at exit, for a person."""
+    if not any(depth.values()):
+        return "outbox empty: every frame is uploaded and every set published"
+    return (f"outbox: {depth.get('frames_pending_upload', 0)} frame(s) waiting for the store, "
+            f"{depth.get('sets_open', 0)} set(s) still open, {depth.get('sets_pending_publish', 0)} set(s) waiting "
+            "to be published; run the agent again to send them")
+
+
 def run_watch(args: argparse.Namespace) -> int:
     if not args.dir.is_dir():
         raise FileNotFoundError(f"{args.dir}: not a directory")
-    return _run(build_agent(args, watch_dir=args.dir), args)
+    agent = build_agent(args, watch_dir=args.dir)
+    until = "until its outbox is empty" if args.drain else "until Ctrl-C or SIGTERM"
+    print(f"phasecat capture-agent: watching {args.dir} for rig {args.rig} (campaign {args.campaign}, medium "
+          f"{args.medium}) {until}; outbox {agent.outbox.path}", file=sys.stderr, flush=True)
+    return _run(agent, args)
 
 
 def run_upload(args: argparse.Namespace) -> int:

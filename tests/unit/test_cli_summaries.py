@@ -76,3 +76,21 @@ def test_calibrate_summaries_bar_and_json(rig: Path) -> None:
     assert "multiple-scattering traces: 100%|" in sc.stderr and "9/9" in sc.stderr, sc.stderr[-2000:]
     data = json.loads(_phasecat(*screen, "--json", "--no-progress", cwd=rig).stdout)
     assert data["ms_correction"] is True and data["out"] == "rig.yaml"
+
+
+def test_simulate_and_render_show_their_bars_on_stderr(tmp_path: Path) -> None:
+    sim = ["simulate", "--depth-mm", "10", "--sigma-t", "0.5", "--sigma-s", "0.45", "--engine", "mc", "--photons",
+           "2e5", "--channels", "G", "--out", "s.json"]
+    run = _phasecat(*sim, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "photons:" in run.stderr and "/200k" in run.stderr, run.stderr[-2000:]
+    assert run.stdout.startswith("mc: 200,000 photons in ") and "wrote s.json" in run.stdout, run.stdout
+    assert "photons:" not in _phasecat(*sim, "--no-progress", cwd=tmp_path).stderr
+
+    ren = ["render", "--phase", "hg:0.9", "--sigma-t", "0.1", "--sigma-s", "0.09", "--size", "32x32", "--samples", "8",
+           "--scene", "sphere", "--no-denoise", "--out", "p.png"]
+    run = _phasecat(*ren, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "render: 100%|" in run.stderr and "8/8" in run.stderr, run.stderr[-2000:]
+    assert run.stdout.startswith("render: sphere 32×32") and "→ p.png" in run.stdout, run.stdout
+    assert "%|" not in _phasecat(*ren, "--no-progress", cwd=tmp_path).stderr

@@ -8,6 +8,7 @@ device), 2 bad input (an unknown option for every command, and each command's ow
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -255,3 +256,22 @@ def test_ctrl_c_is_status_130_in_one_line(argv: list[str], after: str, tmp_path:
     last = err.strip().splitlines()[-1]
     assert last == f"phasecat {argv[0]}: interrupted", err[-3000:]
     assert not [p for p in tmp_path.iterdir() if p.suffix in (".dng", ".json")], "nothing half-written is left"
+
+
+def test_capture_agent_says_what_it_watches_and_what_is_left(frame: Path, tmp_path: Path) -> None:
+    """Embedded mode: the agent uploads and queues the frame, then says its outbox is empty (``--json``: the
+    numbers)."""
+    watch = tmp_path / "w"
+    watch.mkdir()
+    (watch / "f.dng").write_bytes(frame.read_bytes())
+    common = ["--rig", "rig-a", "--campaign", "c", "--medium", "m", "--depth-mm", "50", "--pixel-pitch-mm", "0.1",
+              "--timeout-s", "120"]
+    run = _phasecat("capture-agent", "watch", str(watch), *common, "--drain", "--settle-s", "0.2", env=_env(tmp_path),
+                    cwd=tmp_path)
+    assert run.returncode == _exit.OK, run.stderr[-3000:]
+    assert f"watching {watch} for rig rig-a (campaign c, medium m) until its outbox is empty" in run.stderr
+    assert run.stdout.strip() == "outbox empty: every frame is uploaded and every set published", run.stdout
+    up = _phasecat("capture-agent", "upload", str(watch / "f.dng"), *common, "--json", env=_env(tmp_path),
+                   cwd=tmp_path)
+    assert up.returncode == _exit.OK, up.stderr[-3000:]
+    assert json.loads(up.stdout) == {"outbox": {"frames_pending_upload": 0, "sets_open": 0, "sets_pending_publish": 0}}
