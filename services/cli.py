@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from phasecat.services.commands._exit import BAD_INPUT, INTERRUPTED, UNAVAILABLE, ServiceUnavailable
+from phasecat.services.commands._exit import BAD_INPUT, FAILED, INTERRUPTED, UNAVAILABLE, ServiceUnavailable
 
 #: Sub-command modules, in the order ``phasecat --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -284,6 +284,11 @@ def _main(argv: list[str]) -> int:
     except ServiceUnavailable as exc:
         print(f"phasecat {name}: error: {exc}", file=sys.stderr)
         return UNAVAILABLE
+    except TimeoutError as exc:
+        # a wait that gave up (--timeout-s): the work did not finish
+        print(f"phasecat {name}: error: {exc}; wait longer with --timeout-s, or follow it with 'phasecat status'",
+              file=sys.stderr)
+        return FAILED
     except (ValueError, FileNotFoundError) as exc:
         # Bad input is the user's to fix: one readable line, no traceback.
         print(f"phasecat {name}: error: {_one_line(exc)}", file=sys.stderr)

@@ -159,3 +159,10 @@ def test_strict_flags_a_flagged_run_and_ctrl_c_ends_a_wait_in_one_line(tmp_path:
     lines = err.strip().splitlines()
     assert lines[-1] == "phasecat reextract: interrupted", err[-3000:]
     assert lines[-2].startswith("reextract: ") and " of 1 frame set(s) in " in lines[-2], err[-3000:]
+
+    late = _phasecat("reextract", "--all", "--ms-correction", "off", "--wait", "--no-worker", "--timeout-s", "1",
+                     env=env, cwd=tmp_path)  # nobody works on it: the wait gives up
+    assert late.returncode == 1, late.stderr[-3000:]
+    last = late.stderr.strip().splitlines()[-1]
+    assert last.startswith("phasecat reextract: error: re-extraction: 1 frame set(s) unfinished after 1 s"), last
+    assert "Traceback" not in late.stderr
