@@ -249,9 +249,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         # Ctrl-C: one line, no traceback; what was written stays whole (outputs are renamed into place)
         command = command_named(argv)
+        _close_bars()
         end = "\n" if sys.stderr.isatty() else ""  # a terminal shows ^C where a progress line stood
         print(f"{end}phasecat{' ' + command if command else ''}: interrupted", file=sys.stderr)
         return INTERRUPTED
+
+
+def _close_bars() -> None:
+    """Close the progress bars an interrupt left open, so that the next line of stderr is a line of its own."""
+    tqdm = sys.modules.get("tqdm")
+    if tqdm is None:
+        return
+    for bar in list(getattr(tqdm.tqdm, "_instances", ())):
+        try:
+            bar.close()
+        except Exception:  # noqa: BLE001 — a bar interrupted while it was being built: its line is ended below
+            print("", file=sys.stderr)
 
 
 def command_line(args: argparse.Namespace) -> str:

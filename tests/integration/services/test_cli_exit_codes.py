@@ -225,6 +225,17 @@ def test_devices_without_a_usable_device_is_status_1(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ 130: Ctrl-C
 
 
+@pytest.fixture(scope="module")
+def bracket(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """A two-exposure synthetic capture whose extraction runs the multiple-scattering correction."""
+    d = tmp_path_factory.mktemp("bracket")
+    made = _phasecat("synth-frame", "--phase", "hg:0.9", "--depth-mm", "50", "--sigma-t", "0.02", "--sigma-s", "0.018",
+                     "--size", "400x300", "--exposures", "1/100,1/25", "--no-progress", "--out", str(d / "b.dng"),
+                     env=_env(d), cwd=d)
+    assert made.returncode == 0, made.stderr
+    return [d / "b_e0.dng", d / "b_e1.dng"]
+
+
 def _interrupted(argv: list[str], tmp: Path, *, after: str, env: dict[str, str] | None = None) -> tuple[int, str]:
     """Start ``argv``, send SIGINT once ``after`` shows on stderr; the exit status and all of stderr."""
     proc = subprocess.Popen([sys.executable, "-m", "phasecat.services.cli", *argv], stdout=subprocess.PIPE,
@@ -247,9 +258,13 @@ def _interrupted(argv: list[str], tmp: Path, *, after: str, env: dict[str, str] 
     pytest.param(["simulate", "--depth-mm", "20", "--sigma-t", "0.5", "--sigma-s", "0.45", "--engine", "mc",
                   "--backend", "numpy", "--photons", "1e7", "--out", "{tmp}/s.json"], "photons",
                  id="simulate"),
+    pytest.param(["extract", *EXTRACT[:4], "--ms-correction", "on", "--sigma-t", "0.02", "--sigma-s", "0.018",
+                  "--out", "{tmp}/r.json"], "ms correction", id="extract"),
 ])
-def test_ctrl_c_is_status_130_in_one_line(argv: list[str], after: str, tmp_path: Path) -> None:
+def test_ctrl_c_is_status_130_in_one_line(argv: list[str], after: str, tmp_path: Path, bracket: list[Path]) -> None:
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    if argv[0] == "extract":
+        argv[1:1] = [str(p) for p in bracket]
     code, err = _interrupted(argv, tmp_path, after=after)
     assert code == _exit.INTERRUPTED, err[-3000:]
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
