@@ -242,17 +242,41 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+class _LineTracker:
+    """stderr, remembering whether the last thing written ended a line (a progress bar does not)."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.at_line_start = True
+
+    def write(self, text: str) -> int:
+        if text:
+            self.at_line_start = text.endswith("\n")
+        return int(self._stream.write(text) or 0)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    command = command_named(argv)
+    original = sys.stderr
+    tracker = _LineTracker(original) if command != "worker" else None  # Celery takes over the worker's stderr
+    if tracker is not None:
+        sys.stderr = tracker
     try:
         return _main(argv)
     except KeyboardInterrupt:
         # Ctrl-C: one line, no traceback; what was written stays whole (outputs are renamed into place)
-        command = command_named(argv)
         _close_bars()
-        end = "\n" if sys.stderr.isatty() else ""  # a terminal shows ^C where a progress line stood
-        print(f"{end}phasecat{' ' + command if command else ''}: interrupted", file=sys.stderr)
+        # end the line a progress bar left open (a terminal also shows ^C there)
+        end = "\n" if original.isatty() or (tracker is not None and not tracker.at_line_start) else ""
+        print(f"{end}phasecat{' ' + command if command else ''}: interrupted", file=original)
         return INTERRUPTED
+    finally:
+        if tracker is not None and sys.stderr is tracker:
+            sys.stderr = original
 
 
 def _close_bars() -> None:
