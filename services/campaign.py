@@ -40,7 +40,7 @@ from .config import PhasecatSettings
 from .jobs import FrameSetStatus, JobStore, State
 from .reextract import parent_versions_of
 from .stores import ObjectStore, open_store
-from .waiting import wait_for_sets
+from .waiting import WaitProgress, wait_for_sets
 
 if TYPE_CHECKING:
     from phasecat.pipelines.campaign import RigGeometry
@@ -159,7 +159,7 @@ def run_campaign(
     settings: PhasecatSettings,
     *,
     wait: bool = False,
-    progress: bool = False,
+    progress: WaitProgress = False,
     timeout_s: float = 3600.0,
     check: Callable[[], None] | None = None,
     log_line: Callable[[str], None] = lambda s: None,

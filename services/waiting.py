@@ -67,18 +67,25 @@ class OutageRider:
         self.since, self.delay = None, 0.5
 
 
-def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: bool = False,
+#: what a wait shows: True for a tqdm bar, or a callable given every set's latest status at each poll
+WaitProgress = bool | Callable[[list[FrameSetStatus]], None]
+
+
+def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress: WaitProgress = False,
                   check: Callable[[], None] | None = None, desc: str = "extracting",
                   on_finished: Callable[[FrameSetStatus], None] | None = None,
                   outage_horizon_s: float = 300.0) -> dict[str, str]:
-    """Block until every set is done or failed (a tqdm bar with ``progress``); returns id → state.
+    """Block until every set is done or failed; returns id → state.
 
-    ``check()`` runs between polls (it raises when a worker it watches died); ``on_finished(status)`` is
+    ``progress``: True for a tqdm bar, or a callable that receives the latest status of every set seen so
+    far at each poll (a status line).  ``check()`` runs between polls (it raises when a worker it watches died); ``on_finished(status)`` is
     called once per set as it finishes.  A database or broker outage is ridden out for
     ``outage_horizon_s`` (:class:`OutageRider`); the deadline ``timeout_s`` still stands.
     """
     bar = None
-    if progress and ids:
+    watch = progress if callable(progress) else None
+    latest: dict[str, FrameSetStatus] = {}
+    if progress is True and ids:
         from tqdm import tqdm
 
         bar = tqdm(total=len(ids), desc=desc, unit="set")
@@ -92,6 +99,8 @@ def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress:
                     if i in finished:
                         continue
                     st = jobs.get(i)
+                    if st is not None:
+                        latest[i] = st
                     if st is not None and st.state in TERMINAL:
                         if on_finished is not None:
                             on_finished(st)
@@ -99,6 +108,8 @@ def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress:
                         if bar is not None:
                             bar.update(1)
                 rider.ok()
+                if watch is not None:
+                    watch(list(latest.values()))
             except outage_errors() as exc:
                 if time.monotonic() > deadline:
                     raise
@@ -117,4 +128,4 @@ def wait_for_sets(jobs: JobStore, ids: list[str], *, timeout_s: float, progress:
             bar.close()
 
 
-__all__ = ["OutageRider", "outage_errors", "wait_for_sets"]
+__all__ = ["OutageRider", "WaitProgress", "outage_errors", "wait_for_sets"]

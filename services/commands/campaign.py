@@ -17,6 +17,10 @@ import sys
 from typing import Any
 
 from ._embedded import embedded_worker
+from ._exit import BAD_INPUT, FAILED, FLAGGED, OK
+from ._output import check_output_path
+from ._progress import WaitStatus
+from ._strict import error_flags, report_flagged
 
 
 def register(subparsers: Any) -> None:
@@ -32,12 +36,17 @@ def register(subparsers: Any) -> None:
     r.add_argument("--no-worker", action="store_true",
                    help="embedded mode: do not start a worker for the run (one is already running)")
     r.add_argument("--concurrency", type=int, default=1, help="embedded worker processes (with --wait)")
+    r.add_argument("--strict", action="store_true",
+                   help=f"with --wait: exit with status {FLAGGED} when a finished frame set's result carries a quality "
+                   "flag of severity error (the results are still stored and published)")
+    r.add_argument("--no-progress", action="store_true",
+                   help="with --wait: no status line on stderr (frame sets done/failed/running per rig)")
     _action(sub, "status", run_status, help="progress by state per (medium, rig)",
             json_help="print the progress as JSON (for scripts)")
     o = _action(sub, "report", run_report,
                 help="combine the rigs, check their consistency, write DIR/index.html + report.json",
                 json_help="print report.json on stdout too")
-    o.add_argument("--out", required=True, help="output folder")
+    o.add_argument("--out", required=True, metavar="DIR", help="output folder (created when missing; not a file)")
     o.add_argument("--no-publish", action="store_true", help="do not publish the combinations to the catalogue")
 
 
@@ -79,12 +88,15 @@ def run_run(args: argparse.Namespace) -> int:
     from ..campaign import run_campaign
     from ..config import get_settings
 
+    if args.strict and not args.wait:
+        raise ValueError("--strict needs --wait: the flags are known once the frame sets are done")
     m = _manifest(args.manifest)
     settings = get_settings()
+    status = WaitStatus("campaign run", enabled=args.wait and not args.no_progress)
     try:
         with embedded_worker(settings, wanted=args.wait and not args.no_worker,
                              concurrency=args.concurrency) as worker:
-            result = run_campaign(m, settings, wait=args.wait, progress=not args.json and sys.stderr.isatty(),
+            result = run_campaign(m, settings, wait=args.wait, progress=status,
                                   timeout_s=args.timeout_s, check=worker.check if worker else None,
                                   log_line=(lambda s: None) if args.json else _say)
     except Exception as exc:
@@ -92,7 +104,9 @@ def run_run(args: argparse.Namespace) -> int:
         if line is None:
             raise
         print(f"phasecat campaign run: error: {line}", file=sys.stderr)
-        return 2
+        return FAILED if isinstance(exc, TimeoutError) else BAD_INPUT
+    finally:
+        status.close()
     if args.json:
         print(json.dumps(result.as_dict(), indent=1))
     else:
@@ -102,7 +116,12 @@ def run_run(args: argparse.Namespace) -> int:
             print(f"{n} frame set(s): {n - len(failed)} done, {len(failed)} failed in {result.wall_s:.0f} s")
         else:
             print(f"{n} frame set(s) queued; follow them with: phasecat campaign status {args.manifest}")
-    return 1 if any(st == "failed" for st in result.states.values()) else 0
+    if any(st == "failed" for st in result.states.values()):
+        return FAILED
+    if args.strict and (flagged := error_flags(settings, result.frame_set_ids)):
+        report_flagged("campaign run", flagged)
+        return FLAGGED
+    return OK
 
 
 def _say(line: str) -> None:
@@ -147,6 +166,7 @@ def run_report(args: argparse.Namespace) -> int:
     from ..campaign import campaign_report
     from ..config import get_settings
 
+    check_output_path(args.out, option="--out", directory=True)
     report, index, data = campaign_report(_manifest(args.manifest), get_settings(), args.out,
                                           publish=not args.no_publish)
     if args.json:

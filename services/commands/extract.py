@@ -57,7 +57,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--exposures", type=lambda t: numbers(t, "exposures"), default=None,
                    help="exposure times, s, one per frame, when the files do not carry them")
     p.add_argument("--truth", default=None, help="synthetic truth sidecar JSON (for the plot and the error report)")
-    p.add_argument("--out", required=True, help="output ExtractionResult JSON")
+    p.add_argument("--out", required=True, metavar="FILE", help="output file: the ExtractionResult JSON")
     p.add_argument("--plot", default=None, help="also write a PNG plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--medium", default=None, metavar="SLUG",
@@ -331,10 +331,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give --sigma-t and --sigma-s together")
     coefficients = None
     if args.sigma_t is not None:
-        coefficients = {
-            Channel(c): ChannelCoefficients(sigma_t=st, sigma_s=ss)
-            for c, st, ss in zip(CHANNELS, args.sigma_t, args.sigma_s, strict=True)
-        }
+        coefficients = {}
+        for c, st, ss in zip(CHANNELS, args.sigma_t, args.sigma_s, strict=True):
+            try:
+                coefficients[Channel(c)] = ChannelCoefficients(sigma_t=st, sigma_s=ss)
+            except ValidationError as exc:
+                # lazy: the schemas (pydantic models): slow to import, not needed for --help
+                from phasecat.schemas.common import one_line
+
+                raise ValueError(f"--sigma-t/--sigma-s, channel {c}: {one_line(exc)}") from None
     sidecar = _read_json(args.truth, "--truth") if args.truth else None
     frames = _load_inputs(list(args.frames), progress, args.exposures, sidecar)
     result = extract_frame_set(
