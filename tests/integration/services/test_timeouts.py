@@ -138,13 +138,13 @@ def test_commands_on_a_silent_database_or_catalogue_end_in_one_line(tmp_path: Pa
         "PHASECAT_HTTP_READ_TIMEOUT_S": "2"})
     status = _cli(env, "status")
     lines = status.stderr.strip().splitlines()
-    assert status.returncode == 2 and len(lines) == 1 and "Traceback" not in status.stderr, status.stderr
+    assert status.returncode == 4 and len(lines) == 1 and "Traceback" not in status.stderr, status.stderr
     assert "cannot open the database" in lines[0] and "timeout" in lines[0].lower() and "pw" not in lines[0], lines
 
     ls = _cli(env, "catalogue", "ls", "--url", f"http://127.0.0.1:{silent.port}")
     lines = ls.stderr.strip().splitlines()
-    assert ls.returncode == 2 and len(lines) == 1 and "Traceback" not in ls.stderr, ls.stderr
-    assert "cannot reach the catalogue server" in lines[0] and "ReadTimeout" in lines[0], lines
+    assert ls.returncode == 4 and len(lines) == 1 and "Traceback" not in ls.stderr, ls.stderr
+    assert "no answer" in lines[0] and "timed out" in lines[0] and "catalogue serve" in lines[0], lines
 
 
 def test_the_result_stores_give_up_is_reported_as_the_broker(monkeypatch: pytest.MonkeyPatch) -> None:
