@@ -295,7 +295,7 @@ def _close_bars() -> None:
     tqdm = sys.modules.get("tqdm")
     if tqdm is None:
         return
-    for bar in list(getattr(tqdm.tqdm, "_instances", ())):
+    for bar in list(tqdm.tqdm._instances):
         try:
             bar.close()
         except Exception:  # noqa: BLE001 — a bar interrupted while it was being built: its line is ended below

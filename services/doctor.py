@@ -23,11 +23,13 @@ log = logging.getLogger(__name__)
 def run_doctor(settings: PhasecatSettings, *, repair: bool = False) -> DoctorReport:
     """Reconcile (and with ``repair`` repair) the job tables, store and catalogue of ``settings``."""
     from .worker.app import client_app  # Celery: only to send what a repair requeues
+    from .worker.names import EXTRACT, Queue
 
     catalogue = local_catalogue(settings.database.url)
     try:
         handles = Handles(store=open_store(settings), jobs=JobStore(settings.database.url), catalogue=catalogue,
-                          send=task_sender(client_app(settings)) if repair else None)
+                          send=task_sender(client_app(settings)) if repair else None,
+                          extract_task=(EXTRACT, Queue.EXTRACT.value))
         return reconcile(settings, handles, repair=repair)
     finally:
         catalogue.close()

@@ -20,16 +20,12 @@ from .jobs import TERMINAL, FrameSetStatus, JobStore
 
 def outage_errors() -> tuple[type[BaseException], ...]:
     """What a waiting client rides out: the database, the broker or the network briefly gone."""
+    from kombu.exceptions import (
+        OperationalError as KombuOperationalError,  # the [pipeline] extra, as SQLAlchemy
+    )
     from sqlalchemy.exc import InterfaceError, OperationalError
 
-    errors: list[type[BaseException]] = [OperationalError, InterfaceError, ConnectionError, TimeoutError]
-    try:
-        from kombu.exceptions import OperationalError as KombuOperationalError
-
-        errors.append(KombuOperationalError)
-    except ModuleNotFoundError:  # the broker's client is an optional extra
-        pass
-    return tuple(errors)
+    return (OperationalError, InterfaceError, ConnectionError, TimeoutError, KombuOperationalError)
 
 
 def _say(line: str) -> None:

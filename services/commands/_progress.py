@@ -67,7 +67,7 @@ def rig_counts(sets: Sequence[Any]) -> dict[str, dict[str, int]]:
     """Per rig (``rig_id``, ``-`` when unknown): frame sets done, failed, running and waiting."""
     out: dict[str, dict[str, int]] = {}
     for s in sets:
-        state = str(getattr(s.state, "value", s.state))
+        state = str(s.state)  # a StrEnum: its value
         c = out.setdefault(s.rig_id or "-", {"done": 0, "failed": 0, "running": 0, "waiting": 0})
         key = state if state in FINISHED else "running" if state in RUNNING else "waiting"
         c[key] += 1
@@ -87,7 +87,7 @@ class WaitStatus:
         self.label = label
         self.enabled = enabled
         self.stream = stream if stream is not None else sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.tty = bool(self.stream.isatty())
         self.interval_s = interval_s
         self.t0 = time.monotonic()
         self.last_shown = -float("inf")

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ._argtypes import CHANNELS, coefficients, port
-from ._exit import BAD_INPUT, INTERRUPTED
+from ._exit import FAILED, INTERRUPTED
 
 log = logging.getLogger(__name__)
 
@@ -179,7 +179,7 @@ def _run(agent: Any, args: argparse.Namespace) -> int:
         rc = int(agent.run(drain=args.drain, stop=lambda: stopping[0], timeout_s=args.timeout_s))
     except AgentFatal as exc:
         print(f"phasecat capture-agent: STOPPED: {exc}", file=sys.stderr)
-        return BAD_INPUT
+        return FAILED  # it ran and had to stop (a full disk, an outbox it cannot write): the work did not finish
     depth = agent.outbox.depth()
     if args.json:
         print(json.dumps({"outbox": depth}), flush=True)
@@ -220,5 +220,5 @@ def run_upload(args: argparse.Namespace) -> int:
         agent.add_files(args.files)
     except AgentFatal as exc:
         print(f"phasecat capture-agent: STOPPED: {exc}", file=sys.stderr)
-        return BAD_INPUT
+        return FAILED  # it ran and had to stop (a full disk, an outbox it cannot write): the work did not finish
     return _run(agent, args)

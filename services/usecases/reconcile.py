@@ -48,7 +48,6 @@ from ..jobs import FrameSetStatus, JobStore, State
 from ..keys import request_object_key
 from ..requeue import TaskSender, requeue
 from ..stores import NotFound, ObjectStore
-from ..worker.names import EXTRACT, Queue
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +101,9 @@ class Handles:
     jobs: JobStore
     catalogue: CatalogueService
     send: TaskSender | None = None
+    #: (task name, queue) of the extraction task a requeued set's archived request is sent as; the caller
+    #: names it (use cases know no worker)
+    extract_task: tuple[str, str] = ("", "")
     now: Callable[[], datetime] = lambda: datetime.now(UTC)
 
 
@@ -129,7 +131,10 @@ def _archived_task(h: Handles, st: FrameSetStatus) -> tuple[str, str, str] | Non
     if not isinstance(request, dict):
         return None
     # identical requests share one archive: the message must name this set
-    return EXTRACT, Queue.EXTRACT.value, json.dumps({**request, "frame_set_id": st.frame_set_id})
+    name, queue = h.extract_task
+    if not name:
+        return None
+    return name, queue, json.dumps({**request, "frame_set_id": st.frame_set_id})
 
 
 def _requeue(h: Handles, problem: Problem, frame_set_id: str) -> None:
@@ -220,7 +225,7 @@ def _publish_orphan(h: Handles, p: Problem, result: ExtractionResult, status: st
     try:
         out = h.catalogue.publish(result.medium, result, status=status)
     except (CatalogueError, CatalogueClientError, ValueError) as exc:
-        p.repair_error = f"the catalogue refused it: {getattr(exc, 'detail', None) or exc}"
+        p.repair_error = f"the catalogue refused it: {exc}"
         return
     published = f"{result.medium} {status}: " + ", ".join(f"{v.channel.value} v{v.version}" for v in out)
     if st is not None:

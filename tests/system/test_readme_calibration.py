@@ -1,7 +1,7 @@
 """The README's calibration example recovers T(θ) within 2σ, and the README shows what it recovers.
 
 The calibration commands of the README's "Calibrating a real rig" block (up to ``calibrate show``) run
-as written in a temporary folder; the response in ``rig.yaml`` must hold the truth 1 − 0.3 sin²θ within
+as written in a temporary folder; the response in ``work/rig.yaml`` must hold the truth 1 − 0.3 sin²θ within
 2σ at 10°–60°, and the table of recovered values the README prints must be what ``calibrate show``
 prints (to its rounding).
 """
@@ -30,8 +30,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.integration]
 def _calibration_commands() -> str:
     text = README.read_text("utf-8")
     block = next(b for b in re.findall(r"```bash\n(.*?)```", text, re.S) if "calibrate screen" in b)
-    head, _, _ = block.partition("phasecat calibrate show rig.yaml")
-    return head + "phasecat calibrate show rig.yaml\n"
+    head, _, _ = block.partition("phasecat calibrate show work/rig.yaml")
+    return "mkdir -p work\n" + head + "phasecat calibrate show work/rig.yaml\n"
 
 
 def _readme_table() -> dict[int, tuple[float, float]]:
@@ -45,7 +45,7 @@ def test_readme_calibration_recovers_the_screen_response(tmp_path: Path) -> None
     out = subprocess.run(["bash", "-euo", "pipefail", "-c", f"export PATH={env_path}:$PATH\n{_calibration_commands()}"],
                          cwd=tmp_path, text=True, capture_output=True, timeout=1200)
     assert out.returncode == 0, out.stderr[-3000:]
-    cal = RigCalibration.model_validate({"depth_mm": 10.0, **yaml.safe_load((tmp_path / "rig.yaml").read_text())})
+    cal = RigCalibration.model_validate({"depth_mm": 10.0, **yaml.safe_load((tmp_path / "work" / "rig.yaml").read_text())})
     assert cal.screen_response is not None
     t = response_function(cal.screen_response)
     assert t is not None

@@ -193,8 +193,8 @@ def test_medium_retract_alias_and_snapshot_commands(
                  "bad frame", *base]) == 0
     assert "retracted" in capsys.readouterr().out
     assert cat.get_version("milk-diluted", Channel.G, "latest").version == 1
-    assert main(["catalogue", "history", "milk-diluted", "--channel", "G", *base]) == 0
-    assert "(bad frame)" in capsys.readouterr().out
+    assert main(["catalogue", "history", "milk-diluted", "--channel", "G", "--status", "all", *base]) == 0
+    assert "(bad frame)" in capsys.readouterr().out  # a retracted version: listed with --status all
 
     snap = tmp_path / "snap"
     assert main(["catalogue", "snapshot", "--out", str(snap), *base]) == 0

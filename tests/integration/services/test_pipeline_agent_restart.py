@@ -53,7 +53,7 @@ def test_full_disk_stops_the_agent_loudly(tmp_path: Path, distributed_env: dict[
     agent = Process(agent_argv("upload", [str(f) for f in files], extra=["--calibration", str(cal), "--no-status"]),
                     log=tmp_path / "agent.log", env=distributed_env, file_size_limit=160 * 1024).start()
     assert agent.proc is not None
-    assert agent.proc.wait(60) == 3, agent.output()[-2000:]
+    assert agent.proc.wait(60) == 1, agent.output()[-2000:]  # it ran and had to stop
     out = agent.output()
     # ENOSPC reads "database or disk is full", the file-size limit's EFBIG "disk I/O error"
     assert "STOPPED" in out and "not taken: cannot write the outbox" in out, out[-2000:]

@@ -56,9 +56,9 @@ def test_report_out_is_checked_before_anything_is_published(tmp_path: Path) -> N
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
         assert "--out" in lines[0], lines
-    assert "is a file, not a folder" in refused[0].stderr
+    assert "is an existing file; give a folder" in refused[0].stderr
     if len(refused) > 1:
-        assert "read-only" in refused[1].stderr and "nothing was published" in refused[1].stderr, refused[1].stderr
+        assert "read-only" in refused[1].stderr.lower() and "--out" in refused[1].stderr, refused[1].stderr
     assert existing.read_text() == "a file someone keeps\n"
     assert _versions(url) == before  # nothing combined, nothing published
 

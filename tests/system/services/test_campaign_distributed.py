@@ -131,7 +131,7 @@ def test_campaign_and_reextraction_on_the_distributed_topology(tmp_path: Path, p
 
         # every item exactly once: 6 per-set versions, then 6 re-extracted versions (G only), no duplicates
         base = f"http://127.0.0.1:{port}/api/v1/media/hg-test/phase-functions/G"
-        history = json.loads(http_get(f"{base}/versions?limit=100"))["items"]
+        history = json.loads(http_get(f"{base}/versions?limit=100&status=all"))["items"]
         numbers = sorted(v["version"] for v in history)
         assert numbers == list(range(1, 13)), numbers
         lineages = [json.loads(http_get(f"{base}/versions/{n}/lineage")) for n in range(7, 13)]
