@@ -454,8 +454,17 @@ class RenderRequest(PhasecatModel):
     )
     ior: PositiveFloat = Field(default=1.33, description="refractive index of the liquid")
     density_scale: PositiveFloat = Field(default=1.0, description="multiplies σt and σs (concentrated or diluted)")
+    concentration: PositiveFloat | None = Field(
+        default=None, description="how much stronger the rendered liquid is than the measured sample (σt, σs × it); "
+        "None: the dilution factor its measurement conditions state (the liquid as poured), 1 when they state none"
+    )
     max_depth: int | None = Field(
-        default=None, ge=1, le=65_536, description="longest light path, in scattering events; the renderer's default if None"
+        default=None, ge=1, le=65_536, description="longest light path, in scattering events; None: the shortest "
+        "that loses at most 1 % of the light in the liquid (an energy budget from σt, σs, g and the scene's size)"
+    )
+    hg_comparison: bool = Field(
+        default=False, description="also render a labelled side-by-side: the measured phase functions beside a "
+        "Henyey–Greenstein of the same g per channel (each panel half the width and height)"
     )
     attach_preview: bool = Field(default=True, description="attach the image to the catalogue versions rendered")
 
@@ -479,7 +488,12 @@ class RenderResult(PhasecatModel):
     channel_groups: list[list[Channel]] = Field(
         default_factory=list, description="channels rendered together (one render per group)"
     )
-    coefficients: dict[Channel, ChannelCoefficients] = Field(default_factory=dict, description="as rendered, mm⁻¹")
+    coefficients: dict[Channel, ChannelCoefficients] = Field(default_factory=dict, description="as measured, mm⁻¹")
+    concentration: PositiveFloat | None = Field(
+        default=None, description="factor on the measured σt, σs the image was rendered with (× density_scale)")
+    max_depth: int | None = Field(default=None, description="longest light path rendered")
+    comparison_key: str | None = Field(default=None, description="object key of the measured-vs-HG side-by-side PNG")
+    comparison_sha256: Sha256 | None = None
     notes: list[str] = Field(default_factory=list, description="what was skipped, shared, filled in or approximated")
     attached: dict[Channel, int] = Field(
         default_factory=dict, description="catalogue versions the preview was attached to"

@@ -29,10 +29,10 @@ import numpy as np
 
 from .demo_campaign import CAMPAIGN, MEDIA, RIGS, synthesise_campaign, truth_models
 
-#: previews of the combined versions (a diluted sample shown more concentrated, as poured)
-PREVIEW = {"scene": "glass", "width": 96, "height": 96, "samples": 16, "max_depth": 64}
-#: at most this many times the measured concentration in a preview (longer paths cost render time)
-PREVIEW_MAX_CONCENTRATION = 8.0
+#: previews of the combined versions, at the liquid's own concentration (the worker undoes the measured
+#: sample's dilution) with the path depth from the energy budget; one sample per pixel, denoised, is
+#: enough for a 512² preview; the side-by-side with Henyey–Greenstein of the same g is 256² a panel
+PREVIEW = {"scene": "glass", "width": 512, "height": 512, "samples": 1, "hg_comparison": True}
 
 
 def measured_error(table: Any, truth: Any) -> float:
@@ -89,12 +89,9 @@ def render_combined(settings: Any, report: Any, worker: Any, timeout_s: float = 
     app = client_app(settings)
     pending = {}
     for m in report.media:
-        spec = next(x for x in MEDIA if x.slug == m.slug)
         if m.combined is None or not m.combined.catalogue_versions:
             continue
-        req = schemas.RenderRequest(medium=m.slug, versions=m.combined.catalogue_versions,
-                                    density_scale=min(spec.preview_concentration, PREVIEW_MAX_CONCENTRATION),
-                                    **PREVIEW)
+        req = schemas.RenderRequest(medium=m.slug, versions=m.combined.catalogue_versions, **PREVIEW)
         pending[m.slug] = app.send_task(RENDER, args=[req.model_dump(mode="json")], queue=Queue.RENDER)
     done: dict[str, Any] = {}
     deadline = time.monotonic() + timeout_s
@@ -163,19 +160,27 @@ def _report(manifest: Any, settings: Any, out: Path) -> tuple[Any, Path, Path, d
     return report, index, data, errors
 
 
-def _save_previews(settings: Any, report: Any, worker: Any, out: Path) -> None:
-    """Stage 4: previews of the combined versions by the render worker, copied to ``preview_<slug>.png``."""
+def _save_previews(settings: Any, report: Any, worker: Any, out: Path) -> dict[str, float]:
+    """Stage 4: previews of the combined versions by the render worker, copied to ``preview_<slug>.png``
+    and ``compare_hg_<slug>.png`` (measured beside Henyey–Greenstein); the render seconds per medium."""
     # lazy: the store (the schemas behind its keys), not needed for --help
     from .stores import open_store
 
     previews = render_combined(settings, report, worker)
     store = open_store(settings)
+    seconds: dict[str, float] = {}
     for slug, res in previews.items():
-        if hasattr(res, "image_key"):
-            (out / f"preview_{slug}.png").write_bytes(store.get_verified(res.image_key, res.image_sha256))
-            print(f"  preview_{slug}.png: {res.samples} spp in {res.wall_seconds:.1f} s")
-        else:
+        if not hasattr(res, "image_key"):
             print(f"  preview of {slug} failed: {res}")
+            continue
+        (out / f"preview_{slug}.png").write_bytes(store.get_verified(res.image_key, res.image_sha256))
+        if res.comparison_key:
+            (out / f"compare_hg_{slug}.png").write_bytes(store.get_verified(res.comparison_key,
+                                                                            res.comparison_sha256))
+        seconds[slug] = round(res.wall_seconds, 1)
+        print(f"  preview_{slug}.png: {res.width}² at {res.concentration:g}× the measured concentration, "
+              f"{res.samples} spp, max_depth {res.max_depth}, with the HG side-by-side in {res.wall_seconds:.1f} s")
+    return seconds
 
 
 def _reextract_archive(settings: Any, worker: Any) -> tuple[Any, Any]:
@@ -299,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         stages.start("report", "3/6 phasecat campaign report: consistency check, combination, publish…")
         report, index, data, errors = _report(manifest, settings, out)
         stages.start("previews", "4/6 render worker: previews of the combined versions (Mitsuba 3)…")
-        _save_previews(settings, report, worker, out)
+        preview_s = _save_previews(settings, report, worker, out)
         stages.start("reextract", "5/6 phasecat reextract --campaign demo-campaign --method exact --publish draft --wait…")
         rx, again = _reextract_archive(settings, worker)
     finally:
@@ -321,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = {
         "campaign": CAMPAIGN, "manifest": str(manifest_path), "report": str(index), "report_json": str(data),
         "catalogue": str(catalogue_index) if catalogue_index else None, "errors": errors, "timings_s": {k: round(v, 1) for k, v in stages.times.items()},
-        "total_s": round(total, 1),
+        "total_s": round(total, 1), "preview_s": preview_s,
         "rigs": _rigs(report),
         "combined_versions": {s: {c.value: v for c, v in vs.items()} for s, vs in comb.items()},
         "reextract": rx.as_dict() | {"detail": None}, "reextract_again": {"submitted": again.submitted,
@@ -351,7 +356,10 @@ DEMO_README = """# Phasecat demo output: a three-rig campaign
   curve with its ±1σ band, their inverse-variance combination, each rig divided by the combination with
   its ±2σ band, the inter-rig χ²/dof with the flagged rig and why, the errors against the truth;
   `report.json` the same data.
-- `preview_<medium>.png` — Mitsuba 3 renders of the combined (catalogued) phase functions in a glass.
+- `preview_<medium>.png` — Mitsuba 3 renders of the combined (catalogued) phase functions in a glass, at
+  the liquid's own concentration (the measured σt, σs times the sample's dilution), denoised.
+- `compare_hg_<medium>.png` — the same glass rendered with the measured phase functions (left) and with a
+  Henyey–Greenstein of the same g per channel (right).
 - `lineage/` — each medium's latest published version (the combination, with its per-rig parents) and
   the re-extraction's draft versions (frames, calibration, algorithm, options, the reason "method exact
   instead of inverse", the version each supersedes).

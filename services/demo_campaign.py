@@ -37,7 +37,6 @@ class CampaignMediumSpec:
     sigma_s: tuple[float, float, float]
     conditions: dict[str, Any]
     description: str
-    preview_concentration: float
     coefficient_comment: str = ""
 
 
@@ -51,7 +50,6 @@ MEDIA: tuple[CampaignMediumSpec, ...] = (
         sigma_s=(0.0039, 0.0045, 0.0053),
         conditions={"temperature_c": 21.5, "dilution": 400, "base": "whole milk, 3.5 % fat"},
         description="Milk-like Mie suspension (log-normal fat globules, d ≈ 1 µm, m = 1.098)",
-        preview_concentration=40.0,
     ),
     CampaignMediumSpec(
         slug="apple-juice-diluted",
@@ -66,7 +64,6 @@ MEDIA: tuple[CampaignMediumSpec, ...] = (
                      "sigma_t = 0.041, sigma_s = 0.015 mm^-1.",
         },
         description="Apple-juice-like medium: two-lobe Henyey–Greenstein per channel, strongly absorbing in blue",
-        preview_concentration=15.0,
         coefficient_comment="# B corrected: printed sigma_s 0.041 > sigma_t 0.015 is impossible; values transposed",
     ),
     CampaignMediumSpec(
@@ -77,7 +74,6 @@ MEDIA: tuple[CampaignMediumSpec, ...] = (
         sigma_s=(0.0080, 0.0060, 0.0050),
         conditions={"temperature_c": 18.0, "dilution": 10, "base": "red wine (Merlot)"},
         description="Wine-like medium: weakly scattering, absorbing in green and blue",
-        preview_concentration=10.0,
     ),
 )
 

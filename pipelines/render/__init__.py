@@ -14,13 +14,18 @@ The modules, in the order a preview needs them:
 * :mod:`.scenes` — the three scenes (camera, lights, floor, glass mesh) as Mitsuba scene dicts;
 * :mod:`.passes` — samples in passes: running sums, noise estimate, adaptive stopping;
 * :mod:`.denoise` — Intel Open Image Denoise and its albedo/normal guides;
+* :mod:`.depth` — the path depth from an energy budget (``max_depth="auto"``);
 * :mod:`.images` — linear radiance to sRGB PNG;
-* :mod:`.preview` — :func:`render_preview` and :func:`render_backdrop`, which drive the others.
+* :mod:`.preview` — :func:`render_preview` and :func:`render_backdrop`, which drive the others;
+* :mod:`.compare` — the measured phase functions beside a Henyey–Greenstein of the same g;
+* :mod:`.export` — a medium for other renderers: Mitsuba 3 scene (XML, dict), JSON, CSV.
 
 Every name of the modules' public interface is importable from this package.
 """
 
 from __future__ import annotations
+
+from .compare import Comparison, hg_media, render_hg_comparison, side_by_side
 
 # ``name as name``: importable from here but left out of ``__all__`` — the constants, renderer_name, and
 # the private helpers other packages use (the Mitsuba handle _mi, _tabphase_string, _Mesh).
@@ -28,9 +33,11 @@ from .concentration import DILUTION_KEYS as DILUTION_KEYS
 from .concentration import FRACTION_KEYS as FRACTION_KEYS
 from .concentration import concentration_from_conditions, parse_dilution
 from .denoise import AOV_SAMPLES, denoise_image, denoiser_available, guide_buffers
+from .depth import DepthBudget, depth_budget
 from .images import encode_png, tonemap_srgb
 from .media import CHANNELS, PhaseGroup
 from .passes import MIN_ADAPTIVE_PASSES as MIN_ADAPTIVE_PASSES
+from .preview import AUTO_MAX_DEPTH as AUTO_MAX_DEPTH
 from .preview import RenderOutput, render_backdrop, render_preview
 from .scenes import GLASS_IOR as GLASS_IOR
 from .scenes import SCENE_RADIUS_MM as SCENE_RADIUS_MM
@@ -48,6 +55,12 @@ from .variant import renderer_name as renderer_name
 
 __all__ = [
     "CHANNELS",
+    "Comparison",
+    "DepthBudget",
+    "depth_budget",
+    "hg_media",
+    "render_hg_comparison",
+    "side_by_side",
     "RENDERER_VERSION",
     "SCENES",
     "PhaseGroup",

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from .concentration import concentration_from_conditions
 from .denoise import _AOVS, AOV_SAMPLES, denoise_image, denoiser_available, guide_buffers
+from .depth import depth_budget
 from .images import encode_png
 from .media import (
     PhaseGroup,
@@ -36,6 +37,9 @@ from .media import (
 from .passes import _pass_seed, _PassLoop, _split_samples
 from .scenes import SCENE_RADIUS_MM, SCENES, _scene_dict
 from .variant import _mi, renderer_name, variant_notes
+
+#: the longest path ``max_depth="auto"`` may choose
+AUTO_MAX_DEPTH = 1024
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,7 @@ class RenderOutput:
     png_noisy: bytes = b""  #: sRGB PNG of ``image`` (the same bytes as ``png`` when not denoised)
     denoise_seconds: float | None = None  #: guide render + denoiser, wall s (included in ``seconds``)
     concentration: float = 1.0  #: factor applied to the given σt, σs (concentration × density_scale)
+    max_depth: int = 0  #: longest path rendered (the energy budget's with ``max_depth="auto"``)
 
     @property
     def preview(self) -> NDArray[np.float32]:
@@ -94,16 +99,17 @@ def _checked_arguments(
     density_scale: float,
     time_budget_s: float | None,
     exposure: float,
-) -> tuple[int, int, int, int, int, int | None, int]:
+) -> tuple[int, int, int, int, int | str, int | None, int]:
     """Check :func:`render_preview`'s arguments; (width, height, samples, seed, max_depth, rr_depth, cap),
-    cap being the samples per pixel an adaptive render may spend."""
+    cap being the samples per pixel an adaptive render may spend; max_depth may stay ``"auto"``."""
     if scene not in SCENES:
         raise ValueError(f"scene = {scene!r} is not one of {list(SCENES)}")
     width = _check_int("width", width, 1, 8192)
     height = _check_int("height", height, 1, 8192)
     samples = _check_int("samples", samples, 1, 1 << 20)
     seed = _check_int("seed", seed, 0, 2**63 - 1)
-    max_depth = _check_int("max_depth", max_depth, 1, 100_000)
+    if max_depth != "auto":
+        max_depth = _check_int("max_depth", max_depth, 1, 100_000)
     if rr_depth is not None:
         rr_depth = _check_int("rr_depth", rr_depth, 1, 100_000)
     if channel_grouping not in ("identical", "phase"):
@@ -138,6 +144,27 @@ def _concentration_factor(concentration: float | None, conditions: Any, notes: l
     ):
         raise ValueError(f"concentration = {concentration!r} must be a positive number (the dilution factor)")
     return 1.0 if concentration is None else float(concentration)
+
+
+def _path_depth(channels: list[_Channel], max_depth: int | str, *, scene: str, tolerance: float,
+                rr_depth: int | None, notes: list[str]) -> int:
+    """``max_depth`` as given (with a note where walks outgrow it), or the energy budget's for ``"auto"``."""
+    if max_depth != "auto":
+        notes += _depth_warnings(channels, SCENE_RADIUS_MM[scene], int(max_depth))
+        return int(max_depth)
+    budget = depth_budget(
+        {c.name: (c.sigma_t, c.sigma_s if c.tab is not None else 0.0, c.tab.g_model if c.tab else 0.0)
+         for c in channels},
+        radius_mm=SCENE_RADIUS_MM[scene], tolerance=tolerance, max_depth=AUTO_MAX_DEPTH,
+    )
+    worst = max(budget.truncated.values(), default=0.0)
+    notes.append(f"max_depth {budget.max_depth} from the energy budget: at most {worst:.2g} of the light in the "
+                 f"liquid lost to cut paths (scatterings needed: "
+                 + ", ".join(f"{k} {v}" for k, v in budget.scatterings.items()) + ")"
+                 + ("; capped: the liquid needs longer paths" if budget.capped else ""))
+    if rr_depth is not None and rr_depth > budget.max_depth:
+        notes.append(f"rr_depth {rr_depth} is past max_depth {budget.max_depth}: no Russian roulette")
+    return budget.max_depth
 
 
 def _resolve_denoise(denoise: bool | None, notes: list[str]) -> bool:
@@ -265,11 +292,12 @@ def render_preview(
     ior: float = 1.33,
     density_scale: float = 1.0,
     exposure: float = 0.0,
-    max_depth: int = 1024,
+    max_depth: int | Literal["auto"] = 1024,
     rr_depth: int | None = None,
     phase_tolerance: float = 1e-3,
     channel_grouping: Literal["identical", "phase"] = "identical",
     time_budget_s: float | None = None,
+    depth_tolerance: float = 0.01,
     concentration: float | None = None,
     conditions: Any = None,
     denoise: bool | None = None,
@@ -284,7 +312,8 @@ def render_preview(
     ``target_rel_noise``: keep adding passes until the ``noise_metric`` reaches it or ``max_samples``
     (default 64 × ``samples``, at most 65 536) is spent.  ``ior``: refractive index of the liquid.
     ``density_scale`` multiplies σt and σs (a concentrated or diluted preview).  ``exposure``: EV for the
-    PNG only.  ``max_depth``: longest path.  ``rr_depth``: path length from which Mitsuba's Russian
+    PNG only.  ``max_depth``: longest path; ``"auto"``: the shortest that loses at most
+    ``depth_tolerance`` of the light in the liquid (:func:`depth_budget`, at most :data:`AUTO_MAX_DEPTH`).  ``rr_depth``: path length from which Mitsuba's Russian
     roulette starts (default: never; see the integrator's comment).  ``phase_tolerance``: see
     :func:`tabulate_phase`.  ``channel_grouping``: which channels share a render (see :func:`_group`).
     ``time_budget_s``: start no new pass after this many seconds (at least one pass is rendered); the
@@ -313,12 +342,12 @@ def render_preview(
     channels = _parse_media(media, float(density_scale) * conc, phase_tolerance)
     groups, group_notes = _group(channels, channel_grouping)
     notes += group_notes
-    notes += _depth_warnings(channels, SCENE_RADIUS_MM[scene], max_depth)
+    depth = _path_depth(channels, max_depth, scene=scene, tolerance=depth_tolerance, rr_depth=rr_depth, notes=notes)
     mi = _mi()
     notes += variant_notes()
     passes0, spp_pass = _split_samples(samples, notes)
     scenes, infos, aov_scene = _load_scenes(
-        mi, scene, groups, width=width, height=height, ior=float(ior), max_depth=max_depth, spp_pass=spp_pass,
+        mi, scene, groups, width=width, height=height, ior=float(ior), max_depth=depth, spp_pass=spp_pass,
         rr_depth=rr_depth, denoise=denoise, notes=notes,
     )
 
@@ -333,7 +362,7 @@ def render_preview(
 
     image = loop.acc.mean().astype(np.float32)
     mean_noise, pixel_noise = loop.acc.noise()
-    renderer = renderer_name(max_depth, rr_depth)
+    renderer = renderer_name(depth, rr_depth)
     denoised: NDArray[np.float32] | None = None
     denoise_s: float | None = None
     if denoise:
@@ -352,7 +381,7 @@ def render_preview(
         pixel_rel_noise=pixel_noise, samples=loop.k * spp_pass, passes=loop.k, seconds=time.perf_counter() - t0,
         renderer=renderer, scene=scene, groups=tuple(infos), notes=tuple(notes), converged=converged,
         history=tuple(loop.history), variant=str(mi.variant()), denoised=denoised, png_noisy=png_noisy,
-        denoise_seconds=denoise_s, concentration=conc * float(density_scale),
+        denoise_seconds=denoise_s, concentration=conc * float(density_scale), max_depth=depth,
     )
 
 

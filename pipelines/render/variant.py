@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 #: Bumped whenever the same inputs would give a different image (scenes, lights, tabulation).
-RENDERER_VERSION = "2"
+RENDERER_VERSION = "3"
 
 _VARIANT_ENV = "PHASECAT_MITSUBA_VARIANT"
 _THREADS_ENV = "PHASECAT_RENDER_THREADS"

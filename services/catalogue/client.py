@@ -188,6 +188,10 @@ class CatalogueClient(CatalogueService):
             "GET", f"{API}/media/{slug}/phase-functions/{Channel(channel).value}/export", params=params
         ).content
 
+    def export_medium(self, slug: str, fmt: str, *, version: str | int = "latest", unit_mm: float = 1.0) -> bytes:
+        params = {"format": fmt, "version": str(version), "unit_mm": unit_mm}
+        return self._request("GET", f"{API}/media/{slug}/export", params=params).content
+
     def publish(
         self,
         slug: str,

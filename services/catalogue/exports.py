@@ -12,6 +12,11 @@ previews use: the coarsest regular grid that keeps σs(1 − g) within a toleran
 with a forward peak too narrow for the finest grid cut flat and its mass
 reported (the header says the grid size, the accuracy and that fraction).  Each export has a reader here;
 the tests read every one back.
+
+A whole medium — the three channels of one version reference with σt, σs as measured and at the
+liquid's own concentration — is exported for renderers by :func:`render_medium`
+(``phasecat.pipelines.render.export``): a Mitsuba 3 scene file with one medium per channel, JSON, or a
+CSV of θ and p per channel.
 """
 
 from __future__ import annotations
@@ -29,7 +34,9 @@ import numpy as np
 
 from phasecat.pipelines.phase import TabulatedPhase
 from phasecat.pipelines.render import Tabulation, tabulate_phase
-from phasecat.schemas.catalogue import PhaseFunctionVersionPublic
+from phasecat.pipelines.render import export as renderer
+from phasecat.schemas import Channel, ChannelCoefficients
+from phasecat.schemas.catalogue import MediumPhaseFunctions, MediumPublic, PhaseFunctionVersionPublic
 
 FORMATS: dict[str, tuple[str, str]] = {
     # format → (media type, file extension)
@@ -228,6 +235,81 @@ def render(version: PhaseFunctionVersionPublic, fmt: str, *, n: int | None = Non
     if fmt == "mcx":
         return to_mcx(version, n=n or MCX_DEFAULT_N)
     raise ValueError(f"format {fmt!r} is not one of {sorted(FORMATS)}")
+
+
+# ---------------------------------------------------------------- a whole medium, for renderers
+
+#: format → (media type, file extension) of a medium's renderer export
+MEDIUM_FORMATS: dict[str, tuple[str, str]] = {
+    "mitsuba": ("application/xml", "xml"),
+    "json": ("application/json", "json"),
+    "csv": ("text/csv; charset=utf-8", "csv"),
+}
+
+
+def medium_export_name(slug: str, ref: str | int, fmt: str) -> str:
+    """File name of a medium's renderer export, e.g. ``milk_latest_renderer.xml``."""
+    return f"{slug}_{ref}_renderer.{MEDIUM_FORMATS[fmt][1]}"
+
+
+def estimated_coefficients(version: PhaseFunctionVersionPublic | None, ch: Channel) -> ChannelCoefficients | None:
+    """σt, σs of ``ch`` as the version's measurement estimated them (its diagnostics), else None."""
+    measurement = version.measurement if version is not None else None
+    for diag in measurement.diagnostics if measurement is not None else []:
+        if diag.get("channel") == ch.value and diag.get("coefficients_estimated"):
+            try:
+                return ChannelCoefficients.model_validate(diag["coefficients_estimated"])
+            except ValueError:
+                return None
+    return None
+
+
+def stated_dilution(medium: MediumPublic, versions: list[PhaseFunctionVersionPublic]) -> float | None:
+    """The measured sample's dilution factor: the medium's conditions, else the first version's provenance."""
+    if medium.conditions is not None and medium.conditions.dilution is not None:
+        return float(medium.conditions.dilution)
+    for v in versions:
+        prov = v.table.provenance
+        d = (prov.conditions or {}).get("dilution") if prov is not None else None
+        if d is not None:
+            return float(d)
+    return None
+
+
+def medium_document(allc: MediumPhaseFunctions, medium: MediumPublic) -> dict[str, Any]:
+    """The renderer export document (:func:`phasecat.pipelines.render.export.renderer_export`) of a
+    medium's channels: a channel without a version borrows G's (or the nearest) table, with a note; σt, σs
+    from the medium's record, else what the channel's measurement estimated."""
+    found = {v.channel: v for v in allc.channels}
+    notes: list[str] = []
+    channels: dict[str, tuple[Any, float, float]] = {}
+    missing = []
+    for ch in Channel:
+        src = ch if ch in found else next(c for c in (Channel.G, Channel.R, Channel.B) if c in found)
+        if src != ch:
+            notes.append(f"channel {ch.value} has no version: {src.value}'s table")
+        coeff = medium.coefficients.get(ch) or estimated_coefficients(found.get(ch), ch)
+        if coeff is None:
+            missing.append(ch.value)
+            continue
+        channels[ch.value] = (found[src].table, coeff.sigma_t, coeff.sigma_s)
+    if missing:
+        raise ValueError(f"medium {medium.slug!r} has no σt, σs for channel(s) {', '.join(missing)}: set them with "
+                         "'phasecat catalogue medium set --sigma-t … --sigma-s …'")
+    return renderer.renderer_export(
+        channels, dilution=stated_dilution(medium, allc.channels), medium=medium.slug,
+        versions={v.channel.value: v.version for v in allc.channels}, notes=notes,
+    )
+
+
+def render_medium(allc: MediumPhaseFunctions, medium: MediumPublic, fmt: str, *, unit_mm: float = 1.0) -> bytes:
+    """A medium's renderer export as ``mitsuba`` (scene file, one medium per channel), ``json`` or ``csv``."""
+    if fmt not in MEDIUM_FORMATS:
+        raise ValueError(f"format {fmt!r} is not one of {sorted(MEDIUM_FORMATS)} (a whole medium's export)")
+    doc = medium_document(allc, medium)
+    if fmt == "mitsuba":
+        return renderer.export_mitsuba_xml(doc, unit_mm=unit_mm)
+    return renderer.export_json(doc) if fmt == "json" else renderer.export_csv(doc)
 
 
 # ---------------------------------------------------------------- readers (round trips, clients)

@@ -89,6 +89,13 @@ class LocalCatalogue(CatalogueService):
 
         return exports.render(self.get_phase_function(slug, channel, version=version), fmt, n=n)
 
+    def export_medium(self, slug: str, fmt: str, *, version: str | int = "latest", unit_mm: float = 1.0) -> bytes:
+        # lazy: the file writers (NumPy, the renderer tables)
+        from . import exports
+
+        return exports.render_medium(self.get_all_channels(slug, version=version), self.get_medium(slug), fmt,
+                                     unit_mm=unit_mm)
+
     # ------------------------------------------------------------ writes
 
     def publish(

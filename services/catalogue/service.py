@@ -75,6 +75,10 @@ class CatalogueService(Protocol):
         """A version as a file (``csv``, ``npz``, ``mitsuba``, …)."""
         ...
 
+    def export_medium(self, slug: str, fmt: str, *, version: str | int = "latest", unit_mm: float = 1.0) -> bytes:
+        """A whole medium for renderers (``mitsuba``, ``json``, ``csv``): per channel p(θ) and σt, σs."""
+        ...
+
     # ------------------------------------------------------------ writes
 
     def publish(

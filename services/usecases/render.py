@@ -5,8 +5,12 @@
 1. resolves the catalogue versions (``versions`` per channel, ``latest`` otherwise) and their tables; a
    channel without any version borrows the table of its nearest channel (G for R and B), with a note;
 2. takes σt, σs per channel from the request, else from the medium's record, else from the
-   coefficients its measurement estimated — or refuses, naming the channel;
-3. renders with :func:`phasecat.pipelines.render.render_preview` (the science, no service code);
+   coefficients its measurement estimated — or refuses, naming the channel; and the dilution the
+   measurement conditions state (the medium's record, else the versions' provenance), which the
+   preview undoes (σt, σs × dilution) unless the request names a ``concentration``;
+3. renders with :func:`phasecat.pipelines.render.render_preview` (the science, no service code), the
+   path depth from the energy budget unless the request names one, and with ``hg_comparison`` the
+   measured-vs-Henyey–Greenstein side-by-side (:func:`phasecat.pipelines.render.render_hg_comparison`);
 4. stores the PNG content-addressed (``previews/ab/<sha256>.png``) and the :class:`schemas.RenderResult`
    under its idempotency key (``results/render/<key>.json``), both create-only;
 5. attaches the image key to every catalogue version it used (``Catalogue.set_preview``).
@@ -25,21 +29,19 @@ from dataclasses import dataclass, field
 from prometheus_client import Counter, Histogram
 
 from phasecat import schemas
-from phasecat.pipelines.render import RENDERER_VERSION, mitsuba_variant
+from phasecat.pipelines.render import RENDERER_VERSION, mitsuba_variant, render_hg_comparison
 from phasecat.pipelines.render import render_preview as render_image
 from phasecat.schemas import Channel, ChannelCoefficients, RenderRequest, RenderResult, canonical_sha256
 from phasecat.schemas.catalogue import PhaseFunctionVersionPublic, VersionStatus
 
 from .. import metrics
+from ..catalogue.exports import estimated_coefficients, stated_dilution
 from ..catalogue.repository import Catalogue, CatalogueError
 from ..keys import preview_key
 from ..stores import ObjectStore, sha256_bytes
 from .channels import stand_in
 from .errors import PermanentError
 from .results import reuse_or_compute
-
-#: longest path when the request names none (``phasecat.pipelines.render.render_preview``'s default)
-DEFAULT_MAX_DEPTH = 1024
 
 RENDER_SECONDS = Histogram(
     "phasecat_render_seconds", "Wall time of one preview render (Mitsuba)", ["scene"], buckets=metrics.TASK_BUCKETS
@@ -57,6 +59,7 @@ class RenderInputs:
     content: dict[Channel, str]  # content hash of the table each channel is rendered with
     coefficients: dict[Channel, ChannelCoefficients]
     notes: list[str] = field(default_factory=list)
+    dilution: float | None = None  #: the measured sample's dilution factor (None: not stated)
 
     def media(self) -> dict[str, tuple[schemas.PhaseFunctionTable, float, float]]:
         """The renderer's channel map: channel letter → (table, σt, σs), every channel."""
@@ -93,7 +96,7 @@ def _coefficients(req: RenderRequest, medium: schemas.MediumPublic, found: dict[
             coefficients[ch] = req.coefficients[ch]
         elif ch in medium.coefficients:
             coefficients[ch] = medium.coefficients[ch]
-        elif (est := _estimated_coefficients(found.get(ch), ch)) is not None:
+        elif (est := estimated_coefficients(found.get(ch), ch)) is not None:
             coefficients[ch] = est
             notes.append(f"σt, σs of {ch.value} are the ones its measurement estimated")
         else:
@@ -123,7 +126,15 @@ def load_render_inputs(req: RenderRequest, catalogue: Catalogue) -> RenderInputs
         tables[ch] = found[src].table
         content[ch] = found[src].content_sha256
     versions = {ch: int(v.version) for ch, v in found.items()}
-    return RenderInputs(tables, versions, content, _coefficients(req, medium, found, notes), notes)
+    return RenderInputs(tables, versions, content, _coefficients(req, medium, found, notes), notes,
+                        dilution=stated_dilution(medium, list(found.values())))
+
+
+def concentration_of(req: RenderRequest, inputs: RenderInputs) -> float:
+    """The factor on the measured σt, σs: the request's ``concentration``, else the dilution undone, else 1."""
+    if req.concentration is not None:
+        return float(req.concentration)
+    return inputs.dilution if inputs.dilution is not None else 1.0
 
 
 def _newest_draft(catalogue: Catalogue, slug: str, ch: Channel) -> PhaseFunctionVersionPublic | None:
@@ -136,24 +147,12 @@ def _newest_draft(catalogue: Catalogue, slug: str, ch: Channel) -> PhaseFunction
     return None
 
 
-def _estimated_coefficients(version: PhaseFunctionVersionPublic | None, ch: Channel) -> ChannelCoefficients | None:
-    measurement = version.measurement if version is not None else None
-    for diag in measurement.diagnostics if measurement is not None else []:
-        if diag.get("channel") == ch.value and diag.get("coefficients_estimated"):
-            try:
-                return ChannelCoefficients.model_validate(diag["coefficients_estimated"])
-            except ValueError:
-                return None
-    return None
-
-
 def render_key(req: RenderRequest, inputs: RenderInputs) -> str:
     """Idempotency key: table contents, versions, coefficients, options, renderer."""
     import mitsuba  # seconds to import: only a render (never a client or another queue) loads it
 
     options = req.model_dump(mode="json", exclude={"versions", "coefficients", "attach_preview", "schema_version"})
-    if options.get("max_depth") is None:  # the renderer's default: keys of earlier requests stay valid
-        options.pop("max_depth", None)
+    options["concentration"] = concentration_of(req, inputs)  # as resolved: a changed dilution renders anew
     return canonical_sha256({
         "tables": {ch.value: h for ch, h in sorted(inputs.content.items())},
         "versions": {ch.value: v for ch, v in sorted(inputs.versions.items())},
@@ -176,32 +175,51 @@ def _attach(catalogue: Catalogue, slug: str, versions: dict[Channel, int], image
     return attached, notes
 
 
+def _store_png(store: ObjectStore, png: bytes, kind: str, medium: str, key: str) -> tuple[str, str]:
+    """Store a PNG content-addressed (create-only); its key and SHA-256."""
+    sha = sha256_bytes(png)
+    image_key = preview_key(sha)
+    store.put_bytes(image_key, png, sha256=sha, content_type="image/png",
+                    metadata={"kind": kind, "medium": medium, "render-key": key})
+    return image_key, sha
+
+
 def _render(req: RenderRequest, inputs: RenderInputs, key: str, store: ObjectStore,
             time_budget_s: float | None) -> RenderResult:
-    """Render, store the PNG content-addressed; the result is not attached yet."""
+    """Render (and the side-by-side when asked), store the PNGs content-addressed; the result is not attached yet."""
     t0 = time.perf_counter()
+    conc = concentration_of(req, inputs)
+    options = dict(
+        scene=req.scene, width=req.width, height=req.height, samples=req.samples, seed=req.seed,
+        target_rel_noise=req.target_rel_noise, max_samples=req.max_samples, noise_metric=req.noise_metric,
+        ior=req.ior, density_scale=req.density_scale, max_depth="auto" if req.max_depth is None else req.max_depth,
+    )
+    comparison: tuple[str, str] | None = None
     try:
-        out = render_image(
-            inputs.media(), scene=req.scene, width=req.width, height=req.height, samples=req.samples, seed=req.seed,
-            target_rel_noise=req.target_rel_noise, max_samples=req.max_samples, noise_metric=req.noise_metric,
-            ior=req.ior, density_scale=req.density_scale, time_budget_s=time_budget_s,
-            max_depth=DEFAULT_MAX_DEPTH if req.max_depth is None else req.max_depth,
-        )
+        out = render_image(inputs.media(), time_budget_s=time_budget_s, concentration=conc, **options)  # type: ignore[arg-type]
+        if req.hg_comparison:
+            half = {**options, "width": max(16, req.width // 2), "height": max(16, req.height // 2),
+                    "max_depth": out.max_depth, "target_rel_noise": None}
+            cmp = render_hg_comparison(inputs.media(), concentration=conc, time_budget_s=time_budget_s, **half)
+            comparison = _store_png(store, cmp.png, "render_hg_comparison", req.medium, key)
     except ValueError as exc:
         raise PermanentError(f"render of {req.medium}: {exc}") from exc
     RENDER_SECONDS.labels(req.scene).observe(time.perf_counter() - t0)
     RENDER_SAMPLES.inc(out.samples)
     RENDER_PIXELS.inc(req.width * req.height)
-    sha = sha256_bytes(out.png)
-    image_key = preview_key(sha)
-    store.put_bytes(image_key, out.png, sha256=sha, content_type="image/png",
-                    metadata={"kind": "render_preview", "medium": req.medium, "render-key": key})
+    image_key, sha = _store_png(store, out.png, "render_preview", req.medium, key)
+    notes = list(inputs.notes)
+    if req.concentration is None and inputs.dilution is not None and inputs.dilution != 1.0:
+        notes.append(f"the measured sample is diluted 1:{inputs.dilution:g}: rendered at the liquid's own "
+                     f"concentration (σt, σs × {inputs.dilution:g})")
     return RenderResult(
         medium=req.medium, versions=inputs.versions, image_key=image_key, image_sha256=sha, width=req.width,
-        height=req.height, samples=out.samples, wall_seconds=round(out.seconds, 6), rel_noise=out.rel_noise,
+        height=req.height, samples=out.samples, wall_seconds=round(time.perf_counter() - t0, 6), rel_noise=out.rel_noise,
         renderer=out.renderer, scene=out.scene, noise_metric=out.noise_metric, converged=out.converged,
         channel_groups=[[Channel(c) for c in g.channels] for g in out.groups], coefficients=inputs.coefficients,
-        notes=[*inputs.notes, *out.notes], attached={}, result_key=key,
+        concentration=out.concentration, max_depth=out.max_depth,
+        comparison_key=comparison[0] if comparison else None, comparison_sha256=comparison[1] if comparison else None,
+        notes=[*notes, *out.notes], attached={}, result_key=key,
     )
 
 

@@ -89,13 +89,17 @@ def _add_queries(sub: Any, common: argparse.ArgumentParser, chan: argparse.Argum
                    help="versions to compare: N or an alias; TO defaults to latest")
     s.set_defaults(func=run_diff)
 
-    s = sub.add_parser("export", parents=[common, chan], help="write a version as json, csv, npz, mitsuba or mcx")
+    s = sub.add_parser("export", parents=[common, chan],
+                       help="write a version as json, csv, npz, mitsuba or mcx; without --channel, the whole "
+                            "medium for renderers (mitsuba, json or csv: every channel's p(θ), σt, σs)")
     s.add_argument("slug", help="medium slug")
     s.add_argument("channel", nargs="?", type=str.upper, choices=list(CHANNELS), help=argparse.SUPPRESS)
     s.add_argument("--format", "-f", default="json", choices=["json", "csv", "npz", "mitsuba", "mcx"],
                    help="file format (default: json)")
     s.add_argument("--version", default="latest", help="N or an alias (default: latest)")
     s.add_argument("--n", type=int, help="grid size for mitsuba / mcx (default: the format's own)")
+    s.add_argument("--unit-mm", type=float, default=1.0,
+                   help="a whole medium's mitsuba export: millimetres per scene unit (default: 1; 1000 for metres)")
     s.add_argument("--out", "-o", "--output", dest="output", metavar="FILE",
                    help="file to write (default: standard output)")
     s.set_defaults(func=run_export)

@@ -90,10 +90,17 @@ def run_diff(args: argparse.Namespace) -> int:
 
 @one_line_errors
 def run_export(args: argparse.Namespace) -> int:
-    channel = channel_arg(args)
+    channel = channel_arg(args, required=args.format not in ("mitsuba", "json", "csv"))
     if args.output not in (None, "-"):
         check_output_path(args.output)
-    data = open_backend(args).export(args.slug, channel, args.format, version=args.version, n=args.n)
+    if channel is None:  # the whole medium, for renderers
+        if args.n is not None:
+            raise ValueError("--n sets one channel's grid: pass --channel, or leave --n out for the whole medium")
+        if not (args.unit_mm > 0 and args.unit_mm < float("inf")):
+            raise ValueError(f"--unit-mm must be a positive number of millimetres, got {args.unit_mm!r}")
+        data = open_backend(args).export_medium(args.slug, args.format, version=args.version, unit_mm=args.unit_mm)
+    else:
+        data = open_backend(args).export(args.slug, channel, args.format, version=args.version, n=args.n)
     if args.output in (None, "-"):
         sys.stdout.buffer.write(data)
     else:

@@ -1,4 +1,5 @@
-"""Files of a version: exports (JSON, CSV, NPZ, Mitsuba, MCX), plots and the rendered preview."""
+"""Files of a version: exports (JSON, CSV, NPZ, Mitsuba, MCX), plots and the rendered preview; a whole
+medium's renderer export (Mitsuba 3 scene file, JSON, CSV)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from phasecat.services.stores import ChecksumMismatch, StoreUnavailable
 from phasecat.services.stores import NotFound as StoreNotFound
 
 from ... import exports, plots
-from ...errors import NotFound
+from ...errors import Conflict, NotFound
 from ..deps import (
     CatalogueDep,
     ChannelVersionDep,
@@ -113,6 +114,40 @@ def plot_medium(
 ) -> Response:
     allc = catalogue.get_all_channels(slug, version)
     return cached(request, plots.plot_png(allc.channels, title=f"{slug} · {version}"), "image/png")
+
+
+@router.get(
+    "/export",
+    tags=["exports"],
+    response_class=Response,
+    responses={
+        200: {"description": "the renderer export", "content": {"application/xml": {}, "application/json": {},
+                                                                 "text/csv": {}}},
+        **READ_ERRORS,
+        **problem_responses(409),
+    },
+    dependencies=[Read],
+    description="The medium for renderers: per channel R, G, B its phase function (sr⁻¹, ∫p dω = 1) and σt, σs "
+    "(mm⁻¹) as measured and at the liquid's own concentration (× the dilution its measurement states). "
+    "mitsuba: a Mitsuba 3 scene file with one homogeneous medium (tabphase) per channel — render once per "
+    "channel and keep that channel; json: the document; csv: theta_deg, p_R, p_G, p_B under a header with σt, σs.",
+)
+def export_medium(
+    request: Request,
+    catalogue: CatalogueDep,
+    slug: SlugPath,
+    version: VersionRef = "latest",
+    format: Annotated[str, Query(pattern="^(mitsuba|json|csv)$")] = "mitsuba",
+    unit_mm: Annotated[float, Query(gt=0, le=1e6, description="millimetres per scene unit (mitsuba)")] = 1.0,
+) -> Response:
+    allc = catalogue.get_all_channels(slug, version)
+    try:
+        data = exports.render_medium(allc, catalogue.get_medium(slug), format, unit_mm=unit_mm)
+    except ValueError as exc:
+        raise Conflict(str(exc)) from None  # the medium's record lacks what the export needs
+    name = exports.medium_export_name(slug, version, format)
+    return cached(request, data, exports.MEDIUM_FORMATS[format][0],
+                  **{"Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.get(
