@@ -99,7 +99,7 @@ def _checked_arguments(
     density_scale: float,
     time_budget_s: float | None,
     exposure: float,
-) -> tuple[int, int, int, int, int | str, int | None, int]:
+) -> tuple[int, int, int, int, int | Literal["auto"], int | None, int]:
     """Check :func:`render_preview`'s arguments; (width, height, samples, seed, max_depth, rr_depth, cap),
     cap being the samples per pixel an adaptive render may spend; max_depth may stay ``"auto"``."""
     if scene not in SCENES:
@@ -146,7 +146,7 @@ def _concentration_factor(concentration: float | None, conditions: Any, notes: l
     return 1.0 if concentration is None else float(concentration)
 
 
-def _path_depth(channels: list[_Channel], max_depth: int | str, *, scene: str, tolerance: float,
+def _path_depth(channels: list[_Channel], max_depth: int | Literal["auto"], *, scene: str, tolerance: float,
                 rr_depth: int | None, notes: list[str]) -> int:
     """``max_depth`` as given (with a note where walks outgrow it), or the energy budget's for ``"auto"``."""
     if max_depth != "auto":

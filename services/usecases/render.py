@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from prometheus_client import Counter, Histogram
 
@@ -189,16 +190,16 @@ def _render(req: RenderRequest, inputs: RenderInputs, key: str, store: ObjectSto
     """Render (and the side-by-side when asked), store the PNGs content-addressed; the result is not attached yet."""
     t0 = time.perf_counter()
     conc = concentration_of(req, inputs)
-    options = dict(
+    options: dict[str, Any] = dict(
         scene=req.scene, width=req.width, height=req.height, samples=req.samples, seed=req.seed,
         target_rel_noise=req.target_rel_noise, max_samples=req.max_samples, noise_metric=req.noise_metric,
         ior=req.ior, density_scale=req.density_scale, max_depth="auto" if req.max_depth is None else req.max_depth,
     )
     comparison: tuple[str, str] | None = None
     try:
-        out = render_image(inputs.media(), time_budget_s=time_budget_s, concentration=conc, **options)  # type: ignore[arg-type]
+        out = render_image(inputs.media(), time_budget_s=time_budget_s, concentration=conc, **options)
         if req.hg_comparison:
-            half = {**options, "width": max(16, req.width // 2), "height": max(16, req.height // 2),
+            half: dict[str, Any] = {**options, "width": max(16, req.width // 2), "height": max(16, req.height // 2),
                     "max_depth": out.max_depth, "target_rel_noise": None}
             cmp = render_hg_comparison(inputs.media(), concentration=conc, time_budget_s=time_budget_s, **half)
             comparison = _store_png(store, cmp.png, "render_hg_comparison", req.medium, key)
