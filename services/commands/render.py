@@ -145,6 +145,7 @@ def _render_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "density_scale": args.density_scale,
         "concentration": args.concentration,
         "denoise": False if args.no_denoise else None,
+        "max_depth": "auto",  # the energy budget's path depth, as the render worker's
     }
 
 
@@ -161,8 +162,7 @@ def _request(args: argparse.Namespace) -> Any:
         medium=args.medium, versions=versions, coefficients=coefficients, scene=kw["scene"], width=kw["width"],
         height=kw["height"], samples=kw["samples"], seed=kw["seed"], target_rel_noise=kw["target_rel_noise"],
         max_samples=kw["max_samples"], noise_metric=kw["noise_metric"], ior=kw["ior"],
-        # the request has no concentration field: it travels in the density scale
-        density_scale=kw["density_scale"] * (kw["concentration"] or 1.0),
+        density_scale=kw["density_scale"], concentration=kw["concentration"],
     )
 
 
@@ -180,6 +180,9 @@ def _media_from_catalogue(args: argparse.Namespace) -> tuple[dict[str, Any], lis
         inputs = load_render_inputs(req, catalogue)
     except PermanentError as exc:
         raise ValueError(str(exc)) from None
+    if args.concentration is None and inputs.dilution is not None:
+        args.concentration = inputs.dilution  # the liquid as poured, as the render worker shows it
+        inputs.notes.append(f"concentration {inputs.dilution:g} from the dilution the measurement conditions state")
     return inputs.media(), inputs.notes, {ch.value: v for ch, v in inputs.versions.items()}
 
 

@@ -4,10 +4,12 @@ energy budget; ``hg_comparison`` stores the labelled measured-vs-HG side-by-side
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 from pathlib import Path
 
+import pytest
 from PIL import Image
 
 from phasecat.pipelines.phase import HenyeyGreenstein, phase_grid
@@ -77,3 +79,37 @@ def test_the_hg_comparison_is_stored_beside_the_preview(tmp_path: Path) -> None:
     assert "Henyey-Greenstein" in img.text["Description"]
     again = run_render(req, store=store, catalogue=cat)
     assert again.comparison_key == res.comparison_key, "stored once, reused"
+
+
+def test_phasecat_render_medium_shows_the_liquid_and_submits_no_double_scale(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from phasecat.services.cli import main
+    from phasecat.services.commands import render as render_command
+    from phasecat.services.config import get_settings
+
+    url = f"sqlite:///{tmp_path}/cat.sqlite"
+    _catalogue(url, medium_dilution=50)
+    monkeypatch.setenv("PHASECAT_DATABASE_URL", url)
+    monkeypatch.setenv("PHASECAT_DATA_DIR", str(tmp_path / "data"))
+    get_settings.cache_clear()
+    out = tmp_path / "milk.png"
+    try:
+        rc = main(["render", "--medium", "milk", "--size", "16x16", "--samples", "1", "--scene", "sphere",
+                   "--json", "--no-progress", "--out", str(out)])
+        summary = json.loads(capsys.readouterr().out)
+    finally:
+        get_settings.cache_clear()
+    assert rc == 0 and summary["concentration"] == 50
+    assert _described(out.read_bytes())["channels"]["G"]["sigma_t"] == 1.0
+    # what --submit sends: the concentration asked for, not folded into the density scale (the worker would
+    # otherwise undo the dilution a second time)
+    req = render_command._request(_parsed(["render", "--medium", "milk", "--concentration", "4",
+                                           "--density-scale", "2", "--out", str(out)]))
+    assert req.concentration == 4 and req.density_scale == 2
+
+
+def _parsed(argv: list[str]) -> argparse.Namespace:
+    from phasecat.services.cli import build_parser
+
+    return build_parser().parse_args(argv)
