@@ -9,6 +9,7 @@ the same scene, samples, seed and path depth, so the difference is not noise of 
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 
 from phasecat.pipelines.phase import CHANNELS, HenyeyGreenstein, coerce_phase
 
+from .images import tonemap_srgb
 from .preview import RenderOutput, render_preview
 
 #: height of the label band above the panels, pixels (two lines)
@@ -81,8 +83,6 @@ def _label(image: NDArray[np.uint8], lines: list[tuple[int, str, str]]) -> NDArr
 
 def side_by_side(left: RenderOutput, right: RenderOutput, g: Mapping[str, float], *, exposure: float = 0.0) -> bytes:
     """The labelled PNG of two previews of one size: left the measured phase functions, right HG."""
-    from .images import tonemap_srgb
-
     a, b = tonemap_srgb(left.preview, exposure=exposure), tonemap_srgb(right.preview, exposure=exposure)
     if a.shape != b.shape:
         raise ValueError(f"panels differ in size: {a.shape} and {b.shape}")
@@ -96,8 +96,6 @@ def side_by_side(left: RenderOutput, right: RenderOutput, g: Mapping[str, float]
 
 
 def _png_of_srgb(image: NDArray[np.uint8], *, text: Mapping[str, str]) -> bytes:
-    import io
-
     from PIL import Image
     from PIL.PngImagePlugin import PngInfo
 
