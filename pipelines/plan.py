@@ -422,8 +422,8 @@ def plan_measurement(
     -------
     MeasurementPlan
         The designs sorted by depth, dilution and captures; the recommended one reaches the wanted
-        angle at the wanted accuracy with the fewest captures (then the least dilution, then the
-        longest path); without a wanted angle, the widest reach with the fewest captures.
+        angle at the wanted accuracy with the fewest captures (then the longest path, then the least
+        dilution); without a wanted angle, the widest reach with the fewest captures.
 
     Raises
     ------
@@ -480,13 +480,42 @@ def _replace_exposures(rig: _Rig, times: tuple[float, ...]) -> _Rig:
 
 
 def _recommend(preds: list[DesignPrediction], theta_wanted: float | None) -> DesignPrediction | None:
-    """Fewest captures among the designs that reach the wanted angle (then least dilution, longest path);
+    """Fewest captures among the designs that reach the wanted angle (then the longest path, the rig as
+    built, then the least dilution);
     without one, the widest reach (within 1°) with the fewest captures.  A dilute design needs one."""
     if theta_wanted is not None:
         ok = [p for p in preds if p.reaches_wanted]
         if not ok:
             return None
-        return min(ok, key=lambda p: (p.design.captures, p.design.dilution, -p.design.depth_mm))
+        return min(ok, key=lambda p: (p.design.captures, -p.design.depth_mm, p.design.dilution))
     widest = max(p.reach_deg for p in preds)
     near = [p for p in preds if p.reach_deg >= widest - 1.0]
-    return min(near, key=lambda p: (p.design.captures, p.design.dilution, -p.design.depth_mm))
+    return min(near, key=lambda p: (p.design.captures, -p.design.depth_mm, p.design.dilution))
+
+
+def plot_plan(plan: MeasurementPlan, path: str) -> None:
+    """Predicted relative σ of p against θ per design (one capture count each: the fewest), the wanted
+    accuracy and angle marked, written as a PNG to ``path``."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.4, 4.8), layout="constrained")
+    ax = fig.add_subplot()
+    fewest = min(p.design.captures for p in plan.designs)
+    for p in plan.designs:
+        d = p.design
+        if d.captures != fewest and (plan.recommended is None or p is not plan.recommended):
+            continue
+        lo, hi = p.predicted_measured_deg
+        inside = (p.theta_deg >= lo - 1e-9) & (p.theta_deg <= hi + 1e-9)
+        style = "-" if p is plan.recommended else "--"
+        ax.plot(p.theta_deg[inside], p.sigma_rel[inside], style, lw=2.2 if p is plan.recommended else 1.2,
+                label=f"L {d.depth_mm:g} mm, ×{d.dilution:g}, {d.captures} capt.: {lo:.0f}°–{hi:.0f}°")
+    ax.axhline(plan.accuracy_wanted, color="k", lw=0.8, ls=":", label=f"σ/p = {plan.accuracy_wanted:.2g}")
+    if plan.theta_wanted_deg is not None:
+        ax.axvline(plan.theta_wanted_deg, color="k", lw=0.8, ls="-.", label=f"θ wanted {plan.theta_wanted_deg:g}°")
+    ax.set_yscale("log")
+    ax.set_xlabel("θ (degrees)")
+    ax.set_ylabel("predicted σ/p over the rule's window")
+    ax.set_title("Predicted precision per design (solid: recommended)")
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.savefig(path, format="png", dpi=110)

@@ -37,6 +37,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "phasecat.services.commands.requeue",
     "phasecat.services.commands.lineage",
     "phasecat.services.commands.doctor",
+    "phasecat.services.commands.plan",
 )
 
 #: The command each module registers (a test checks it against the modules): a command line that names
@@ -58,6 +59,7 @@ COMMAND_OF_MODULE: dict[str, str] = {
     "phasecat.services.commands.requeue": "requeue",
     "phasecat.services.commands.lineage": "lineage",
     "phasecat.services.commands.doctor": "doctor",
+    "phasecat.services.commands.plan": "plan",
 }
 
 
