@@ -11,8 +11,8 @@ to the screen radius):
   extraction's fit would end with;
 - the data noise of each annulus from the sensor model of the synthesiser: gain chosen like a
   photographer (the halo just outside the spot at half of full scale at the longest exposure), shot
-  noise of the photo-electrons, read noise and rounding per frame, the frames of a bracket merged as
-  the sum of their unclipped values over the sum of their times, and the annulus's count of samples
+  noise of the photo-electrons, read noise and rounding per frame, the unclipped frames of a bracket
+  merged with inverse-variance weights as the front end merges them, and the annulus's count of samples
   of the channel (G: half the pixels).
 
 The measured range follows the extraction's own rules: the bins start past the spot, two bins and
@@ -63,7 +63,7 @@ class DesignPrediction:
     at which the predicted relative σ of p is within the wanted accuracy (θ_hi without one);
     ``bands`` per band of BAND_DEG: its centre, E1 and E_ms (annulus means, per unit beam power and
     mm²) and the relative σ at the bin nearest the centre; ``limit`` what ends the range (``"screen"``,
-    ``"multiple_scattering"`` or ``"noise"``).
+    ``"multiple_scattering"`` or ``"noise"``); ``exposures`` one capture's bracket (relative times).
     """
 
     design: Design
@@ -76,6 +76,7 @@ class DesignPrediction:
     sigma_rel: np.ndarray = field(repr=False)
     bands: list[dict[str, float]] = field(default_factory=list, repr=False)
     reaches_wanted: bool = False
+    exposures: tuple[float, ...] = (1.0,)
 
     def to_dict(self) -> dict[str, Any]:
         d = self.design
@@ -84,6 +85,7 @@ class DesignPrediction:
             "predicted_measured_deg": [round(v, 2) for v in self.predicted_measured_deg],
             "reach_deg": round(self.reach_deg, 2), "sigma_t_l": round(self.tau, 4),
             "ms_correction": self.ms_correction, "limit": self.limit, "reaches_wanted": self.reaches_wanted,
+            "exposures": list(self.exposures),
             "bands": self.bands,
         }
 
@@ -210,11 +212,11 @@ def _data_noise(scr: _Screen, rig: _Rig, captures: int) -> tuple[np.ndarray, np.
     times = np.asarray(rig.exposures, float)
     signal = gain * np.maximum(e, 0.0)[:, None] * times[None, :]          # DN per frame, per bin
     used = signal < rig.full_scale_dn
-    t_sum = captures * np.sum(np.where(used, times[None, :], 0.0), axis=1)
-    n_used = captures * np.sum(used, axis=1)
-    var_dn = gain * np.maximum(e, 0.0) * t_sum / rig.e_per_dn + n_used * (rig.read_noise_dn**2 + 1.0 / 12.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sample_sd = np.where(t_sum > 0, np.sqrt(var_dn) / (gain * t_sum), np.inf)
+    # the frames merged with weights t²/(σ_read² + x·t/gain), x the rate: var(x) = 1 / Σ_k t_k²/var_k(DN)
+    var_frame = rig.read_noise_dn**2 + 1.0 / 12.0 + signal / rig.e_per_dn
+    info = captures * np.sum(np.where(used, times[None, :] ** 2 / var_frame, 0.0), axis=1)
+    with np.errstate(divide="ignore"):
+        sample_sd = np.where(info > 0, 1.0 / (gain * np.sqrt(np.maximum(info, 1e-300))), np.inf)
     # inner edge of a bin: the brightest of its samples in the shortest frame
     inner = np.maximum(_annulus_edge(scr, edges), e)
     saturated = gain * inner * float(np.min(times)) >= rig.full_scale_dn
@@ -314,7 +316,7 @@ def _predict(scr: _Screen, rig: _Rig, design: Design, accuracy: float, theta_wan
     pred = DesignPrediction(
         design=design, predicted_measured_deg=(th_lo, th_hi), reach_deg=reach, tau=scr.sigma_t * L,
         ms_correction=applied, limit=limit, theta_deg=theta, sigma_rel=sig,
-        bands=_bands(theta, e1, e_ms, sig),
+        bands=_bands(theta, e1, e_ms, sig), exposures=rig.exposures,
     )
     pred.reaches_wanted = theta_wanted is None or reach >= theta_wanted - 1e-9
     return pred
