@@ -270,8 +270,10 @@ def _window_sigma(r: np.ndarray, e1: np.ndarray, var_stat: np.ndarray, m: np.nda
     return out
 
 
-def _predict(scr: _Screen, rig: _Rig, design: Design, accuracy: float, theta_wanted: float | None) -> DesignPrediction:
-    """The measured range and σ(θ) of one design, by the extraction's rules."""
+def _predict(scr: _Screen, rig: _Rig, design: Design, accuracy: float | None,
+             theta_wanted: float | None) -> DesignPrediction:
+    """The measured range and σ(θ) of one design, by the extraction's rules; the reach is the range's end,
+    or with an ``accuracy`` the edge of the last bin before the first whose σ/p exceeds it."""
     from types import SimpleNamespace
 
     from .extract.frontend import MIN_BIN_COUNT
@@ -300,19 +302,21 @@ def _predict(scr: _Screen, rig: _Rig, design: Design, accuracy: float, theta_wan
         n_keep = determined_bins(sel, e1[:, None], np.ones(1), model)
         sig = _window_sigma(r, e1, se_k**2 + ms_se**2, e_ms, model_rel=MS_MODEL_REL)
     else:
-        n_keep = r.size
-        sig = _window_sigma(r, y, se_k**2, np.zeros_like(e_ms), model_rel=0.0)
+        n_keep, ms_se = r.size, np.zeros_like(e_ms)
+        sig = _window_sigma(r, y, se_k**2, ms_se, model_rel=0.0)
     th_lo = math.degrees(math.atan2(float(lo_e[k][0]), L))
     th_hi = math.degrees(math.atan2(float(hi_e[k][n_keep - 1]), L))
     theta = np.degrees(np.arctan2(r, L))
-    good = (np.arange(r.size) < n_keep) & (sig <= accuracy)
-    first_bad = np.nonzero(~good)[0]
-    reach = th_hi if not first_bad.size else (float(theta[first_bad[0] - 1]) if first_bad[0] > 0 else th_lo)
-    reach = min(reach, th_hi)
+    reach = th_hi
+    if accuracy is not None:
+        bad = np.nonzero(sig[:n_keep] > accuracy)[0]
+        if bad.size:
+            reach = th_lo if bad[0] == 0 else math.degrees(math.atan2(float(hi_e[k][bad[0] - 1]), L))
     if n_keep == r.size:
         limit = "screen"
     else:
-        limit = "multiple_scattering" if MS_MODEL_REL * e_ms[n_keep] > se_k[n_keep] else "noise"
+        j = n_keep
+        limit = "multiple_scattering" if MS_MODEL_REL * e_ms[j] + ms_se[j] > se_k[j] else "noise"
     pred = DesignPrediction(
         design=design, predicted_measured_deg=(th_lo, th_hi), reach_deg=reach, tau=scr.sigma_t * L,
         ms_correction=applied, limit=limit, theta_deg=theta, sigma_rel=sig,
@@ -468,7 +472,8 @@ def plan_measurement(
             scr = _screen(model, depth_mm=L, sigma_t=st / d, sigma_s=ss / d, rig=base)
             rig = base if exposures is not None else _replace_exposures(base, _auto_bracket(scr, base))
             for n in caps:
-                preds.append(_predict(scr, rig, Design(float(L), float(d), n), accuracy, theta_wanted_deg))
+                preds.append(_predict(scr, rig, Design(float(L), float(d), n),
+                                      None if accuracy_wanted is None else accuracy, theta_wanted_deg))
     rec = _recommend(preds, theta_wanted_deg)
     best = max(preds, key=lambda p: (p.reach_deg, -p.design.captures))
     return MeasurementPlan(designs=preds, recommended=rec, advice=_advice(best, rec, theta_wanted_deg, accuracy, base),

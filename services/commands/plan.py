@@ -73,7 +73,8 @@ def _summary(plan: Any) -> str:
         d, (lo, hi) = pr.design, pr.predicted_measured_deg
         mark = "*" if pr is plan.recommended else " "
         lines.append(f"{mark} L {d.depth_mm:6.1f} mm  dilution {d.dilution:4g}×  {d.captures:2d} capture(s)  "
-                     f"σt·L {pr.tau:6.3f}  measured {lo:5.1f}°–{hi:5.1f}°  (ends: {pr.limit.replace('_', ' ')})")
+                     f"σt·L {pr.tau:6.3f}  measured {lo:5.1f}°–{hi:5.1f}°  (ends: {pr.limit.replace('_', ' ')})"
+                     + (f"  σ/p ≤ {plan.accuracy_wanted:g} to {pr.reach_deg:.1f}°" if pr.reach_deg < hi - 1e-9 else ""))
     head = "recommended: " if plan.recommended is not None else ""
     return "\n".join(lines + [head + plan.advice])
 
