@@ -26,7 +26,7 @@ a bin is the window's noise over its single scattering.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -396,6 +396,7 @@ def plan_measurement(
     accuracy_wanted: float | None = None,
     photons: int = 400_000,
     seed: int = 1,
+    progress: Callable[[int, int], None] | None = None,
 ) -> MeasurementPlan:
     """Predict the measured range of every design and recommend one.
 
@@ -423,6 +424,8 @@ def plan_measurement(
         extraction's own rule).
     photons, seed : int
         Photons per traced medium for E_ms, and its seed.
+    progress : callable, optional
+        Called with (media predicted, media in all) as each (depth, dilution) is done.
 
     Returns
     -------
@@ -467,13 +470,20 @@ def plan_measurement(
     if base.screen_radius_mm < 10 * base.bin_mm:
         raise ValueError(f"screen_radius_mm = {screen_radius_mm!r} is under 10 radial bins of {base.bin_mm:g} mm")
     preds: list[DesignPrediction] = []
-    for L in sorted(_positive_list("depths", depths if depths is not None else (L0,)), reverse=True):
-        for d in sorted(_positive_list("dilutions", dilutions)):
+    all_depths = sorted(_positive_list("depths", depths if depths is not None else (L0,)), reverse=True)
+    all_dilutions = sorted(_positive_list("dilutions", dilutions))
+    total = len(all_depths) * len(all_dilutions)
+    for L in all_depths:
+        for d in all_dilutions:
+            if progress is not None:
+                progress(len(preds) // len(caps), total)
             scr = _screen(model, depth_mm=L, sigma_t=st / d, sigma_s=ss / d, rig=base)
             rig = base if exposures is not None else _replace_exposures(base, _auto_bracket(scr, base))
             for n in caps:
                 preds.append(_predict(scr, rig, Design(float(L), float(d), n),
                                       None if accuracy_wanted is None else accuracy, theta_wanted_deg))
+    if progress is not None:
+        progress(total, total)
     rec = _recommend(preds, theta_wanted_deg)
     best = max(preds, key=lambda p: (p.reach_deg, -p.design.captures))
     return MeasurementPlan(designs=preds, recommended=rec, advice=_advice(best, rec, theta_wanted_deg, accuracy, base),

@@ -19,6 +19,7 @@ from typing import Any
 
 from ._argtypes import numbers
 from ._output import check_output_path, write_with_plot
+from ._progress import StageBars
 
 
 def _positive_numbers(name: str) -> Any:
@@ -63,6 +64,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--photons", type=int, default=400_000, help="photons traced per medium for the multiple scattering")
     p.add_argument("--seed", type=int, default=1, help="seed of the photon tracer")
     p.add_argument("--json", action="store_true", help="print the plan as JSON on stdout")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--plot", default=None, metavar="OUT.png", help="also draw the predicted σ(θ) per design (PNG)")
     p.set_defaults(func=run)
 
@@ -86,14 +88,11 @@ def run(args: argparse.Namespace) -> int:
     check_output_path(args.plot, option="--plot")
     if args.plot is not None and not str(args.plot).lower().endswith(".png"):
         raise ValueError(f"--plot {args.plot!r}: the plot is a PNG; name it OUT.png")
-    plan = plan_measurement(
-        sigma_t=args.sigma_t, sigma_s=args.sigma_s, phase=args.phase, depth_mm=args.depth_mm,
-        screen_radius_mm=args.screen_radius_mm, pixel_pitch_mm=args.pixel_pitch_mm,
-        beam_radius_mm=args.beam_radius_mm, e_per_dn=args.gain_e_per_dn, read_noise_dn=args.read_noise_dn,
-        white_level=args.white_level, exposures=args.exposures, dilutions=args.dilutions, depths=args.depths,
-        captures=args.captures, theta_wanted_deg=args.theta_max_deg, accuracy_wanted=args.accuracy,
-        photons=args.photons, seed=args.seed,
-    )
+    bars = StageBars(not args.no_progress)
+    try:
+        plan = _plan(args, plan_measurement, lambda done, total: bars.step("media predicted", done, total, "medium"))
+    finally:
+        bars.close()  # before any message that follows (an error, "interrupted")
 
     def write() -> None:
         if args.json:
@@ -103,3 +102,14 @@ def run(args: argparse.Namespace) -> int:
 
     write_with_plot(write, args.plot, lambda path: plot_plan(plan, path))
     return 0
+
+
+def _plan(args: argparse.Namespace, plan_measurement: Any, progress: Any) -> Any:
+    return plan_measurement(
+        sigma_t=args.sigma_t, sigma_s=args.sigma_s, phase=args.phase, depth_mm=args.depth_mm,
+        screen_radius_mm=args.screen_radius_mm, pixel_pitch_mm=args.pixel_pitch_mm,
+        beam_radius_mm=args.beam_radius_mm, e_per_dn=args.gain_e_per_dn, read_noise_dn=args.read_noise_dn,
+        white_level=args.white_level, exposures=args.exposures, dilutions=args.dilutions, depths=args.depths,
+        captures=args.captures, theta_wanted_deg=args.theta_max_deg, accuracy_wanted=args.accuracy,
+        photons=args.photons, seed=args.seed, progress=progress,
+    )
