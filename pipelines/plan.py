@@ -189,18 +189,20 @@ def _screen(model: Any, *, depth_mm: float, sigma_t: float, sigma_s: float, rig:
 
     e1 = _annulus_mean(e1_of, edges)
     beam = Beam("tophat", rig.beam_radius_mm) if rig.beam_radius_mm > 0 else Beam("pencil", 0.0)
+    # tallied half as far again on the same bins: the running mean is one-sided in the last bins
+    nb = edges.size - 1
     scene = SlabScene(depth_mm=depth_mm, media=(Medium("G", sigma_t, sigma_s, model),), beam=beam,
-                      r_max_mm=float(edges[-1]), bins=edges.size - 1)
+                      r_max_mm=float(edges[1] * (nb + nb // 2)), bins=nb + nb // 2)
     out = simulate(scene, photons=rig.photons, seed=rig.seed, engine="mc")
     ch = out.channels[0]
-    e_ms, e_ms_se = smooth_radial(ch.radial[2], ch.radial_stderr[2])
+    e_ms, e_ms_se = (v[:nb] for v in smooth_radial(ch.radial[2], ch.radial_stderr[2]))
     area = math.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
     r_ref = rig.beam_radius_mm + 3.0 * rig.pixel_pitch_mm
     e_ref = float(e1_of(np.array([r_ref]))[0]) + float(np.interp(r_ref, 0.5 * (edges[1:] + edges[:-1]), e_ms))
     return _Screen(
         depth_mm=depth_mm, sigma_t=sigma_t, sigma_s=sigma_s, e1=e1, e_ms=np.maximum(e_ms, 0.0),
         ms_se_per_sqrt_photon=np.asarray(e_ms_se, float) * math.sqrt(ch.photons), e_ref=e_ref,
-        paths_per_photon=float(np.sum(ch.radial[2] * area)),
+        paths_per_photon=float(np.sum(ch.radial[2][:nb] * area)),
     )
 
 
