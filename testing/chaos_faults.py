@@ -1,0 +1,216 @@
+"""The faults of the rig (``phasecat.testing.chaos``), each injected while one campaign runs.
+
+A fault is a function ``fault(ctx) -> dict``: it waits for the campaign to be under way
+(:meth:`Ctx.wait_started`), breaks something, holds it for its duration, repairs it and returns the
+wall-clock time it was repaired (``cleared_at``) with whatever it measured.  Durations scale with
+``Ctx.scale`` (``PHASECAT_CHAOS_SCALE``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Any
+
+from .chaos_data import ChaosCampaign
+from .chaos_rig import Topology
+from .netns import namespace_pids
+from .servers import wait_for
+
+
+@dataclass
+class Ctx:
+    topo: Topology
+    camp: ChaosCampaign
+    scale: float
+    jobs: Any  # JobStore, on the observer host
+    bound_s: float
+    notes: list[str] = field(default_factory=list)
+
+    def states(self) -> dict[str, int]:
+        try:
+            return dict(self.jobs.counts(campaign=self.camp.campaign))
+        except Exception:  # the database is what is down
+            return {}
+
+    def wait_started(self, n: int = 2) -> None:
+        """Until ``n`` sets are extracting or done (or the bound passes: the fault then hits the submission)."""
+        def started() -> bool:
+            s = self.states()
+            return s.get("extracting", 0) + s.get("done", 0) + s.get("failed", 0) >= n
+        _until(started, self.bound_s)
+
+    def wait_known(self, n: int = 2) -> None:
+        _until(lambda: sum(self.states().values()) >= n, self.bound_s)
+
+    def finished(self) -> bool:
+        s = self.states()
+        return s.get("done", 0) + s.get("failed", 0) >= self.camp.sets
+
+
+def _until(cond: Callable[[], bool], timeout: float, interval: float = 0.2) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(interval)
+    return False
+
+
+def _ts(t: datetime | None) -> float | None:
+    return None if t is None else t.timestamp()
+
+
+# -- network
+
+
+def worker_partition(ctx: Ctx) -> dict[str, Any]:
+    ctx.wait_started()
+    hold = 60.0 * ctx.scale
+    ctx.topo.net.partition("w1")
+    time.sleep(hold)
+    ctx.topo.net.heal("w1")
+    return {"cleared_at": time.time(), "held_s": hold}
+
+
+def rig_partition(ctx: Ctx) -> dict[str, Any]:
+    ctx.wait_known()
+    hold = 120.0 * ctx.scale
+    ctx.topo.net.partition("rig")
+    time.sleep(hold)
+    ctx.topo.net.heal("rig")
+    return {"cleared_at": time.time(), "held_s": hold}
+
+
+def netem(ctx: Ctx) -> dict[str, Any]:
+    for i, host in enumerate(("w1", "w2", "rig")):
+        ctx.topo.net.impair(host, delay_ms=200, loss=0.05, seed=i, duration_s=ctx.bound_s)
+    _until(ctx.finished, ctx.bound_s, interval=0.5)
+    for host in ("w1", "w2", "rig"):
+        ctx.topo.net.unimpair(host)
+    return {"cleared_at": time.time()}
+
+
+def worker_kill(ctx: Ctx) -> dict[str, Any]:
+    """SIGKILL every process of w1 while it extracts; how long until its set is delivered again."""
+    ns = ctx.topo.net.ns("w1")
+
+    def victim() -> Any:
+        pids = set(namespace_pids(ns))
+        for st in ctx.jobs.list_sets(campaign=ctx.camp.campaign, states=["extracting"]):
+            if st.worker_pid in pids:
+                return st
+        return None
+
+    held = wait_for(victim, timeout=ctx.bound_s, interval=0.05, what="w1 extracting a set")
+    t_kill = time.time()
+    ctx.topo.net.kill_host("w1")
+    ctx.topo.procs["worker-w1"].stop(timeout=10)
+
+    def redelivered() -> float | None:
+        st = ctx.jobs.get(held.frame_set_id)
+        started = _ts(st.started_at) if st is not None else None
+        return started - t_kill if started is not None and started > t_kill else None
+
+    bound = ctx.topo.limits.visibility_timeout_s + 120.0
+    delay = wait_for(redelivered, timeout=bound, interval=0.2, what=f"{held.frame_set_id} redelivered")
+    _until(ctx.finished, ctx.bound_s, interval=0.5)
+    ctx.topo.start_worker("w1")
+    return {"cleared_at": t_kill, "redelivery_s": round(float(delay), 1), "victim": held.frame_set_id}
+
+
+# -- servers restarted
+
+
+def redis_restart(ctx: Ctx, *, persistent: bool) -> dict[str, Any]:
+    if not persistent:
+        ctx.topo.stop("redis")
+        ctx.topo.start_redis(persistent=False)
+    ctx.wait_started()
+    ctx.topo.stop("redis", signal.SIGKILL if not persistent else signal.SIGTERM)
+    time.sleep(5.0)
+    ctx.topo.start_redis()
+    cleared = time.time()
+    if not persistent:
+        _until(ctx.finished, ctx.bound_s, interval=0.5)
+        ctx.topo.stop("redis")
+        ctx.topo.start_redis(persistent=True)
+    return {"cleared_at": cleared}
+
+
+def postgres_restart(ctx: Ctx) -> dict[str, Any]:
+    ctx.wait_started()
+    ctx.topo.stop_postgres("fast")
+    time.sleep(5.0)
+    ctx.topo.start_postgres()
+    return {"cleared_at": time.time()}
+
+
+def s3_restart(ctx: Ctx) -> dict[str, Any]:
+    ctx.wait_started()
+    ctx.topo.stop("s3")
+    time.sleep(5.0)
+    ctx.topo.start_s3()
+    return {"cleared_at": time.time()}
+
+
+# -- disks full
+
+
+def _fill(folder: str) -> str:
+    """A file that takes every free byte of ``folder``'s file system."""
+    path = os.path.join(folder, "chaos-filler")
+    st = os.statvfs(folder)
+    subprocess.run(["fallocate", "-l", str(st.f_bavail * st.f_frsize), path], capture_output=True, timeout=60,
+                   check=False)
+    with open(path, "ab") as fh:  # whatever fallocate left
+        try:
+            while True:
+                fh.write(b"\0" * 65536)
+                fh.flush()
+        except OSError:
+            pass
+    return path
+
+
+def _free(path: str) -> None:
+    if os.path.exists(path):
+        os.unlink(path)
+
+
+def worker_disk_full(ctx: Ctx) -> dict[str, Any]:
+    ctx.wait_started()
+    filler = _fill(str(ctx.topo.work / "w1" / "data"))
+    _until(ctx.finished, ctx.bound_s, interval=0.5)
+    _free(filler)
+    return {"cleared_at": time.time()}
+
+
+def catalogue_disk_full(ctx: Ctx) -> dict[str, Any]:
+    ctx.wait_started()
+    filler = _fill(str(ctx.topo.pg_data.parent))
+    _until(ctx.finished, min(ctx.bound_s, 60.0 * max(ctx.scale, 0.5)), interval=0.5)
+    _free(filler)
+    if not ctx.topo.postgres_running():
+        ctx.notes.append("PostgreSQL had stopped on the full disk; started again")
+        ctx.topo.start_postgres()
+    return {"cleared_at": time.time()}
+
+
+FAULTS: dict[str, Callable[[Ctx], dict[str, Any]]] = {
+    "worker-partition": worker_partition,
+    "worker-kill": worker_kill,
+    "rig-partition": rig_partition,
+    "redis-restart-aof": lambda ctx: redis_restart(ctx, persistent=True),
+    "redis-restart-volatile": lambda ctx: redis_restart(ctx, persistent=False),
+    "postgres-restart": postgres_restart,
+    "s3-restart": s3_restart,
+    "worker-disk-full": worker_disk_full,
+    "catalogue-disk-full": catalogue_disk_full,
+    "netem-delay-loss": netem,
+}
