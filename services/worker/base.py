@@ -11,7 +11,11 @@ module decides what happens to a failure:
   parks as ``failed (transient)`` with its task's message kept, and ``phasecat requeue --transient`` sends
   it again;
 * a task delivered more than ``worker.max_deliveries`` times (its worker process died each time) fails
-  with reason ``redelivery cap`` instead of running again.
+  with reason ``redelivery cap`` instead of running again;
+* a task killed at its hard time limit (its pool process stuck past the soft limit, e.g. in a write to an
+  unreachable database) is acknowledged by Celery: the worker's main process then records the set as
+  ``failed (time_limit)`` with its message kept, so it never stays ``extracting`` and ``phasecat requeue``
+  can send it again.
 """
 
 from __future__ import annotations
@@ -20,9 +24,11 @@ import contextvars
 import json
 import logging
 import os
+import threading
 import time
 from typing import Any, cast
 
+from billiard.exceptions import TimeLimitExceeded
 from celery import Task
 from celery.exceptions import Retry, SoftTimeLimitExceeded
 from kombu.exceptions import OperationalError as KombuOperationalError
@@ -186,6 +192,30 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
         finally:
             metrics.TASK_SECONDS.labels(self.name, outcome).observe(time.perf_counter() - t0)
             current_frame_set.reset(token)
+
+    def on_failure(self, exc: BaseException, task_id: str, args: Any, kwargs: Any, einfo: Any) -> None:
+        # Celery calls this in the worker's main process when the hard time limit killed the pool process
+        if isinstance(exc, TimeLimitExceeded):
+            frame_set_id = self.frame_set_of(args[0] if args else None)
+            if frame_set_id:
+                # a thread: the database may be what the killed process was waiting for
+                threading.Thread(target=self._record_hard_limit, args=(frame_set_id, args[0]), daemon=True,
+                                 name=f"hard-limit-{task_id}").start()
+        super().on_failure(exc, task_id, args, kwargs, einfo)
+
+    def _record_hard_limit(self, frame_set_id: str, payload: Any) -> None:
+        limit = self.settings.worker.task_time_limit_s
+        try:
+            st = self.jobs.get(frame_set_id)
+            if st is not None and st.state == "done":
+                return
+            queue = str(getattr(self, "queue", None) or "extract")
+            self.jobs.fail(frame_set_id, f"time limit: killed after {limit:g} s (hard limit)", kind="time_limit",
+                           task=(self.name, queue, json.dumps(payload)))
+            metrics.TASK_FAILURES.labels(self.name, "time_limit").inc()
+            logger.error("[set %s] failed (time_limit): killed at the hard limit, %g s", frame_set_id, limit)
+        except Exception:  # the failure stands in Celery's result; the status write is best effort
+            logger.exception("could not record the hard time limit of %s", frame_set_id)
 
     def _count_delivery(self, frame_set_id: str | None) -> None:
         request_id = self.request.id

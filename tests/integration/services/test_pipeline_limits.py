@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -47,3 +48,33 @@ def test_worker_drain_exits_when_the_queue_is_empty(tmp_path: Path, embedded_env
     assert w.proc.wait(120) == 0, w.output()[-2000:]
     jobs = JobStore(settings_for(embedded_env).database.url)
     assert jobs.counts(campaign="c1") == {"done": 2}
+
+
+def test_hard_time_limit_fails_the_set_and_keeps_it_requeueable(tmp_path: Path, embedded_env: dict[str, str],
+                                                                frame_factory: FrameFactory) -> None:
+    """A pool process stuck past its soft limit (as in a write to an unreachable database) is killed at the
+    hard limit; its set must end failed (time_limit), not extracting, and run again on ``phasecat requeue``."""
+    stall = tmp_path / "stall"
+    stall.write_text("stuck through the soft limit")
+    env = dict(embedded_env, PHASECAT_TEST_STALL_FILE=str(stall), PHASECAT_TASK_SOFT_TIME_LIMIT_S="2",
+               PHASECAT_TASK_TIME_LIMIT_S="4", PHASECAT_VISIBILITY_TIMEOUT_S="30")
+    ws = frame_factory.write_set(tmp_path / "in", "stuck", seed=91)
+    _upload(tmp_path, env, ws.frames, frame_factory.write_calibration(tmp_path / "rig.json"))
+    w = worker(env, tmp_path / "worker.log", concurrency=1)
+    try:
+        wait_for(lambda: worker_ready(w), timeout=60, what="worker ready")
+        jobs = JobStore(settings_for(env).database.url)
+        st = wait_for(lambda: next((x for x in jobs.list_sets(campaign="c1") if x.state == "failed"), None),
+                      timeout=60, what=f"the set to fail on its hard time limit\n{w.output()[-2000:]}")
+        assert st.reason == "time limit: killed after 4 s (hard limit)", st.reason
+        assert jobs.failure_kinds([st.frame_set_id]) == {st.frame_set_id: "time_limit"}
+        assert [p.task_name for p in jobs.parked(st.frame_set_id)] == ["phasecat.extract"]
+        stall.unlink()
+        rq = Process([sys.executable, "-m", "phasecat.services.cli", "requeue", st.frame_set_id],
+                     log=tmp_path / "requeue.log", env=env).start()
+        assert rq.proc is not None and rq.proc.wait(60) == 0, rq.output()
+        wait_for(lambda: jobs.counts(campaign="c1") == {"done": 1}, timeout=60,
+                 what=f"the requeued set done\n{w.output()[-2000:]}")
+    finally:
+        stall.unlink(missing_ok=True)
+        w.stop()
