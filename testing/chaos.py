@@ -109,7 +109,11 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
     t0 = time.time()
     run = topo.spawn(f"campaign-{name}", "rig", topo.cli("campaign", "run", str(camp.manifest), "--no-worker",
                                                          "--json"))
-    info = FAULTS[name](ctx)
+    try:
+        info = FAULTS[name](ctx)
+    except Exception as exc:  # the row records it and fails; the next fault still runs
+        ctx.notes.append(f"fault injection failed: {exc}")
+        info = {"cleared_at": time.time()}
     _wait(lambda: not run.alive(), bound_s)
     if run.alive():
         ctx.notes.append("campaign run still submitting at the bound; stopped")
@@ -195,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         campaigns = {f: write_campaign(topo.work / "campaigns" / f, campaign=f"chaos-{f}", sets=args.sets, seed=i + 1)
                      for i, f in enumerate(faults)}
         topo.up()
-        bound_s = 240.0 + 180.0 * args.scale
+        bound_s = 120.0 + 120.0 * args.scale
         with entered(topo.net.ns("obs")):
             for f in faults:
                 row = run_fault(topo, f, campaigns[f], scale=args.scale, bound_s=bound_s)

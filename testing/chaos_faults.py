@@ -73,8 +73,10 @@ def worker_partition(ctx: Ctx) -> dict[str, Any]:
     ctx.wait_started()
     hold = 60.0 * ctx.scale
     ctx.topo.net.partition("w1")
-    time.sleep(hold)
-    ctx.topo.net.heal("w1")
+    try:
+        time.sleep(hold)
+    finally:
+        ctx.topo.net.heal("w1")
     return {"cleared_at": time.time(), "held_s": hold}
 
 
@@ -82,17 +84,21 @@ def rig_partition(ctx: Ctx) -> dict[str, Any]:
     ctx.wait_known()
     hold = 120.0 * ctx.scale
     ctx.topo.net.partition("rig")
-    time.sleep(hold)
-    ctx.topo.net.heal("rig")
+    try:
+        time.sleep(hold)
+    finally:
+        ctx.topo.net.heal("rig")
     return {"cleared_at": time.time(), "held_s": hold}
 
 
 def netem(ctx: Ctx) -> dict[str, Any]:
     for i, host in enumerate(("w1", "w2", "rig")):
         ctx.topo.net.impair(host, delay_ms=200, loss=0.05, seed=i, duration_s=ctx.bound_s)
-    _until(ctx.finished, ctx.bound_s, interval=0.5)
-    for host in ("w1", "w2", "rig"):
-        ctx.topo.net.unimpair(host)
+    try:
+        _until(ctx.finished, ctx.bound_s, interval=0.5)
+    finally:
+        for host in ("w1", "w2", "rig"):
+            ctx.topo.net.unimpair(host)
     return {"cleared_at": time.time()}
 
 
@@ -113,11 +119,12 @@ def worker_kill(ctx: Ctx) -> dict[str, Any]:
     ctx.topo.procs["worker-w1"].stop(timeout=10)
 
     def redelivered() -> float | None:
+        """Seconds since the kill once another worker process holds (or has finished) the set."""
         st = ctx.jobs.get(held.frame_set_id)
-        started = _ts(st.started_at) if st is not None else None
-        return started - t_kill if started is not None and started > t_kill else None
+        moved = st is not None and (st.state == "done" or st.worker_pid != held.worker_pid)
+        return time.time() - t_kill if moved else None
 
-    bound = ctx.topo.limits.visibility_timeout_s + 120.0
+    bound = ctx.topo.limits.visibility_timeout_s + 60.0
     delay = wait_for(redelivered, timeout=bound, interval=0.2, what=f"{held.frame_set_id} redelivered")
     _until(ctx.finished, ctx.bound_s, interval=0.5)
     ctx.topo.start_worker("w1")
@@ -186,16 +193,20 @@ def _free(path: str) -> None:
 def worker_disk_full(ctx: Ctx) -> dict[str, Any]:
     ctx.wait_started()
     filler = _fill(str(ctx.topo.work / "w1" / "data"))
-    _until(ctx.finished, ctx.bound_s, interval=0.5)
-    _free(filler)
+    try:
+        _until(ctx.finished, ctx.bound_s, interval=0.5)
+    finally:
+        _free(filler)
     return {"cleared_at": time.time()}
 
 
 def catalogue_disk_full(ctx: Ctx) -> dict[str, Any]:
     ctx.wait_started()
     filler = _fill(str(ctx.topo.pg_data.parent))
-    _until(ctx.finished, min(ctx.bound_s, 60.0 * max(ctx.scale, 0.5)), interval=0.5)
-    _free(filler)
+    try:
+        _until(ctx.finished, min(ctx.bound_s, 60.0 * max(ctx.scale, 0.5)), interval=0.5)
+    finally:
+        _free(filler)
     if not ctx.topo.postgres_running():
         ctx.notes.append("PostgreSQL had stopped on the full disk; started again")
         ctx.topo.start_postgres()

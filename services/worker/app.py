@@ -14,6 +14,8 @@ and a ``db+sqlite`` result backend — no server.  Reliability settings (docs/pi
   not acked; a task that kills its worker every time is stopped by the delivery cap of
   :class:`~phasecat.services.worker.base.PipelineTask`;
 * hard time limit < ``visibility_timeout``, set in the broker's *and* the result backend's options;
+  on Redis every worker looks for messages unacknowledged past it every ``restore_interval_s(…)``
+  seconds (kombu's default sweep, 10 s × a throttle of 10, would add up to 100 s to a redelivery);
 * ``worker_prefetch_multiplier = 1``: a long extraction does not hold a second message hostage;
 * one queue per kind of work: ``extract``, ``photon``, ``render``.
 """
@@ -41,8 +43,16 @@ def _transport_options(settings: PhasecatSettings) -> dict[str, Any]:
         transport["polling_interval"] = settings.broker.polling_interval_s
     if broker.startswith("redis"):
         # fail fast on a dead connection so the caller's own retry/backoff takes over
-        transport.update(socket_timeout=10, socket_connect_timeout=5, retry_on_timeout=True)
+        transport.update(socket_timeout=10, socket_connect_timeout=5, retry_on_timeout=True,
+                         unacked_restore_interval=restore_interval_s(settings.broker.visibility_timeout_s),
+                         unacked_restore_throttle=1)
     return transport
+
+
+def restore_interval_s(visibility_timeout_s: float) -> int:
+    """Seconds between two sweeps for messages past the visibility timeout: a tenth of it, 1 to 10 s.
+    A killed worker's task then runs again within ``visibility_timeout_s`` + this."""
+    return int(min(10.0, max(1.0, visibility_timeout_s / 10.0)))
 
 
 def celery_config(settings: PhasecatSettings) -> dict[str, Any]:

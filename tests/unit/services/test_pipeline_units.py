@@ -88,6 +88,9 @@ def test_celery_configuration_reliability(tmp_path: Path) -> None:
     vt = c["broker_transport_options"]["visibility_timeout"]
     assert vt == c["result_backend_transport_options"]["visibility_timeout"] == 900
     assert c["task_soft_time_limit"] < c["task_time_limit"] < vt
+    # a killed worker's unacknowledged task is looked for every 10 s, not kombu's default 100 s
+    bt = c["broker_transport_options"]
+    assert (bt["unacked_restore_interval"], bt["unacked_restore_throttle"]) == (10, 1)
     assert sorted(q.name for q in c["task_queues"]) == ["extract", "photon", "render"]
     assert c["task_routes"]["phasecat.simulate"] == {"queue": "photon"}
     assert c["worker_prefetch_multiplier"] == 1
