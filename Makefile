@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 
 .DEFAULT_GOAL := help
 
-.PHONY: help venv demo test test-fast bench lint schemas clean up down check-deploy
+.PHONY: help venv demo test test-fast bench lint schemas clean up down check-deploy chaos
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  make %-10s %s\n", $$1, $$2}'
@@ -50,6 +50,12 @@ up: $(STAMP) ## start the compose topology as plain processes under $(STACK)/ (R
 down: ## stop what `make up` started
 	$(PY) deploy/stack.py down --state $(STACK)
 
+CHAOS_SCALE ?= $(if $(PHASECAT_CHAOS_SCALE),$(PHASECAT_CHAOS_SCALE),1)
+CHAOS_SETS ?= $(if $(PHASECAT_CHAOS_SETS),$(PHASECAT_CHAOS_SETS),30)
+
+chaos: $(STAMP) ## the fault rig on network namespaces (root): each fault during a campaign; writes chaos-report.json
+	$(PY) -m phasecat.testing.chaos --scale $(CHAOS_SCALE) --sets $(CHAOS_SETS) --report chaos-report.json
+
 check-deploy: ## validate docker-compose.yml (compose-go) and the Prometheus alert rules (promtool)
 	cd deploy/compose-check && go run . ../../docker-compose.yml
 	cd deploy && promtool check rules prometheus-alerts.yml && promtool test rules prometheus-alerts.test.yml
@@ -58,4 +64,4 @@ schemas: $(STAMP) ## export JSON Schemas to schemas/json/
 	$(PY) -m schemas
 
 clean: ## remove generated outputs (keeps .venv)
-	rm -rf demo-output phasecat-data .pytest_cache .mypy_cache .ruff_cache
+	rm -rf demo-output phasecat-data chaos-report.json .pytest_cache .mypy_cache .ruff_cache

@@ -26,6 +26,7 @@ import argparse
 import atexit
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -192,10 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     limits = Limits(visibility_timeout_s=max(10.0, 60.0 * args.scale))
     topo = Topology(limits=limits)
     atexit.register(topo.down)
+    # SIGTERM (a timeout, a CI cancel) unwinds like Ctrl-C: the finally below removes everything
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     t_start = time.time()
     rows: list[dict[str, Any]] = []
     try:
-        os.chmod(topo.work, 0o755)
         campaigns = {f: write_campaign(topo.work / "campaigns" / f, campaign=f"chaos-{f}", sets=args.sets, seed=i + 1)
                      for i, f in enumerate(faults)}
         topo.up()

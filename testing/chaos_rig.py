@@ -79,13 +79,18 @@ class Limits:
 @dataclass
 class Topology:
     limits: Limits
-    work: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="pcchaos-")))
     net: Network = field(default_factory=lambda: Network(dict(HOSTS)))
+    work: Path = field(init=False)
     procs: dict[str, Process] = field(default_factory=dict)
     secrets_: dict[str, str] = field(default_factory=lambda: {k: secrets.token_urlsafe(18) for k in
                                                                ("redis", "postgres", "s3", "api")})
     mounts: list[Path] = field(default_factory=list)
     redis_persistent: bool = True
+
+    def __post_init__(self) -> None:
+        # named after the run, so that a later run finds it when this one crashed (netns.remove_leftovers)
+        self.work = Path(tempfile.gettempdir()) / f"{self.net.prefix}-{self.net.run_id}"
+        self.work.mkdir(mode=0o755)
 
     # -- addresses and settings
 

@@ -25,11 +25,13 @@ import ctypes
 import fcntl
 import os
 import secrets
+import shutil
 import signal
 import socket
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -127,20 +129,32 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _dead_run(name: str, prefix: str) -> bool:
+    """Whether ``name`` (``PREFIX-<pid>x<hex>…``) belongs to a run whose driver process is gone."""
+    run = name[len(prefix) + 1:].split("-")[0].split("/")[0]
+    pid = run.split("x")[0]
+    return not (pid.isdigit() and (int(pid) == os.getpid() or _pid_alive(int(pid))))
+
+
 def remove_leftovers(prefix: str = PREFIX) -> list[str]:
-    """Delete the namespaces (and kill their processes) of earlier runs whose driver process is gone."""
+    """Delete the namespaces (killing their processes), tmpfs mounts and folders of earlier runs whose
+    driver process is gone; runs in progress are left alone."""
     removed = []
     for line in ip("netns", "list", check=False).stdout.splitlines():
         name = line.split()[0] if line.split() else ""
-        if not name.startswith(prefix + "-"):
+        if name.startswith(prefix + "-") and _dead_run(name, prefix):
+            _kill_all(name)
+            ip("netns", "del", name, check=False)
+            removed.append(name)
+    tmp = Path(tempfile.gettempdir())
+    mounts = [ln.split()[1] for ln in Path("/proc/mounts").read_text().splitlines() if len(ln.split()) > 1]
+    for folder in sorted(tmp.glob(prefix + "-*")):
+        if not _dead_run(folder.name, prefix):
             continue
-        run = name.split("-")[1]
-        pid = run.split("x")[0]
-        if pid.isdigit() and _pid_alive(int(pid)) and int(pid) != os.getpid():
-            continue  # a run in progress
-        _kill_all(name)
-        ip("netns", "del", name, check=False)
-        removed.append(name)
+        for m in sorted((m for m in mounts if m.startswith(str(folder) + "/")), key=len, reverse=True):
+            subprocess.run(["umount", "-l", m], capture_output=True, timeout=30, check=False)
+        shutil.rmtree(folder, ignore_errors=True)
+        removed.append(str(folder))
     return removed
 
 

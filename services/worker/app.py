@@ -15,7 +15,9 @@ and a ``db+sqlite`` result backend — no server.  Reliability settings (docs/pi
   :class:`~phasecat.services.worker.base.PipelineTask`;
 * hard time limit < ``visibility_timeout``, set in the broker's *and* the result backend's options;
   on Redis every worker looks for messages unacknowledged past it every ``restore_interval_s(…)``
-  seconds (kombu's default sweep, 10 s × a throttle of 10, would add up to 100 s to a redelivery);
+  seconds (kombu's default sweep, 10 s × a throttle of 10, would add up to 100 s to a redelivery), under
+  a lock that expires after ``restore_mutex_expire_s(…)`` (kombu's default, 300 s, is what a lock left
+  behind by a broken connection would add);
 * ``worker_prefetch_multiplier = 1``: a long extraction does not hold a second message hostage;
 * one queue per kind of work: ``extract``, ``photon``, ``render``.
 """
@@ -45,7 +47,8 @@ def _transport_options(settings: PhasecatSettings) -> dict[str, Any]:
         # fail fast on a dead connection so the caller's own retry/backoff takes over
         transport.update(socket_timeout=10, socket_connect_timeout=5, retry_on_timeout=True,
                          unacked_restore_interval=restore_interval_s(settings.broker.visibility_timeout_s),
-                         unacked_restore_throttle=1)
+                         unacked_restore_throttle=1,
+                         unacked_mutex_expire=restore_mutex_expire_s(settings.broker.visibility_timeout_s))
     return transport
 
 
@@ -53,6 +56,14 @@ def restore_interval_s(visibility_timeout_s: float) -> int:
     """Seconds between two sweeps for messages past the visibility timeout: a tenth of it, 1 to 10 s.
     A killed worker's task then runs again within ``visibility_timeout_s`` + this."""
     return int(min(10.0, max(1.0, visibility_timeout_s / 10.0)))
+
+
+def restore_mutex_expire_s(visibility_timeout_s: float) -> int:
+    """Expiry of the lock one sweep holds (kombu's default: 300 s).  A sweep takes milliseconds, but a lock
+    taken over a connection that then broke (a partition healing after the client gave up: the retransmitted
+    ``SET NX`` lands late) is never released and stops every worker's sweep until it expires; a quarter of
+    the visibility timeout, 5 to 60 s, bounds that delay."""
+    return int(min(60.0, max(5.0, visibility_timeout_s / 4.0)))
 
 
 def celery_config(settings: PhasecatSettings) -> dict[str, Any]:

@@ -91,6 +91,7 @@ def test_celery_configuration_reliability(tmp_path: Path) -> None:
     # a killed worker's unacknowledged task is looked for every 10 s, not kombu's default 100 s
     bt = c["broker_transport_options"]
     assert (bt["unacked_restore_interval"], bt["unacked_restore_throttle"]) == (10, 1)
+    assert bt["unacked_mutex_expire"] == 60  # not 300 s: a lock a broken connection left behind
     assert sorted(q.name for q in c["task_queues"]) == ["extract", "photon", "render"]
     assert c["task_routes"]["phasecat.simulate"] == {"queue": "photon"}
     assert c["worker_prefetch_multiplier"] == 1
