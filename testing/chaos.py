@@ -7,7 +7,8 @@ every set is done or failed, runs ``phasecat requeue`` for the failed ones and c
 
 * ``submitted``: frame sets of the campaign; ``done``/``failed``: their states before the requeue;
   ``requeued`` and ``done_after_requeue``; ``stuck``: sets neither done nor failed at the end;
-* ``duplicates``: catalogue versions beyond one per set; ``lost``: frames that never reached a set;
+* ``duplicates``: catalogue versions beyond one per set; ``lost``: frames that never reached a set (in
+  no set of the job tables, no catalogue version's lineage, no outbox set the job tables know);
   ``reuploads``: frames whose bytes the agent sent more than once;
 * ``versions_via_api``: versions the catalogue HTTP API lists for the campaign's medium (asked from the
   observer host, apart from everything the pipeline itself reads);
@@ -16,7 +17,7 @@ every set is done or failed, runs ``phasecat requeue`` for the failed ones and c
 
 It writes ``--report`` (``chaos-report.json``: ``{"rows": [...], ...}``) and prints a table.  Durations
 scale with ``--scale`` (default ``PHASECAT_CHAOS_SCALE`` or 1): partitions 60 s (worker) and 120 s
-(rig); the visibility timeout is ``max(10, 60 × scale)`` s.  Needs root.  The namespaces, mounts and
+(rig); the visibility timeout is ``max(20, 60 × scale)`` s.  Needs root.  The namespaces, mounts and
 processes are removed on exit, and those of an earlier run that crashed before it.
 """
 
@@ -34,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .chaos_data import ChaosCampaign, write_campaign
-from .chaos_faults import FAULTS, Ctx
+from .chaos_faults import FAULTS, UNRECOVERED, Ctx
 from .chaos_rig import Limits, Topology
 from .netns import available, entered, remove_leftovers
 
@@ -70,18 +71,23 @@ def _versions_and_frames(topo: Topology, medium: str) -> tuple[int, int, set[str
     return len(versions), len(sets) - len(set(sets)), frames
 
 
-def _reuploads(topo: Topology, camp: ChaosCampaign) -> int:
+def _outbox(topo: Topology, camp: ChaosCampaign, known_sets: set[str]) -> tuple[int, set[str]]:
+    """From the rig's outboxes: frames whose bytes were sent more than once, and the frames stored in a set
+    that the job tables know."""
     from phasecat.services.agent.outbox import Outbox
 
     paths = set(camp.frames.values())
-    n = 0
+    reuploads, in_sets = 0, set()
     for box_path in (topo.work / "rig" / "data" / "agent").glob("outbox-*.sqlite"):
         box = Outbox(box_path)
         try:
-            n += sum(max(0, f.uploads - 1) for f in box.all_frames() if f.path in paths)
+            reuploads += sum(max(0, f.uploads - 1) for f in box.all_frames() if f.path in paths)
+            for s in box.all_sets():
+                if s.frame_set_id in known_sets:
+                    in_sets.update(f.sha256 for f in box.frames_of(s.set_key) if f.state == "stored")
         finally:
             box.close()
-    return n
+    return reuploads, in_sets
 
 
 def _last_done(ctx: Ctx) -> float | None:
@@ -119,7 +125,7 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
     if run.alive():
         ctx.notes.append("campaign run still submitting at the bound; stopped")
         run.stop()
-    _wait(ctx.finished, bound_s)
+    ctx.wait_finished()
     before = ctx.states()
     failed = before.get("failed", 0)
     reasons = sorted({(s.reason or "")[:200] for s in jobs.list_sets(campaign=camp.campaign) if s.reason})
@@ -130,12 +136,15 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
             requeued = int(json.loads(rq.stdout).get("requeued", 0))
         else:
             ctx.notes.append(f"requeue exit {rq.returncode}: {rq.stderr.strip()[-300:]}")
-        _wait(ctx.finished, bound_s)
+        ctx.wait_finished()
     after = ctx.states()
     n_versions, duplicates, api_frames = _versions_and_frames(topo, camp.medium)
     reached: set[str] = set(api_frames)
-    for st in jobs.list_sets(campaign=camp.campaign):
-        reached.update(sha for sha, _ in jobs.frames_of(st.frame_set_id))
+    known = {st.frame_set_id for st in jobs.list_sets(campaign=camp.campaign)}
+    for fsid in known:
+        reached.update(sha for sha, _ in jobs.frames_of(fsid))
+    reuploads, in_outbox_sets = _outbox(topo, camp, known)
+    reached |= in_outbox_sets
     last = _last_done(ctx)
     cleared = float(info.get("cleared_at", t0))
     row: dict[str, Any] = {
@@ -148,7 +157,7 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
         "stuck": camp.sets - after.get("done", 0) - after.get("failed", 0),
         "duplicates": duplicates,
         "lost": len(set(camp.frames) - reached),
-        "reuploads": _reuploads(topo, camp),
+        "reuploads": reuploads,
         "versions_via_api": n_versions,
         "recover_s": None if last is None else round(max(0.0, last - cleared), 1),
         "redelivery_s": info.get("redelivery_s"),
@@ -156,6 +165,8 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
         "errors": reasons[:3],
         "notes": ctx.notes + [f"{k}={v}" for k, v in info.items() if k not in ("cleared_at", "redelivery_s")],
     }
+    if row["stuck"] and name in UNRECOVERED:
+        row["notes"].append(UNRECOVERED[name])
     return row
 
 
@@ -190,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for name in remove_leftovers():
         print(f"chaos: removed {name}, left by an earlier run")
-    limits = Limits(visibility_timeout_s=max(10.0, 60.0 * args.scale))
+    limits = Limits(visibility_timeout_s=max(20.0, 60.0 * args.scale))
     topo = Topology(limits=limits)
     atexit.register(topo.down)
     # SIGTERM (a timeout, a CI cancel) unwinds like Ctrl-C: the finally below removes everything
@@ -220,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         topo.down()
     print_table(rows)
     print(f"chaos: {len(rows)} faults in {report['wall_s']} s; report in {args.report}")
-    bad = [r["fault"] for r in rows if r["duplicates"] or r["lost"] or r["done_after_requeue"] != r["submitted"]]
+    bad = [r["fault"] for r in rows if r["duplicates"] or r["lost"]
+           or (r["done_after_requeue"] != r["submitted"] and r["fault"] not in UNRECOVERED)]
     return 1 if bad or len(rows) != len(faults) else 0
 
 

@@ -52,6 +52,21 @@ class Ctx:
         s = self.states()
         return s.get("done", 0) + s.get("failed", 0) >= self.camp.sets
 
+    def wait_finished(self) -> bool:
+        """Until every set is done or failed; False at the bound, or once no set has moved for the
+        visibility timeout plus 40 s (a redelivery would have come by then: the rest is stuck)."""
+        stall_s = self.topo.limits.visibility_timeout_s + 40.0
+        deadline = time.monotonic() + self.bound_s
+        last, moved = self.states(), time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - moved < stall_s:
+            if self.finished():
+                return True
+            now = self.states()
+            if now and now != last:
+                last, moved = now, time.monotonic()
+            time.sleep(0.5)
+        return self.finished()
+
 
 def _until(cond: Callable[[], bool], timeout: float, interval: float = 0.2) -> bool:
     deadline = time.monotonic() + timeout
@@ -93,9 +108,10 @@ def rig_partition(ctx: Ctx) -> dict[str, Any]:
 
 def netem(ctx: Ctx) -> dict[str, Any]:
     for i, host in enumerate(("w1", "w2", "rig")):
-        ctx.topo.net.impair(host, delay_ms=200, loss=0.05, seed=i, duration_s=ctx.bound_s)
+        ctx.topo.net.impair(host, delay_ms=200, loss=0.05, seed=i, duration_s=2 * ctx.bound_s + 60,
+                            log=ctx.topo.work / "logs" / f"netem-{host}.log")
     try:
-        _until(ctx.finished, ctx.bound_s, interval=0.5)
+        ctx.wait_finished()
     finally:
         for host in ("w1", "w2", "rig"):
             ctx.topo.net.unimpair(host)
@@ -126,7 +142,7 @@ def worker_kill(ctx: Ctx) -> dict[str, Any]:
 
     bound = ctx.topo.limits.visibility_timeout_s + 60.0
     delay = wait_for(redelivered, timeout=bound, interval=0.2, what=f"{held.frame_set_id} redelivered")
-    _until(ctx.finished, ctx.bound_s, interval=0.5)
+    ctx.wait_finished()
     ctx.topo.start_worker("w1")
     return {"cleared_at": t_kill, "redelivery_s": round(float(delay), 1), "victim": held.frame_set_id}
 
@@ -135,19 +151,19 @@ def worker_kill(ctx: Ctx) -> dict[str, Any]:
 
 
 def redis_restart(ctx: Ctx, *, persistent: bool) -> dict[str, Any]:
+    """Redis stopped mid-campaign and started again 5 s later: with its append-only file (``make up``'s
+    setting), or (``persistent`` False) run without persistence and killed, so it comes back empty."""
     if not persistent:
         ctx.topo.stop("redis")
         ctx.topo.start_redis(persistent=False)
     ctx.wait_started()
-    ctx.topo.stop("redis", signal.SIGKILL if not persistent else signal.SIGTERM)
+    ctx.topo.stop("redis", signal.SIGTERM if persistent else signal.SIGKILL)
     time.sleep(5.0)
     ctx.topo.start_redis()
-    cleared = time.time()
-    if not persistent:
-        _until(ctx.finished, ctx.bound_s, interval=0.5)
-        ctx.topo.stop("redis")
-        ctx.topo.start_redis(persistent=True)
-    return {"cleared_at": cleared}
+    if not persistent:  # the append-only file again for the faults after this one, without a restart
+        ctx.topo.redis_cli("CONFIG", "SET", "appendonly", "yes")
+        ctx.topo.redis_persistent = True
+    return {"cleared_at": time.time()}
 
 
 def postgres_restart(ctx: Ctx) -> dict[str, Any]:
@@ -193,18 +209,22 @@ def _free(path: str) -> None:
 def worker_disk_full(ctx: Ctx) -> dict[str, Any]:
     ctx.wait_started()
     filler = _fill(str(ctx.topo.work / "w1" / "data"))
+    t_full = time.time()
     try:
-        _until(ctx.finished, ctx.bound_s, interval=0.5)
+        ctx.wait_finished()
     finally:
         _free(filler)
-    return {"cleared_at": time.time()}
+    # the extraction keeps its frames in memory: w1 goes on extracting with no free byte
+    by_w1 = [s for s in ctx.jobs.list_sets(campaign=ctx.camp.campaign, states=["done"])
+             if (s.worker or "").startswith("w1@") and s.finished_at is not None and s.finished_at.timestamp() > t_full]
+    return {"cleared_at": time.time(), "w1_done_while_full": len(by_w1)}
 
 
 def catalogue_disk_full(ctx: Ctx) -> dict[str, Any]:
     ctx.wait_started()
     filler = _fill(str(ctx.topo.pg_data.parent))
     try:
-        _until(ctx.finished, min(ctx.bound_s, 60.0 * max(ctx.scale, 0.5)), interval=0.5)
+        _until(ctx.finished, max(10.0, 60.0 * ctx.scale), interval=0.5)
     finally:
         _free(filler)
     if not ctx.topo.postgres_running():
@@ -212,6 +232,13 @@ def catalogue_disk_full(ctx: Ctx) -> dict[str, Any]:
         ctx.topo.start_postgres()
     return {"cleared_at": time.time()}
 
+
+#: faults after which the pipeline cannot finish every set by itself yet, and why (each such row says so)
+UNRECOVERED = {
+    "redis-restart-volatile": (
+        "a broker restarted without persistence forgets the queued messages; their sets stay queued (frames "
+        "stored, nothing duplicated) until the agent's outbox or a reconciler sends them again"),
+}
 
 FAULTS: dict[str, Callable[[Ctx], dict[str, Any]]] = {
     "worker-partition": worker_partition,

@@ -178,6 +178,13 @@ class Topology:
                                       "--requirepass", self.secrets_["redis"], "--dir", str(d), *persistence])
         self.wait_port("redis")
 
+    def redis_cli(self, *args: str) -> str:
+        proc = subprocess.run(self.net.exec_argv("infra", [_binary("redis-cli"), "-h", self.infra, "-p",
+                                                           str(PORTS["redis"]), "--no-auth-warning", "-a",
+                                                           self.secrets_["redis"], *args]),
+                              capture_output=True, text=True, timeout=30, check=True)
+        return proc.stdout.strip()
+
     def start_s3(self) -> None:
         d = self.work / "infra" / "s3"
         d.mkdir(parents=True, exist_ok=True)

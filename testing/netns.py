@@ -120,13 +120,12 @@ def _kill_all(ns: str, sig: int = signal.SIGKILL) -> int:
 
 
 def _pid_alive(pid: int) -> bool:
+    """Running (a zombie, dead but not yet reaped by its parent, is not)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
         return False
-    except PermissionError:
-        return True
-    return True
+    return stat.rsplit(")", 1)[-1].split()[0] != "Z"
 
 
 def _dead_run(name: str, prefix: str) -> bool:
@@ -226,7 +225,8 @@ class Network:
         """SIGKILL every process of the host; returns how many signals went out."""
         return _kill_all(self.ns(host))
 
-    def impair(self, host: str, *, delay_ms: float, loss: float, seed: int, duration_s: float) -> None:
+    def impair(self, host: str, *, delay_ms: float, loss: float, seed: int, duration_s: float,
+               log: Path | None = None) -> None:
         """The host's frames towards the bridge delayed by ``delay_ms`` and dropped with probability ``loss``
         (what ``tc qdisc add dev eth0 root netem delay …ms loss …%`` in the host does), for at most
         ``duration_s``."""
@@ -243,8 +243,9 @@ class Network:
         argv = [sys.executable, "-m", "phasecat.testing.netem", "--host-side", port, "--bridge-side", relay_end,
                 "--delay-ms", str(delay_ms), "--loss", str(loss), "--seed", str(seed), "--duration-s",
                 str(duration_s)]
-        self.relays[host] = subprocess.Popen(["ip", "netns", "exec", sw, *argv], start_new_session=True,
-                                             env=_relay_env())
+        with open(log or os.devnull, "ab") as out:
+            self.relays[host] = subprocess.Popen(["ip", "netns", "exec", sw, *argv], start_new_session=True,
+                                                 env=_relay_env(), stdout=out, stderr=subprocess.STDOUT)
 
     def unimpair(self, host: str) -> None:
         relay = self.relays.pop(host, None)
