@@ -12,6 +12,8 @@ module decides what happens to a failure:
   it again;
 * a task delivered more than ``worker.max_deliveries`` times (its worker process died each time) fails
   with reason ``redelivery cap`` instead of running again;
+* a retry that cannot be sent (the broker unreachable as well) returns the task to the broker instead of
+  dropping it (Celery's own ``retry`` rejects it without requeue), so its set never stays ``extracting``;
 * a task killed at its hard time limit (its pool process stuck past the soft limit, e.g. in a write to an
   unreachable database) is acknowledged by Celery: the worker's main process then records the set as
   ``failed (time_limit)`` with its message kept, so it never stays ``extracting`` and ``phasecat requeue``
@@ -30,7 +32,7 @@ from typing import Any, cast
 
 from billiard.exceptions import TimeLimitExceeded
 from celery import Task
-from celery.exceptions import Retry, SoftTimeLimitExceeded
+from celery.exceptions import Reject, Retry, SoftTimeLimitExceeded
 from kombu.exceptions import OperationalError as KombuOperationalError
 from pydantic import ValidationError
 from sqlalchemy.exc import OperationalError as SQLOperationalError
@@ -251,7 +253,14 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
         if frame_set_id:
             self._note(frame_set_id, reason=(f"retrying in {countdown:.0f} s (retry {retries + 1}, transient, gives up "
                                              f"in {left:.0f} s): {readable(exc)}"))
-        raise self.retry(exc=exc, countdown=countdown, kwargs={**kwargs, TRANSIENT_SINCE: first}) from exc
+        try:
+            raise self.retry(exc=exc, countdown=countdown, kwargs={**kwargs, TRANSIENT_SINCE: first}) from exc
+        except Reject as rejected:
+            # Celery drops the task (Reject, requeue=False) when it cannot send the retry — the broker is
+            # unreachable too; hand the message back instead: requeued, or redelivered after the
+            # visibility timeout when even the reject cannot reach the broker
+            logger.warning("could not send the retry (%s); the task goes back to the broker", rejected.reason)
+            raise Reject(rejected.reason, requeue=True) from exc
 
     def _fail(self, frame_set_id: str | None, reason: str, category: str) -> str:
         metrics.TASK_FAILURES.labels(self.name, category).inc()

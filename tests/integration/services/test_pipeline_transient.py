@@ -10,7 +10,9 @@ made small here so that an outage outlasting the five retries of a fixed budget 
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -190,3 +192,43 @@ def test_requeue_takes_only_what_it_is_asked_for(tmp_path: Path) -> None:
         requeue(jobs, send=broken, frame_set_ids=["d:c"])
     d = jobs.get("d:c")
     assert d is not None and d.state == "failed" and jobs.failure_kinds(["d:c"]) == {"d:c": "transient"}
+
+
+@pytest.mark.slow
+def test_a_retry_the_broker_cannot_take_puts_the_task_back(
+        tmp_path: Path, distributed_env: dict[str, str], redis_server: servers.RedisServer,
+        frame_factory: FrameFactory) -> None:
+    """A transient error while the broker cannot be reached either (Redis stopped with SIGSTOP: connections
+    hang, as behind a partition).  Celery's retry could not be sent and the task was dropped, its set left
+    ``extracting`` for ever; now the task goes back to the broker and the set is done once both are back."""
+    hold, down = tmp_path / "hold", tmp_path / "down"
+    hold.write_text("held in extracting while this file exists")
+    down.write_text("the dependency is down while this file exists")
+    env = dict(distributed_env, PHASECAT_TEST_HOLD_FILE=str(hold), PHASECAT_TEST_TRANSIENT_FILE=str(down),
+               PHASECAT_TASK_SOFT_TIME_LIMIT_S="100", PHASECAT_TASK_TIME_LIMIT_S="110",
+               PHASECAT_VISIBILITY_TIMEOUT_S="120")
+    w = servers.worker(env, tmp_path / "worker.log", concurrency=1)
+    jobs = JobStore(servers.settings_for(env).database.url)
+    assert redis_server.process is not None
+    pid = redis_server.process.pid
+    try:
+        wait_for(lambda: servers.worker_ready(w), timeout=90, what="worker ready")
+        ws = frame_factory.write_set(tmp_path / "in", "nobroker", seed=66)
+        _upload(tmp_path, env, ws.frames, frame_factory.write_calibration(tmp_path / "rig.json"), "nb")
+        st = wait_for(lambda: next((x for x in jobs.list_sets(campaign="c1") if x.state == "extracting"), None),
+                      timeout=60, what=f"the set held in extracting\n{w.output()[-3000:]}")
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            hold.unlink()  # the extraction meets the transient error; its retry cannot reach the broker
+            wait_for(lambda: "could not send the retry" in w.output(), timeout=90,
+                     what=f"the retry to fail\n{w.output()[-3000:]}")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        down.unlink()
+        done = wait_for(lambda: (x := jobs.get(st.frame_set_id)) is not None and x.state == "done" and x, timeout=240,
+                        interval=0.5, what=f"the set done once the broker is back\n{w.output()[-3000:]}")
+        assert done.result_key, done
+    finally:
+        hold.unlink(missing_ok=True)
+        down.unlink(missing_ok=True)
+        w.stop()
