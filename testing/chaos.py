@@ -77,7 +77,7 @@ def _outbox(topo: Topology, camp: ChaosCampaign, known_sets: set[str]) -> tuple[
     from phasecat.services.agent.outbox import Outbox
 
     paths = set(camp.frames.values())
-    reuploads, in_sets = 0, set()
+    reuploads, in_sets = 0, set[str]()
     for box_path in (topo.work / "rig" / "data" / "agent").glob("outbox-*.sqlite"):
         box = Outbox(box_path)
         try:

@@ -207,7 +207,7 @@ def _free(path: str) -> None:
 
 
 def worker_disk_full(ctx: Ctx) -> dict[str, Any]:
-    ctx.wait_started()
+    """w1's disk full from before the first extraction (they take well under a second) to the end."""
     filler = _fill(str(ctx.topo.work / "w1" / "data"))
     t_full = time.time()
     try:
