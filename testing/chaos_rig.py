@@ -28,8 +28,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -277,11 +275,6 @@ class Topology:
         r.raise_for_status()
         return r.json()
 
-    def observe(self, fn: Callable[[], Any]) -> Any:
-        """``fn()`` with its sockets on the observer host."""
-        with entered(self.net.ns("obs")):
-            return fn()
-
     # -- the whole
 
     def up(self) -> Topology:
@@ -312,7 +305,3 @@ def _ready(proc: Process, offset: int) -> bool:
     if not proc.alive():
         raise RuntimeError(f"worker exited:\n{proc.output()[-3000:]}")
     return "ready." in proc.output()[offset:]
-
-
-def sleep_bounded(seconds: float) -> None:
-    time.sleep(max(0.0, seconds))
