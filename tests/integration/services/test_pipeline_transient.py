@@ -220,8 +220,8 @@ def test_a_retry_the_broker_cannot_take_puts_the_task_back(
         os.kill(pid, signal.SIGSTOP)
         try:
             hold.unlink()  # the extraction meets the transient error; its retry cannot reach the broker
-            wait_for(lambda: "could not send the retry" in w.output(), timeout=90,
-                     what=f"the retry to fail\n{w.output()[-3000:]}")
+            # Celery's trace logs the reject of a task whose retry could not be sent ("reject requeue=…")
+            wait_for(lambda: "reject requeue=" in w.output(), timeout=90, what=f"the retry to fail\n{w.output()[-3000:]}")
         finally:
             os.kill(pid, signal.SIGCONT)
         down.unlink()
