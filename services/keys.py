@@ -16,6 +16,7 @@ algorithm's version included, so a repeated request finds its result and a chang
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass
 from typing import Literal
@@ -61,6 +62,13 @@ def result_object_key(kind: ResultKind, result_key: str) -> str:
     if not _RESULT_KEY.fullmatch(result_key):
         raise ValueError(f"result key must be letters, digits and _.- (at most 128), got {result_key!r}")
     return f"{RESULT_PREFIX}/{kind}/{result_key}.json"
+
+
+def queued_request_key(frame_set_id: str) -> str:
+    """Where the capture-agent keeps the ExtractionRequest of a set it queued (before any worker took it:
+    a broker that loses the message leaves the set ``queued``, and ``phasecat doctor --repair`` sends it
+    again from here).  The frame set id is hashed into the key (ids may hold any character)."""
+    return f"{REQUEST_PREFIX}/queued/{hashlib.sha256(frame_set_id.encode('utf-8')).hexdigest()}.json"
 
 
 def request_object_key(result_key: str) -> str:

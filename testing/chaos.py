@@ -108,6 +108,24 @@ def _wait(cond: Any, timeout: float, interval: float = 0.5) -> bool:
     return False
 
 
+def _doctor(topo: Topology, ctx: Ctx, camp: ChaosCampaign, bound_s: float) -> int:
+    """Sets neither done nor failed once nothing moves: ``phasecat doctor --repair`` (the reconciler a
+    deployment runs on a timer) sends them again; its staleness bound is the rig's visibility timeout, which
+    the stall that ended the wait has already outlasted.  Returns the problems it repaired."""
+    s = ctx.states()
+    if s.get("done", 0) + s.get("failed", 0) >= camp.sets:
+        return 0
+    stale = f"{topo.limits.visibility_timeout_s:g}"
+    dr = topo.run_cli("obs", "doctor", "--repair", "--json", timeout=bound_s, env={"PHASECAT_DOCTOR_STALE_S": stale})
+    if dr.returncode not in (0, 3):
+        ctx.notes.append(f"doctor exit {dr.returncode}: {dr.stderr.strip()[-300:]}")
+        return 0
+    repaired = sum(1 for p in json.loads(dr.stdout).get("problems", []) if p.get("repaired"))
+    ctx.notes.append(f"doctor --repair: {repaired} repaired")
+    ctx.wait_finished()
+    return repaired
+
+
 def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, bound_s: float) -> dict[str, Any]:
     from phasecat.services.jobs import JobStore
 
@@ -126,6 +144,7 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
         ctx.notes.append("campaign run still submitting at the bound; stopped")
         run.stop()
     ctx.wait_finished()
+    doctor = _doctor(topo, ctx, camp, bound_s)
     before = ctx.states()
     failed = before.get("failed", 0)
     reasons = sorted({(s.reason or "")[:200] for s in jobs.list_sets(campaign=camp.campaign) if s.reason})
@@ -162,6 +181,7 @@ def run_fault(topo: Topology, name: str, camp: ChaosCampaign, *, scale: float, b
         "recover_s": None if last is None else round(max(0.0, last - cleared), 1),
         "redelivery_s": info.get("redelivery_s"),
         "wall_s": round(time.time() - t0, 1),
+        "doctor_repaired": doctor,
         "errors": reasons[:3],
         "notes": ctx.notes + [f"{k}={v}" for k, v in info.items() if k not in ("cleared_at", "redelivery_s")],
     }

@@ -233,12 +233,10 @@ def catalogue_disk_full(ctx: Ctx) -> dict[str, Any]:
     return {"cleared_at": time.time()}
 
 
-#: faults after which the pipeline cannot finish every set by itself yet, and why (each such row says so)
-UNRECOVERED = {
-    "redis-restart-volatile": (
-        "a broker restarted without persistence forgets the queued messages; their sets stay queued (frames "
-        "stored, nothing duplicated) until the agent's outbox or a reconciler sends them again"),
-}
+#: faults after which the pipeline cannot finish every set by itself, and why (each such row says so).
+#: None now: a broker restarted without persistence forgets its queued messages, and `phasecat doctor
+#: --repair` sends those sets again from the requests the capture-agent kept in the store.
+UNRECOVERED: dict[str, str] = {}
 
 FAULTS: dict[str, Callable[[Ctx], dict[str, Any]]] = {
     "worker-partition": worker_partition,

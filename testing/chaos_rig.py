@@ -150,9 +150,11 @@ class Topology:
     def cli(self, *args: str) -> list[str]:
         return [sys.executable, "-m", "phasecat.services.cli", *args]
 
-    def run_cli(self, host: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(self.net.exec_argv(host, self.cli(*args)), env=self.host_env(host), cwd=self.work,
-                              capture_output=True, text=True, timeout=timeout, check=False)
+    def run_cli(self, host: str, *args: str, timeout: float = 300,
+                env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+        """``phasecat ARGS`` on ``host`` with that host's settings (and ``env`` on top)."""
+        return subprocess.run(self.net.exec_argv(host, self.cli(*args)), env={**self.host_env(host), **(env or {})},
+                              cwd=self.work, capture_output=True, text=True, timeout=timeout, check=False)
 
     def _tmpfs(self, path: Path, size_mb: int, owner: str | None = None) -> Path:
         path.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,8 @@ from phasecat.schemas import ExtractionOptions, RigCalibration
 
 from .. import metrics
 from ..jobs import JobStore, State
-from ..stores import ObjectStore, sha256_file
+from ..keys import queued_request_key
+from ..stores import ObjectStore, StoreError, sha256_file
 from .capture import CaptureRecord
 from .grouping import Grouper
 from .outbox import Outbox, OutboxError, OutboxFrame, OutboxSet
@@ -216,6 +217,15 @@ class CaptureAgent:
                 self.outbox.mark_published(s.set_key)
                 log.error("%s", exc)
                 continue
+            try:
+                # kept in the store first: a broker that loses the message (restarted without persistence)
+                # leaves the set queued, and `phasecat doctor --repair` sends it again from there
+                self.store.put_json(queued_request_key(fsid), request.model_dump(mode="json"))
+            except StoreError as exc:
+                delay = self.store_backoff.failed(time.time())
+                self.outbox.mark_publish_failed(s.set_key, f"{type(exc).__name__}: {exc}", delay)
+                log.warning("store unavailable for the set's request, retrying in %.1f s: %s", delay, exc)
+                break
             try:
                 send(self.celery_app, captured, request)
             except Exception as exc:  # kombu OperationalError, redis ConnectionError, socket errors

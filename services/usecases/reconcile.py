@@ -13,8 +13,8 @@
     :attr:`~..config.PhasecatSettings.stale_after_s` (the visibility timeout plus the hard time limit: by
     then an unacknowledged task was redelivered and ran into its limit, and either moves the set): no live
     task holds it.  Repair: failed with kind ``transient`` and its archived request kept as the task
-    message, then requeued; a set that never started (no archived request) is failed with kind ``stuck``
-    and a reason saying how to send it again.
+    message (the worker's, or for a set no worker took the capture-agent's), then requeued; a set with
+    neither (queued before the agent kept its request) is reported with how to send it again.
 ``missing_result``
     a ``done`` set whose result object is gone from the store.  Repair: reopened (``done`` → ``failed``
     with its archived request) and requeued; the extraction runs again and the catalogue's idempotent
@@ -45,7 +45,7 @@ from ..catalogue.errors import CatalogueClientError, CatalogueError
 from ..catalogue.service import CatalogueService
 from ..config import PhasecatSettings
 from ..jobs import FrameSetStatus, JobStore, State
-from ..keys import request_object_key
+from ..keys import queued_request_key, request_object_key
 from ..requeue import TaskSender, requeue
 from ..stores import NotFound, ObjectStore
 
@@ -121,13 +121,17 @@ def _published_keys(catalogue: CatalogueService, medium: str, result_key: str) -
 
 
 def _archived_task(h: Handles, st: FrameSetStatus) -> tuple[str, str, str] | None:
-    """The extract task that runs ``st`` again: its archived request under this set's id, or None."""
-    if not st.result_key:
-        return None
-    try:
-        request = h.store.get_json(request_object_key(st.result_key))
-    except NotFound:
-        return None
+    """The extract task that runs ``st`` again: the request a worker archived under its result key, or
+    (a set no worker took: its message lost with a broker restarted without persistence) the one the
+    capture-agent kept when it queued the set; None without either."""
+    keys = ([request_object_key(st.result_key)] if st.result_key else []) + [queued_request_key(st.frame_set_id)]
+    request = None
+    for key in keys:
+        try:
+            request = h.store.get_json(key)
+            break
+        except NotFound:
+            continue
     if not isinstance(request, dict):
         return None
     # identical requests share one archive: the message must name this set
@@ -165,9 +169,8 @@ def _check_sets(settings: PhasecatSettings, h: Handles, repair: bool, report: Do
                     repair="requeue its archived request" if task else None)
         report.problems.append(p)
         if task is None:
-            # never started, so nothing of it was kept: it may still wait behind a long queue, and if its
-            # message was lost only the capture (`phasecat campaign run`, the capture-agent) sends it again
-            p.detail += "; no archived request (it never started): if its message was lost, run its capture again"
+            # neither a worker's nor the agent's copy of its request: only its capture sends it again
+            p.detail += "; no archived request: if its message was lost, run its capture again"
             continue
         if repair:
             h.jobs.fail(st.frame_set_id, f"doctor: {p.detail}; `phasecat requeue --transient` sends it again",
