@@ -45,14 +45,14 @@ COLUMNS = ("fault", "submitted", "done", "failed", "requeued", "done_after_reque
 
 def _api_versions(topo: Topology, medium: str) -> list[dict[str, Any]]:
     items: list[dict[str, Any]] = []
-    path = f"/api/v1/media/{medium}/phase-functions/G/versions?limit=100"
+    path = f"/api/v1/media/{medium}/phase-functions/G/versions?limit=100&status=all"
     for _ in range(100):  # pages
         page = topo.http_json(path)
         items.extend(page["items"])
         nxt = page.get("next_cursor") or page.get("next")
         if not nxt:
             break
-        path = f"/api/v1/media/{medium}/phase-functions/G/versions?limit=100&cursor={nxt}"
+        path = f"/api/v1/media/{medium}/phase-functions/G/versions?limit=100&status=all&cursor={nxt}"
     return items
 
 
