@@ -228,11 +228,15 @@ class PathSample:
         return H / (n * area[:, None]), C / (n * area)
 
 
-def trace_paths(scene: SlabScene, medium: Medium, *, photons: int, seed: int, first_index: int = 0) -> PathSample:
+def trace_paths(scene: SlabScene, medium: Medium, *, photons: int, seed: int, first_index: int = 0,
+                forced: bool = False) -> PathSample:
     """Trace ``photons`` photons of ``medium`` with the float64 reference tracer and keep the paths of
-    the photons that reach the screen after two or more scattering events."""
+    the photons that reach the screen after two or more scattering events.  ``forced``: every photon
+    scatters at least twice before it may leave through the bottom (``force_order2`` of
+    :func:`run_reference`): the same expectation, many more paths per photon in a thin medium."""
     rec = _Recorder(first_index)
-    run_reference(scene, medium, photons=int(photons), seed=int(seed), first_index=int(first_index), record=rec)
+    run_reference(scene, medium, photons=int(photons), seed=int(seed), first_index=int(first_index), record=rec,
+                  force_order2=bool(forced))
 
     def cat(parts: list[np.ndarray], dtype: Any) -> np.ndarray:
         return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)

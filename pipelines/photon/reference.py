@@ -151,7 +151,7 @@ def _tally_screen(out: BatchTallies, b: np.ndarray, ns: np.ndarray, xs: np.ndarr
 
 def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, first_index: int = 0,
                   chunk: int = 65536, table_n: int = 16385, record: Any = None,
-                  max_events: int = DEFAULT_MAX_EVENTS) -> BatchTallies:
+                  max_events: int = DEFAULT_MAX_EVENTS, force_order2: bool = False) -> BatchTallies:
     """Trace ``photons`` photons (indices ``first_index`` …) in float64 NumPy; per-batch sums.
 
     ``record``: an object with ``scatter(ids, mu)`` (photon ids counted from ``first_index`` = 0,
@@ -160,6 +160,13 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
     scene's screen response T at the hit's incidence angle, as the radial tally does) and
     ``end_chunk(first, count)``; :mod:`phasecat.pipelines.photon.paths` uses it to keep the paths of
     the photons.  A ``scene.screen_response`` weights the radial tally only, as in the OpenCL kernel.
+
+    ``force_order2`` (a slab whose bottom is index-matched, no side walls): a photon of order ≤ 1 that
+    moves down scatters before the bottom — its free path drawn from the exponential truncated at the
+    bottom, its weight × the chance 1 − e^(−σt·d) of that — since the branch that does not scatter
+    leaves through the bottom with order ≤ 1.  The tallies of order ≥ 2 (radial and recorded paths)
+    stay unbiased with far more paths per photon in a thin medium; those of orders 0 and 1 and the
+    scalar sums no longer hold those branches.
     """
     rng = np.random.Generator(np.random.Philox(key=[int(seed) & 0xFFFFFFFFFFFFFFFF, int(first_index)]))
     bins = scene.bins
@@ -174,6 +181,9 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
     r_max = float(scene.r_max_mm or 0.0)
     w0 = 1.0 - scene.specular_reflectance
     screen_w = None if scene.screen_response is None else np.asarray(scene.screen_response, np.float64)
+    if force_order2 and not (tank == 0 and scene.n_below == n_med):
+        raise ValueError(f"force_order2 = True needs a slab with an index-matched bottom (tank {scene.tank.code}, "
+                         f"n_below {scene.n_below}, n_medium {n_med})")
     done = 0
     while done < photons:
         m = min(chunk, photons - done)
@@ -189,11 +199,21 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
         live = np.arange(m)
         while live.size:
             k = live.size
-            u0, u1, u2, u3 = rng.random((4, k))
-            u0 = 1.0 - u0  # (0, 1]
+            u0r, u1, u2, u3 = rng.random((4, k))
+            u0 = 1.0 - u0r  # (0, 1]
             xs, ys, zs = x[live], y[live], z[live]
             uxs, uys, uzs = ux[live], uy[live], uz[live]
             sl = np.where(sleft[live] > 0, sleft[live], -np.log(u0))
+            ws = w[live]
+            if force_order2:
+                # memoryless free paths: a downward photon of order ≤ 1 redraws its path within the
+                # slab (optical depth τ to the bottom), weighted by the chance 1 − e^(−τ) it scatters
+                forced = (nscat[live] <= 1) & (uzs > 0)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    tau = st * np.where(forced, (L - zs) / np.where(forced, uzs, 1.0), 0.0)
+                chance = -np.expm1(-tau)
+                sl = np.where(forced, -np.log1p(-u0r * chance), sl)
+                ws = np.where(forced, ws * chance, ws)
             with np.errstate(divide="ignore", invalid="ignore"):
                 d = sl / st if st > 0 else np.full(k, np.inf)
                 down = uzs > 0
@@ -215,7 +235,6 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
                 refl = u1 < _fresnel(n_med, n_out, np.abs(uzs))
             esc = hitz & ~refl
             uzs = np.where(hitz & refl, -uzs, uzs)
-            ws = w[live]
             dwt = np.where(inter, ws * absorb, 0.0)
             np.add.at(out.scalars[:, 3], batch[live], dwt)
             ws = ws - dwt

@@ -28,8 +28,9 @@ only declared on a step at the final count that reused the previous paths.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -76,6 +77,40 @@ MAX_PHOTON_GROWTH = 8
 #: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
 #: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
 REJECT_CHI2_NOISE = 10.0
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How the fit spends its photons.
+
+    ``forced``: the path traces force every photon to scatter twice before it may leave through the
+    bottom (:func:`phasecat.pipelines.photon.paths.trace_paths`): the same E_ms and Jacobian in
+    expectation, many times the paths per photon where the medium is thin.
+    """
+
+    name: str
+    forced: bool
+
+
+#: The schedule of extract-1.3.0 (analogue paths): kept selectable for side-by-side comparisons.
+LEGACY = Schedule("legacy", forced=False)
+#: The default.
+LEAN = Schedule("lean", forced=True)
+#: The schedule :func:`fit_multiple_scattering` uses (see :func:`use_schedule`).
+SCHEDULE = LEAN
+
+
+@contextlib.contextmanager
+def use_schedule(schedule: Schedule) -> Iterator[None]:
+    """Run the fits inside the ``with`` block under ``schedule`` (the module's :data:`SCHEDULE`)."""
+    global SCHEDULE
+    if not isinstance(schedule, Schedule):
+        raise ValueError(f"schedule = {schedule!r} must be a Schedule (LEAN or LEGACY)")
+    old, SCHEDULE = SCHEDULE, schedule
+    try:
+        yield
+    finally:
+        SCHEDULE = old
 
 
 @dataclass
@@ -263,7 +298,7 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
         need_trace = ess < MIN_EFFECTIVE_FRACTION
     if need_trace:
         scene = path_scene(pb.ch, pb.coef, pb.calibration, pb.edges, phase)
-        run.paths = trace_paths(scene, scene.media[0], photons=run.n_cur, seed=pb.seed)
+        run.paths = trace_paths(scene, scene.media[0], photons=run.n_cur, seed=pb.seed, forced=SCHEDULE.forced)
         run.state.photons += run.n_cur
         run.state.traces += 1
         if run.S is None or run.S.shape[0] != run.paths.bins:
