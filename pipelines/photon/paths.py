@@ -48,6 +48,11 @@ def _tally(index: np.ndarray, weights: np.ndarray, size: int) -> np.ndarray:
     return np.bincount(index, weights=weights, minlength=size).astype(np.float64, copy=False)
 
 
+#: The ``phase`` of joined samples (:meth:`PathSample.extended`): no single phase function traced them,
+#: so every evaluation reweights.
+_MIXED = object()
+
+
 class _Recorder:
     """Collects the scattering angles of every photon and keeps those of the photons of order ≥ 2
     that reach a screen bin (the hooks of :func:`run_reference`)."""
@@ -130,6 +135,33 @@ class PathSample:
     def __post_init__(self) -> None:
         self._grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._pdf_cache: tuple[Any, np.ndarray] | None = None
+        self._node_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def extended(self, more: PathSample) -> PathSample:
+        """These paths and ``more`` (other photons of the same scene, e.g. traced with another phase
+        function): one sample of ``photons`` + ``more.photons`` photons.  Every path keeps the phase
+        function it was traced with (``sim_pdf`` per event), so the reweighted sums stay unbiased."""
+        if not np.array_equal(self.r_edges_mm, more.r_edges_mm):
+            raise ValueError("more.r_edges_mm: the paths to join must share the screen bins")
+        return PathSample(
+            r_edges_mm=self.r_edges_mm, photons=self.photons + more.photons,
+            path_bin=np.concatenate([self.path_bin, more.path_bin]),
+            path_weight=np.concatenate([self.path_weight, more.path_weight]),
+            path_order=np.concatenate([self.path_order, more.path_order]),
+            path_batch=np.concatenate([self.path_batch, more.path_batch]),
+            event_path=np.concatenate([self.event_path, more.event_path + self.path_weight.size]).astype(np.int32),
+            event_theta=np.concatenate([self.event_theta, more.event_theta]),
+            sim_pdf=np.concatenate([self.sim_pdf, more.sim_pdf]), phase=_MIXED,
+        )
+
+    def _node_positions(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(interval j, fraction f) of every event between the θ ``nodes`` (kept while the nodes stay)."""
+        if self._node_cache is None or not np.array_equal(self._node_cache[0], nodes):
+            th = self.event_theta
+            j = np.clip(np.searchsorted(nodes, th) - 1, 0, nodes.size - 2)
+            f = np.clip((th - nodes[j]) / (nodes[j + 1] - nodes[j]), 0.0, 1.0)
+            self._node_cache = (nodes.copy(), j, f)
+        return self._node_cache[1], self._node_cache[2]
 
     def event_pdf(self, phase: Any) -> np.ndarray:
         """``phase``'s pdf at every event (sr⁻¹).  A tabulated phase function on the same θ grid as
@@ -203,17 +235,18 @@ class PathSample:
         pdf_all = self.event_pdf(phase)
         inside = (th_all >= lo) & (th_all <= hi)
         ev_path = self.event_path[inside]
-        th = th_all[inside]
         pdf = pdf_all[inside]
         a = self.path_weight[ev_path] * r[ev_path] / np.maximum(pdf, 1e-300)
-        j = np.clip(np.searchsorted(nodes, th) - 1, 0, nodes.size - 2)
-        f = np.clip((th - nodes[j]) / (nodes[j + 1] - nodes[j]), 0.0, 1.0)
+        j_all, f_all = self._node_positions(nodes)
+        j, f = j_all[inside], f_all[inside]
         b = self.path_bin[ev_path].astype(np.int64)
         nn = nodes.size
         size = self.bins * nn
         H = _tally(b * nn + j, a * (1.0 - f), size) + _tally(b * nn + j + 1, a * f, size)
         if extend_ends:
             ref = phase if phase is not None else self.phase
+            if ref is _MIXED:
+                raise ValueError("phase = None: joined paths were traced with several phase functions; name one")
             for sel_ev, t_end in ((th_all < lo, lo), (th_all > hi, hi)):
                 if not sel_ev.any():
                     continue

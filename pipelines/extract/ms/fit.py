@@ -86,16 +86,31 @@ class Schedule:
     ``forced``: the path traces force every photon to scatter twice before it may leave through the
     bottom (:func:`phasecat.pipelines.photon.paths.trace_paths`): the same E_ms and Jacobian in
     expectation, many times the paths per photon where the medium is thin.
+    ``scout_divisor``: the first trace has ``photons`` / this many photons (0: the extract-1.3.0 rule,
+    :data:`START_PHOTON_FRACTION` of the final count, at least ``photons`` / 4).
+    ``jump``: once the steps fall to the noise, the next trace has the final count at once (instead of
+    4 × the last) and joins the paths already traced (:meth:`~phasecat.pipelines.photon.paths.PathSample.
+    extended`) while their reweighting keeps :data:`MIN_EFFECTIVE_FRACTION`; the final count follows
+    every trace below it, and at least two traces are made (the last at a curve the steps moved to).
     """
 
     name: str
     forced: bool
+    scout_divisor: int = 0
+    jump: bool = False
+
+    def describe(self) -> str:
+        """One line for reports and benches."""
+        if not self.forced:
+            return "analogue paths, photons × 4 per retrace"
+        return (f"paths forced to a second scattering, a scout trace of photons / {self.scout_divisor}, then the "
+                "final count at once, the scout's paths joined")
 
 
 #: The schedule of extract-1.3.0 (analogue paths): kept selectable for side-by-side comparisons.
 LEGACY = Schedule("legacy", forced=False)
 #: The default.
-LEAN = Schedule("lean", forced=True)
+LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True)
 #: The schedule :func:`fit_multiple_scattering` uses (see :func:`use_schedule`).
 SCHEDULE = LEAN
 
@@ -284,6 +299,8 @@ class _Run:
     mc_change: np.ndarray = field(default_factory=lambda: np.zeros(0))
     iterates: list[tuple[float, Any]] = field(default_factory=list)
     accepted: tuple[float, Any, int] | None = None
+    grow: bool = False
+    n_request: int = 0
 
 
 def _paths_for(pb: _Problem, run: _Run) -> bool:
@@ -293,20 +310,36 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
 
     phase = phase_of(run.current)
     need_trace = run.paths is None
+    keep = None
     if run.paths is not None:
         ess = run.paths.effective_fraction(run.paths.ratios(phase))
         need_trace = ess < MIN_EFFECTIVE_FRACTION
+        if run.grow and not need_trace and run.paths.photons < run.n_cur:
+            keep, need_trace = run.paths, True  # more photons, the valid paths kept
+    run.grow = False
     if need_trace:
         scene = path_scene(pb.ch, pb.coef, pb.calibration, pb.edges, phase)
-        run.paths = trace_paths(scene, scene.media[0], photons=run.n_cur, seed=pb.seed, forced=SCHEDULE.forced)
-        run.state.photons += run.n_cur
+        first = keep.photons if keep is not None else 0
+        new = trace_paths(scene, scene.media[0], photons=run.n_cur - first, seed=pb.seed, first_index=first,
+                          forced=SCHEDULE.forced)
+        run.paths = keep.extended(new) if keep is not None else new
+        run.state.photons += run.n_cur - first
         run.state.traces += 1
         if run.S is None or run.S.shape[0] != run.paths.bins:
             run.S = smoothing_matrix(run.paths.bins)
     return need_trace
 
 
-def _final_photon_count(sel: Any, model: Model, n_cur: int, n_paths: int, n_final: int) -> int:
+def _path_count(paths: Any) -> float:
+    """Paths for :data:`TARGET_PATHS`: their number, or with forced traces (whose weights carry the
+    forcing's chances) their effective number (Σw)²/Σw²."""
+    w = paths.path_weight
+    if not SCHEDULE.forced:
+        return float(w.size)
+    return float(np.sum(w)) ** 2 / max(float(np.sum(w * w)), 1e-300)
+
+
+def _final_photon_count(sel: Any, model: Model, n_cur: int, n_paths: float, n_final: int) -> int:
     """The final traces need only the precision the data can see (see :data:`MS_NOISE_RATIO`)."""
     ratio = float(np.median(model.M_se / np.maximum(sel.se, 1e-300)))
     for_noise = n_cur * (ratio / MS_NOISE_RATIO) ** 2
@@ -339,6 +372,20 @@ def _rejected(run: _Run, chi2: float, n_bins: int) -> bool | None:
     return None
 
 
+def _more_photons(run: _Run) -> None:
+    """Retrace at the current curve with more photons: 4 × as many up to the final count, or under a
+    jumping schedule the final count at once, the valid paths joined (a second trace at the same count
+    when the scout already had it)."""
+    if SCHEDULE.jump:
+        run.grow = run.n_final > run.n_cur
+        run.n_cur = run.n_final
+        if not run.grow:
+            run.paths = None
+        return
+    run.n_cur = min(run.n_final, 4 * run.n_cur)
+    run.paths = None
+
+
 def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
     """The Gauss–Newton rounds, until converged, stopped or at the round cap."""
     sel, state = pb.sel, run.state
@@ -346,8 +393,9 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         need_trace = _paths_for(pb, run)
         assert run.S is not None and run.paths is not None
         model = linearise(run.paths, run.current, sel=sel, coef=pb.coef, S=run.S)
-        if need_trace and state.traces == 1 and run.paths.path_weight.size > 0:
-            run.n_final = _final_photon_count(sel, model, run.n_cur, run.paths.path_weight.size, run.n_final)
+        if need_trace and run.paths.path_weight.size > 0 and (
+                state.traces == 1 or (SCHEDULE.jump and run.n_cur < run.n_final)):
+            run.n_final = _final_photon_count(sel, model, run.n_cur, _path_count(run.paths), run.n_request)
         est = run.current.estimate
         x = np.asarray(est.values, float)
         run.x_size = x.size
@@ -391,13 +439,13 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         run.current = cand
         same_paths = not need_trace
         small = change_sigma < TOLERANCE_SIGMA and rel < MAX_REL_CHANGE
-        if small and run.n_cur >= run.n_final and (same_paths or run.prev_same_paths):
+        enough = state.traces >= 2 or not SCHEDULE.jump
+        if small and enough and run.n_cur >= run.n_final and (same_paths or run.prev_same_paths):
             run.converged = True
             break
         run.prev_same_paths = same_paths and small
-        if rel < 3 * MAX_REL_CHANGE and run.n_cur < run.n_final:
-            run.n_cur = min(run.n_final, 4 * run.n_cur)
-            run.paths = None  # retrace at the current curve with more photons
+        if rel < 3 * MAX_REL_CHANGE and (run.n_cur < run.n_final or not enough):
+            _more_photons(run)
 
 
 def _best_iterate(run: _Run, n_theta: int) -> np.ndarray:
@@ -580,9 +628,12 @@ def fit_multiple_scattering(
     pb = _Problem(ch, sel, prof, coef, calibration, method, theta_out, rule, channel_fn, seed, max_iterations,
                   prof.edges_mm[: int(sel.index[-1]) + 2])
     n_final = max(int(final_photons), int(photons))
-    n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
+    if SCHEDULE.scout_divisor > 0:
+        n_cur = int(min(n_final, max(photons // SCHEDULE.scout_divisor, 20_000)))
+    else:
+        n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
     run = _Run(current=outcome, n_cur=n_cur, n_final=n_final, state=FitState(photons=int(start_photons)),
-               mc_change=np.zeros(len(theta_out)))
+               mc_change=np.zeros(len(theta_out)), n_request=n_final)
     _iterate(pb, run, progress)
     stopped_early = bool(run.reason_extra)
     spread = _best_iterate(run, len(theta_out))
