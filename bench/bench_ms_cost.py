@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.__main__ import machine_summary  # noqa: E402
 from phasecat.pipelines.extract import ALGORITHM_VERSION, extract_frame_set  # noqa: E402
-from phasecat.pipelines.extract.ms import fit as ms_fit  # noqa: E402
+from phasecat.pipelines.extract.ms import schedule as ms_fit  # noqa: E402
 from phasecat.pipelines.phase.spec import parse_phase_spec  # noqa: E402
 from phasecat.pipelines.rawio import read_raw  # noqa: E402
 from phasecat.pipelines.synth import synthesize_campaign_frame, write_frame_set  # noqa: E402
@@ -58,11 +58,11 @@ def shape_error(table: Any, truth: Any) -> float:
     return float(np.median(np.abs(alpha * q - 1.0)))
 
 
-def wine_case(tmp: Path) -> dict[str, Any]:
+def wine_case(tmp: Path, k: int = 0) -> dict[str, Any]:
     cap = synthesize_campaign_frame(
         phase=WINE_PHASE, depth_mm=30.0, sigma_t=WINE_SIGMA_T, sigma_s=WINE_SIGMA_S, pixel_pitch_mm=0.15,
-        size=(560, 420), exposures_s=(1 / 4000, 1 / 125, 1 / 8), seed=40, orders="auto", rig_id="wine")
-    written = write_frame_set(tmp / "wine" / "capture.dng", cap)
+        size=(560, 420), exposures_s=(1 / 4000, 1 / 125, 1 / 8), seed=40 + k, orders="auto", rig_id="wine")
+    written = write_frame_set(tmp / f"wine{k}" / "capture.dng", cap)
     return {
         "label": "wine-like 2HG, L 30 mm, R G B",
         "frames": [read_raw(p) for p in written.frames],
@@ -74,10 +74,10 @@ def wine_case(tmp: Path) -> dict[str, Any]:
     }
 
 
-def dense_case(tmp: Path, tau: float) -> dict[str, Any]:
-    d = tmp / f"dense{tau}"
+def dense_case(tmp: Path, tau: float, k: int = 0) -> dict[str, Any]:
+    d = tmp / f"dense{tau}_{k}"
     d.mkdir(parents=True)
-    cap = dense_capture(d, phase="hg:0.9", tau=tau, albedo=0.95)
+    cap = dense_capture(d, phase="hg:0.9", tau=tau, albedo=0.95, seed=5 + k, ms_seed=99 + k)
     return {
         "label": f"dense HG 0.9, σt·L {tau:g}, G", "frames": [read_raw(p) for p in cap.frames],
         "calibration": cap.calibration, "coefficients": cap.coefficients, "channels": ["G"],
@@ -85,10 +85,11 @@ def dense_case(tmp: Path, tau: float) -> dict[str, Any]:
     }
 
 
-def run_once(case: dict[str, Any], schedule: ms_fit.Schedule) -> dict[str, Any]:
+def run_once(case: dict[str, Any], schedule: ms_fit.Schedule, seed: int) -> dict[str, Any]:
     with ms_fit.use_schedule(schedule):
         res = extract_frame_set(case["frames"], calibration=case["calibration"], coefficients=case["coefficients"],
-                                options=ExtractionOptions(ms_correction="on", channels=case["channels"]))
+                                options=ExtractionOptions(ms_correction="on", channels=case["channels"],
+                                                          ms_seed=seed))
     reps = [d.ms_correction for d in res.diagnostics if d.ms_correction is not None]
     errs = [shape_error(res.table(c), case["truth"][c]) for c in case["channels"]]
     return {"ms_s": float(res.timings_s.get("ms_correction", math.nan)),
@@ -96,14 +97,19 @@ def run_once(case: dict[str, Any], schedule: ms_fit.Schedule) -> dict[str, Any]:
             "shape": float(np.mean(errs)), "flags": sorted({f.code for f in res.quality_flags})}
 
 
-def measure(case: dict[str, Any], repeat: int) -> dict[str, list[dict[str, Any]]]:
+def measure(build: Any, repeat: int) -> tuple[str, dict[str, list[dict[str, Any]]]]:
+    """Run k (k = 0 … ``repeat`` − 1) on the frames ``build(k)`` (their own noise and E_ms realisation),
+    both schedules with the tracer seed k + 1."""
     runs: dict[str, list[dict[str, Any]]] = {ms_fit.LEGACY.name: [], ms_fit.LEAN.name: []}
-    for _ in range(repeat):
+    label = ""
+    for k in range(repeat):
+        case = build(k)
+        label = case["label"]
         for schedule in (ms_fit.LEGACY, ms_fit.LEAN):
-            r = run_once(case, schedule)
+            r = run_once(case, schedule, seed=k + 1)
             runs[schedule.name].append(r)
             print(case["label"], schedule.name, r, flush=True)
-    return runs
+    return label, runs
 
 
 def row(label: str, runs: dict[str, list[dict[str, Any]]]) -> str:
@@ -112,9 +118,12 @@ def row(label: str, runs: dict[str, list[dict[str, Any]]]) -> str:
     t_new = min(r["ms_s"] for r in new)
     conv = "".join("✓" if r["converged"] else "✗" for r in old) + " / " + \
         "".join("✓" if r["converged"] else "✗" for r in new)
+    def mean(runs: list[dict[str, Any]], key: str) -> float:
+        return float(np.mean([r[key] for r in runs]))
+
     return (f"| {label} | {t_old:.2f} / {t_new:.2f} | **{t_old / t_new:.1f}×** | "
-            f"{old[0]['photons'] / 1e6:.2f} M / {new[0]['photons'] / 1e6:.2f} M | "
-            f"{100 * old[0]['shape']:.3f} % / {100 * new[0]['shape']:.3f} % | {conv} |")
+            f"{mean(old, 'photons') / 1e6:.2f} M / {mean(new, 'photons') / 1e6:.2f} M | "
+            f"{100 * mean(old, 'shape'):.3f} % / {100 * mean(new, 'shape'):.3f} % | {conv} |")
 
 
 def splice(section: str) -> None:
@@ -144,10 +153,13 @@ def main(argv: list[str] | None = None) -> int:
         f"Algorithm {ALGORITHM_VERSION}; {machine_summary()} (shared with other work).  The Gauss–Newton "
         f"fit under the extract-1.3.0 schedule (`{ms_fit.LEGACY.name}`: analogue path traces) and the "
         f"default (`{ms_fit.LEAN.name}`: {ms_fit.LEAN.describe()}), on the same decoded frames in one "
-        f"process, {repeat} run(s) each, alternating.  MS seconds: the smallest `timings_s['ms_correction']` "
-        "of the runs; photons: all the correction traced (start included); shape error: median "
+        f"process: {repeat} frame sets per case (their own noise and, dense, their own E_ms realisation: at "
+        "these shape errors the frames' realisation matters more than the fit), both schedules on each, the "
+        "tracer seed k for set k.  MS seconds: the smallest `timings_s['ms_correction']` of the runs; "
+        "photons: all the correction "
+        "traced (start included), mean over the runs; shape error: median "
         f"|α·p/p_true − 1| over the measured angles in {RANGE_DEG[0]:g}°–{RANGE_DEG[1]:g}° (mean over the "
-        "channels); converged: every channel, per run.  Wine-like: L = 30 mm, 560 × 420 px at 0.15 mm, "
+        "channels), mean over the runs; converged: every channel, per run.  Wine-like: L = 30 mm, 560 × 420 px at 0.15 mm, "
         "bracket 1/4000, 1/125, 1/8 s, σt = 0.012, 0.030, 0.026 and σs = 0.008, 0.006, 0.005 mm⁻¹.  "
         "Dense: the frames of the dense-media section (HG 0.9, albedo 0.95, L = 50 mm).",
         "",
@@ -155,12 +167,11 @@ def main(argv: list[str] | None = None) -> int:
         "| --- | ---: | ---: | ---: | ---: | --- |",
     ]
     with tempfile.TemporaryDirectory() as tmp:
-        cases = [lambda: wine_case(Path(tmp))]
+        cases = [lambda k: wine_case(Path(tmp), k)]
         if not args.quick:
-            cases += [lambda tau=tau: dense_case(Path(tmp), tau) for tau in DENSE_TAUS]
+            cases += [lambda k, tau=tau: dense_case(Path(tmp), tau, k) for tau in DENSE_TAUS]
         for build in cases:
-            case = build()
-            lines.append(row(case["label"], measure(case, repeat)))
+            lines.append(row(*measure(build, repeat)))
             print(lines[-1], flush=True)
     section = "\n".join(lines) + "\n"
     OUT_MD.write_text(section, encoding="utf-8")

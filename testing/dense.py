@@ -27,12 +27,12 @@ def assert_within_mc_noise(z: np.ndarray, what: Any = None) -> None:
     assert np.mean(z**2) < 1.6, (what, np.round(z, 2))
 
 
-def paths_against_kernel(sc: SlabScene) -> tuple[PathSample, np.ndarray, Any]:
-    """Recorded paths of ``sc`` (float64 reference tracer, 300 000 photons, seed 3) checked against
-    the OpenCL kernel's order-≥2 annulus tally (float32, 3 000 000 independent photons, seed 11)
-    with :func:`assert_within_mc_noise`; returns the paths, their E_ms per annulus and the kernel's
-    channel result."""
-    ps = trace_paths(sc, sc.media[0], photons=300_000, seed=3)
+def paths_against_kernel(sc: SlabScene, *, forced: bool = False) -> tuple[PathSample, np.ndarray, Any]:
+    """Recorded paths of ``sc`` (float64 reference tracer, 300 000 photons, seed 3; ``forced``: every
+    photon forced to a second scattering) checked against the OpenCL kernel's order-≥2 annulus tally
+    (float32, 3 000 000 independent photons, seed 11) with :func:`assert_within_mc_noise`; returns the
+    paths, their E_ms per annulus and the kernel's channel result."""
+    ps = trace_paths(sc, sc.media[0], photons=300_000, seed=3, forced=forced)
     e, se = ps.irradiance()
     ref = simulate(sc, photons=3_000_000, seed=11, engine="mc").channels[0]
     assert_within_mc_noise((e - ref.radial[2]) / np.hypot(se, ref.radial_stderr[2]))

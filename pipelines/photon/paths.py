@@ -136,6 +136,7 @@ class PathSample:
         self._grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._pdf_cache: tuple[Any, np.ndarray] | None = None
         self._node_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ratio_cache: tuple[Any, np.ndarray] | None = None
 
     def extended(self, more: PathSample) -> PathSample:
         """These paths and ``more`` (other photons of the same scene, e.g. traced with another phase
@@ -192,11 +193,15 @@ class PathSample:
         """Per path Π_k p(θ_k)/p_sim(θ_k) for the normalised phase model ``phase`` (1 for None)."""
         if phase is None or phase is self.phase:
             return np.ones(self.path_weight.size)
+        if self._ratio_cache is not None and self._ratio_cache[0] is phase:
+            return self._ratio_cache[1]
         pdf = self.event_pdf(phase)
         with np.errstate(divide="ignore"):
             lr = np.log(np.maximum(pdf, 1e-300)) - np.log(np.maximum(self.sim_pdf, 1e-300))
         s = _tally(self.event_path, lr, self.path_weight.size)
-        return np.exp(np.clip(s, -700.0, 50.0))
+        r = np.exp(np.clip(s, -700.0, 50.0))
+        self._ratio_cache = (phase, r)
+        return r
 
     def effective_fraction(self, ratios: np.ndarray) -> float:
         """Effective sample size of the reweighted paths over that of the traced ones (1 at p_sim)."""

@@ -21,16 +21,15 @@ Paths are reused while they stay valid: M and J at a new x are the reweighted pa
 the traced phase function, unbiased nearby), and a retrace is forced when the effective sample
 size of the reweighting falls below :data:`MIN_EFFECTIVE_FRACTION`.  Reused paths are common random
 numbers: the change between two such steps is the fit's, not Monte Carlo noise.  The photon budget
-follows the precision the step needs: the first traces use :data:`START_PHOTON_FRACTION` of the
-photons, doubled each time the steps fall to the noise, up to the final count; convergence is
-only declared on a step at the final count that reused the previous paths.
+follows the precision the step needs (:mod:`.schedule`): paths forced to a second scattering, a
+scout trace until the steps fall to the noise, then the final count its precision sets, the scout's
+paths joined; convergence only on a step at the final count that reused the previous paths.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -41,8 +40,10 @@ from phasecat.schemas import ChannelCoefficients, MsCorrectionReport, RigCalibra
 from ..binning import RadialProfile
 from ..coverage import sphere_weights
 from ..quality import ms_sampling_flag, sync_measured
+from . import schedule as _schedule
 from .linearise import Model, linearise, phase_of, smoothing_matrix
 from .rounds import MsRound, RoundCallback
+from .schedule import path_count
 from .start import ChannelProblem
 from .tracer import path_scene, single_scattering_kernel
 
@@ -71,61 +72,12 @@ MIN_BINS = 10
 #: signal, needs — or enough for TARGET_PATHS paths (photons of order ≥ 2 reaching the screen) for a
 #: stable Jacobian — what a dense one needs, its residual M noise being carried in the likelihood and σ.
 #: Bounded by the first trace's count and MAX_PHOTON_GROWTH × the requested one.
-MS_NOISE_RATIO = 0.3
-TARGET_PATHS = 250_000
+MS_NOISE_RATIO = _schedule.LEGACY.noise_ratio
+TARGET_PATHS = _schedule.LEGACY.target_paths
 MAX_PHOTON_GROWTH = 8
 #: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
 #: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
 REJECT_CHI2_NOISE = 10.0
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """How the fit spends its photons.
-
-    ``forced``: the path traces force every photon to scatter twice before it may leave through the
-    bottom (:func:`phasecat.pipelines.photon.paths.trace_paths`): the same E_ms and Jacobian in
-    expectation, many times the paths per photon where the medium is thin.
-    ``scout_divisor``: the first trace has ``photons`` / this many photons (0: the extract-1.3.0 rule,
-    :data:`START_PHOTON_FRACTION` of the final count, at least ``photons`` / 4).
-    ``jump``: once the steps fall to the noise, the next trace has the final count at once (instead of
-    4 × the last) and joins the paths already traced (:meth:`~phasecat.pipelines.photon.paths.PathSample.
-    extended`) while their reweighting keeps :data:`MIN_EFFECTIVE_FRACTION`; the final count follows
-    every trace below it, and at least two traces are made (the last at a curve the steps moved to).
-    """
-
-    name: str
-    forced: bool
-    scout_divisor: int = 0
-    jump: bool = False
-
-    def describe(self) -> str:
-        """One line for reports and benches."""
-        if not self.forced:
-            return "analogue paths, photons × 4 per retrace"
-        return (f"paths forced to a second scattering, a scout trace of photons / {self.scout_divisor}, then the "
-                "final count at once, the scout's paths joined")
-
-
-#: The schedule of extract-1.3.0 (analogue paths): kept selectable for side-by-side comparisons.
-LEGACY = Schedule("legacy", forced=False)
-#: The default.
-LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True)
-#: The schedule :func:`fit_multiple_scattering` uses (see :func:`use_schedule`).
-SCHEDULE = LEAN
-
-
-@contextlib.contextmanager
-def use_schedule(schedule: Schedule) -> Iterator[None]:
-    """Run the fits inside the ``with`` block under ``schedule`` (the module's :data:`SCHEDULE`)."""
-    global SCHEDULE
-    if not isinstance(schedule, Schedule):
-        raise ValueError(f"schedule = {schedule!r} must be a Schedule (LEAN or LEGACY)")
-    old, SCHEDULE = SCHEDULE, schedule
-    try:
-        yield
-    finally:
-        SCHEDULE = old
 
 
 @dataclass
@@ -321,7 +273,7 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
         scene = path_scene(pb.ch, pb.coef, pb.calibration, pb.edges, phase)
         first = keep.photons if keep is not None else 0
         new = trace_paths(scene, scene.media[0], photons=run.n_cur - first, seed=pb.seed, first_index=first,
-                          forced=SCHEDULE.forced)
+                          forced=_schedule.current().forced)
         run.paths = keep.extended(new) if keep is not None else new
         run.state.photons += run.n_cur - first
         run.state.traces += 1
@@ -330,20 +282,11 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
     return need_trace
 
 
-def _path_count(paths: Any) -> float:
-    """Paths for :data:`TARGET_PATHS`: their number, or with forced traces (whose weights carry the
-    forcing's chances) their effective number (Σw)²/Σw²."""
-    w = paths.path_weight
-    if not SCHEDULE.forced:
-        return float(w.size)
-    return float(np.sum(w)) ** 2 / max(float(np.sum(w * w)), 1e-300)
-
-
 def _final_photon_count(sel: Any, model: Model, n_cur: int, n_paths: float, n_final: int) -> int:
     """The final traces need only the precision the data can see (see :data:`MS_NOISE_RATIO`)."""
     ratio = float(np.median(model.M_se / np.maximum(sel.se, 1e-300)))
-    for_noise = n_cur * (ratio / MS_NOISE_RATIO) ** 2
-    for_paths = TARGET_PATHS * n_cur / n_paths
+    for_noise = n_cur * (ratio / _schedule.current().noise_ratio) ** 2
+    for_paths = _schedule.current().target_paths * n_cur / n_paths
     want = int(math.ceil(min(for_noise, for_paths) / 65536.0)) * 65536
     return int(min(max(want, n_cur), MAX_PHOTON_GROWTH * n_final))
 
@@ -373,11 +316,10 @@ def _rejected(run: _Run, chi2: float, n_bins: int) -> bool | None:
 
 
 def _more_photons(run: _Run) -> None:
-    """Retrace at the current curve with more photons: 4 × as many up to the final count, or under a
-    jumping schedule the final count at once, the valid paths joined (a second trace at the same count
-    when the scout already had it)."""
-    if SCHEDULE.jump:
-        run.grow = run.n_final > run.n_cur
+    """Retrace at the current curve with more photons: 4 × as many up to the final count, or (``jump``)
+    the final count at once, the valid paths joined (a new trace when the scout already had it)."""
+    if _schedule.current().jump:
+        run.grow = _schedule.current().join and run.n_final > run.n_cur
         run.n_cur = run.n_final
         if not run.grow:
             run.paths = None
@@ -394,8 +336,8 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         assert run.S is not None and run.paths is not None
         model = linearise(run.paths, run.current, sel=sel, coef=pb.coef, S=run.S)
         if need_trace and run.paths.path_weight.size > 0 and (
-                state.traces == 1 or (SCHEDULE.jump and run.n_cur < run.n_final)):
-            run.n_final = _final_photon_count(sel, model, run.n_cur, _path_count(run.paths), run.n_request)
+                state.traces == 1 or (_schedule.current().jump and run.n_cur < run.n_final)):
+            run.n_final = _final_photon_count(sel, model, run.n_cur, path_count(run.paths), run.n_request)
         est = run.current.estimate
         x = np.asarray(est.values, float)
         run.x_size = x.size
@@ -439,7 +381,7 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         run.current = cand
         same_paths = not need_trace
         small = change_sigma < TOLERANCE_SIGMA and rel < MAX_REL_CHANGE
-        enough = state.traces >= 2 or not SCHEDULE.jump
+        enough = state.traces >= 2 or not _schedule.current().jump
         if small and enough and run.n_cur >= run.n_final and (same_paths or run.prev_same_paths):
             run.converged = True
             break
@@ -628,8 +570,8 @@ def fit_multiple_scattering(
     pb = _Problem(ch, sel, prof, coef, calibration, method, theta_out, rule, channel_fn, seed, max_iterations,
                   prof.edges_mm[: int(sel.index[-1]) + 2])
     n_final = max(int(final_photons), int(photons))
-    if SCHEDULE.scout_divisor > 0:
-        n_cur = int(min(n_final, max(photons // SCHEDULE.scout_divisor, 20_000)))
+    if _schedule.current().scout_divisor > 0:
+        n_cur = int(min(n_final, max(photons // _schedule.current().scout_divisor, 20_000)))
     else:
         n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
     run = _Run(current=outcome, n_cur=n_cur, n_final=n_final, state=FitState(photons=int(start_photons)),

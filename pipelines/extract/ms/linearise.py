@@ -44,14 +44,22 @@ def smoothing_matrix(n: int, rel_width: float = 0.04) -> np.ndarray:
 TABLE_FLOOR = 1e-7
 
 
+_LAST_PHASE: list[Any] = [None, None]
+
+
 def phase_of(outcome: Any) -> Any:
     """The outcome's table as the tracer's tabulated phase function (θ in rad; non-finite values as 0,
-    floored at :data:`TABLE_FLOOR` × its largest value)."""
+    floored at :data:`TABLE_FLOOR` × its largest value).  The same table gives the same object again
+    (the paths cache their evaluations by the phase function's identity)."""
     from phasecat.pipelines.phase import TabulatedPhase
 
     t = outcome.table
+    if _LAST_PHASE[0] is t:
+        return _LAST_PHASE[1]
     v = np.nan_to_num(t.values_array(), nan=0.0, posinf=0.0)
-    return TabulatedPhase(t.theta_array(), np.maximum(v, TABLE_FLOOR * float(np.max(v))))
+    phase = TabulatedPhase(t.theta_array(), np.maximum(v, TABLE_FLOOR * float(np.max(v))))
+    _LAST_PHASE[0], _LAST_PHASE[1] = t, phase
+    return phase
 
 
 def _measured_nodes(outcome: Any, nodes: np.ndarray) -> tuple[float, float]:

@@ -1,0 +1,76 @@
+"""How the Gauss–Newton fit (:mod:`.fit`) spends its photons: the default schedule and the one of
+extract-1.3.0, selectable for side-by-side comparisons (``bench/bench_ms_cost.py``)."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How the fit spends its photons.
+
+    ``forced``: the path traces force every photon to scatter twice before it may leave through the
+    bottom (:func:`phasecat.pipelines.photon.paths.trace_paths`): the same E_ms and Jacobian in
+    expectation, many times the paths per photon where the medium is thin.
+    ``scout_divisor``: the first trace has ``photons`` / this many photons (0: the extract-1.3.0 rule,
+    :data:`.fit.START_PHOTON_FRACTION` of the final count, at least ``photons`` / 4).
+    ``jump``: once the steps fall to the noise, the next trace has the final count at once (instead of
+    4 × the last) and joins the paths already traced (:meth:`~phasecat.pipelines.photon.paths.PathSample.
+    extended`) while their reweighting keeps :data:`.fit.MIN_EFFECTIVE_FRACTION`; the final count follows
+    every trace below it, and at least two traces are made (the last at a curve the steps moved to).
+    """
+
+    name: str
+    forced: bool
+    scout_divisor: int = 0
+    jump: bool = False
+    target_paths: int = 250_000
+    noise_ratio: float = 0.3
+    join: bool = True
+
+    def describe(self) -> str:
+        """One line for reports and benches."""
+        if not self.forced:
+            return "analogue paths, photons × 4 per retrace"
+        return (f"paths forced to a second scattering, a scout trace of photons / {self.scout_divisor}, then the "
+                "final count at once, the scout's paths joined")
+
+
+#: The schedule of extract-1.3.0 (analogue paths): kept selectable for side-by-side comparisons.
+LEGACY = Schedule("legacy", forced=False, target_paths=250_000, noise_ratio=0.3)
+#: The default.
+LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True)
+_CURRENT: list[Schedule] = [LEAN]
+
+
+def current() -> Schedule:
+    """The schedule the fit uses now (:data:`LEAN` unless inside :func:`use_schedule`)."""
+    return _CURRENT[0]
+
+
+@contextlib.contextmanager
+def use_schedule(schedule: Schedule) -> Iterator[None]:
+    """Run the fits inside the ``with`` block under ``schedule``."""
+    if not isinstance(schedule, Schedule):
+        raise ValueError(f"schedule = {schedule!r} must be a Schedule (LEAN or LEGACY)")
+    old = _CURRENT[0]
+    _CURRENT[0] = schedule
+    try:
+        yield
+    finally:
+        _CURRENT[0] = old
+
+
+def path_count(paths: Any) -> float:
+    """Paths for ``target_paths``: their number, or with forced traces (whose weights carry the
+    forcing's chances) their effective number (Σw)²/Σw²."""
+    w = paths.path_weight
+    if not current().forced:
+        return float(w.size)
+    return float(np.sum(w)) ** 2 / max(float(np.sum(w * w)), 1e-300)
