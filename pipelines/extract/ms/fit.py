@@ -21,9 +21,8 @@ Paths are reused while they stay valid: M and J at a new x are the reweighted pa
 the traced phase function, unbiased nearby), and a retrace is forced when the effective sample
 size of the reweighting falls below :data:`MIN_EFFECTIVE_FRACTION`.  Reused paths are common random
 numbers: the change between two such steps is the fit's, not Monte Carlo noise.  The photon budget
-follows the precision the step needs (:mod:`.schedule`): paths forced to a second scattering, a
-scout trace until the steps fall to the noise, then the final count its precision sets, the scout's
-paths joined; convergence only on a step at the final count that reused the previous paths.
+follows the precision the step needs (:mod:`.schedule`); convergence is only declared on a step at
+the final count that reused the previous paths.
 """
 
 from __future__ import annotations
@@ -43,7 +42,7 @@ from ..quality import ms_sampling_flag, sync_measured
 from . import schedule as _schedule
 from .linearise import Model, linearise, phase_of, smoothing_matrix
 from .rounds import MsRound, RoundCallback
-from .schedule import path_count
+from .schedule import more_photons, path_count
 from .start import ChannelProblem
 from .tracer import path_scene, single_scattering_kernel
 
@@ -71,7 +70,7 @@ MIN_BINS = 10
 #: over bins; 0.3 adds 4.5 % to the variance) — what a thin medium, whose M is a small part of the
 #: signal, needs — or enough for TARGET_PATHS paths (photons of order ≥ 2 reaching the screen) for a
 #: stable Jacobian — what a dense one needs, its residual M noise being carried in the likelihood and σ.
-#: Bounded by the first trace's count and MAX_PHOTON_GROWTH × the requested one.
+#: Bounded by the first trace's count and MAX_PHOTON_GROWTH × the requested one (per schedule: .schedule).
 MS_NOISE_RATIO = _schedule.LEGACY.noise_ratio
 TARGET_PATHS = _schedule.LEGACY.target_paths
 MAX_PHOTON_GROWTH = 8
@@ -257,12 +256,12 @@ class _Run:
 
 def _paths_for(pb: _Problem, run: _Run) -> bool:
     """Paths valid at the current curve: the recorded ones while their reweighting keeps
-    :data:`MIN_EFFECTIVE_FRACTION` of the sample size, else a new trace.  Returns whether it traced."""
+    :data:`MIN_EFFECTIVE_FRACTION` of the sample size, else a new trace (or more photons joined to them,
+    :func:`.schedule.more_photons`).  Returns whether it traced."""
     from phasecat.pipelines.photon.paths import trace_paths
 
     phase = phase_of(run.current)
-    need_trace = run.paths is None
-    keep = None
+    need_trace, keep = run.paths is None, None
     if run.paths is not None:
         ess = run.paths.effective_fraction(run.paths.ratios(phase))
         need_trace = ess < MIN_EFFECTIVE_FRACTION
@@ -273,7 +272,7 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
         scene = path_scene(pb.ch, pb.coef, pb.calibration, pb.edges, phase)
         first = keep.photons if keep is not None else 0
         new = trace_paths(scene, scene.media[0], photons=run.n_cur - first, seed=pb.seed, first_index=first,
-                          forced=_schedule.current().forced)
+                          forced=_schedule.current().forced)  # new photons only: the indices go on
         run.paths = keep.extended(new) if keep is not None else new
         run.state.photons += run.n_cur - first
         run.state.traces += 1
@@ -313,19 +312,6 @@ def _rejected(run: _Run, chi2: float, n_bins: int) -> bool | None:
     run.reason_extra += (f"; the steps left the curve that fits every order best (χ²/n = "
                          f"{acc[0] / n_bins:.3g}) even at the final photon count: that curve kept")
     return None
-
-
-def _more_photons(run: _Run) -> None:
-    """Retrace at the current curve with more photons: 4 × as many up to the final count, or (``jump``)
-    the final count at once, the valid paths joined (a new trace when the scout already had it)."""
-    if _schedule.current().jump:
-        run.grow = _schedule.current().join and run.n_final > run.n_cur
-        run.n_cur = run.n_final
-        if not run.grow:
-            run.paths = None
-        return
-    run.n_cur = min(run.n_final, 4 * run.n_cur)
-    run.paths = None
 
 
 def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
@@ -387,7 +373,7 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
             break
         run.prev_same_paths = same_paths and small
         if rel < 3 * MAX_REL_CHANGE and (run.n_cur < run.n_final or not enough):
-            _more_photons(run)
+            more_photons(run)
 
 
 def _best_iterate(run: _Run, n_theta: int) -> np.ndarray:
@@ -569,11 +555,17 @@ def fit_multiple_scattering(
     """
     pb = _Problem(ch, sel, prof, coef, calibration, method, theta_out, rule, channel_fn, seed, max_iterations,
                   prof.edges_mm[: int(sel.index[-1]) + 2])
+    with _schedule.use_schedule(_schedule.for_medium(float(coef.sigma_s) * float(calibration.depth_mm))):
+        return _fit(outcome, pb, photons=photons, final_photons=final_photons, start_note=start_note,
+                    start_photons=start_photons, progress=progress)
+
+
+def _fit(outcome: Any, pb: _Problem, *, photons: int, final_photons: int, start_note: str, start_photons: int,
+         progress: RoundCallback | None) -> tuple[Any, MsCorrectionReport]:  # the body of the above
+    ch, sel, theta_out, scout = pb.ch, pb.sel, pb.theta_out, _schedule.current().scout_divisor
     n_final = max(int(final_photons), int(photons))
-    if _schedule.current().scout_divisor > 0:
-        n_cur = int(min(n_final, max(photons // _schedule.current().scout_divisor, 20_000)))
-    else:
-        n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
+    first = photons // scout if scout > 0 else max(photons // 4, int(START_PHOTON_FRACTION * n_final))
+    n_cur = int(min(n_final, max(first, 20_000)))
     run = _Run(current=outcome, n_cur=n_cur, n_final=n_final, state=FitState(photons=int(start_photons)),
                mc_change=np.zeros(len(theta_out)), n_request=n_final)
     _iterate(pb, run, progress)

@@ -24,6 +24,8 @@ class Schedule:
     4 × the last) and joins the paths already traced (:meth:`~phasecat.pipelines.photon.paths.PathSample.
     extended`) while their reweighting keeps :data:`.fit.MIN_EFFECTIVE_FRACTION`; the final count follows
     every trace below it, and at least two traces are made (the last at a curve the steps moved to).
+    ``max_sigma_s_l``: the schedule holds for σs·L below this; a denser medium is fitted under
+    :data:`LEGACY` (:func:`for_medium`).
     """
 
     name: str
@@ -33,20 +35,32 @@ class Schedule:
     target_paths: int = 250_000
     noise_ratio: float = 0.3
     join: bool = True
+    max_sigma_s_l: float = float("inf")
 
     def describe(self) -> str:
         """One line for reports and benches."""
         if not self.forced:
             return "analogue paths, photons × 4 per retrace"
-        return (f"paths forced to a second scattering, a scout trace of photons / {self.scout_divisor}, then the "
-                "final count at once, the scout's paths joined")
+        return (f"below σs·L = {self.max_sigma_s_l:g} paths forced to a second scattering, a scout trace of "
+                f"photons / {self.scout_divisor}, then the final count at once, the scout's paths joined; denser "
+                "media as in extract-1.3.0")
 
 
 #: The schedule of extract-1.3.0 (analogue paths): kept selectable for side-by-side comparisons.
 LEGACY = Schedule("legacy", forced=False, target_paths=250_000, noise_ratio=0.3)
 #: The default.
-LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True)
+#: Below σs·L = 0.3 only: at 0.95 (HG 0.9, σt·L = 1) the forced paths add only ~2× the paths per photon and
+#: the scout-and-jump schedule left twice the shape error of the ×4 ladder on each of three frames; at
+#: 0.475 it was 16 % above it on one frame (three tracer seeds).
+LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True, max_sigma_s_l=0.3)
 _CURRENT: list[Schedule] = [LEAN]
+
+
+def for_medium(sigma_s_l: float) -> Schedule:
+    """The schedule for a medium of σs·L = ``sigma_s_l`` under the current one: itself, or
+    :data:`LEGACY` beyond its ``max_sigma_s_l``."""
+    sched = current()
+    return sched if sigma_s_l < sched.max_sigma_s_l else LEGACY
 
 
 def current() -> Schedule:
@@ -74,3 +88,16 @@ def path_count(paths: Any) -> float:
     if not current().forced:
         return float(w.size)
     return float(np.sum(w)) ** 2 / max(float(np.sum(w * w)), 1e-300)
+
+
+def more_photons(run: Any) -> None:
+    """Set the fit's state ``run`` (``n_cur``, ``n_final``, ``paths``, ``grow``) to retrace at its curve with
+    more photons: × 4 up to the final count, or (``jump``) the final count with the valid paths joined."""
+    if current().jump:
+        run.grow = current().join and run.n_final > run.n_cur
+        run.n_cur = run.n_final
+        if not run.grow:
+            run.paths = None
+        return
+    run.n_cur = min(run.n_final, 4 * run.n_cur)
+    run.paths = None
