@@ -149,6 +149,18 @@ def _tally_screen(out: BatchTallies, b: np.ndarray, ns: np.ndarray, xs: np.ndarr
     return binned, ib, wb
 
 
+def _forced_free_path(low: np.ndarray, zs: np.ndarray, uzs: np.ndarray, u0r: np.ndarray, sl: np.ndarray,
+                      ws: np.ndarray, *, L: float, st: float) -> tuple[np.ndarray, np.ndarray]:
+    """(optical free path, weight) with the photons of order ≤ 1 (``low``) that move down forced to scatter
+    before the bottom: free paths are memoryless, so such a photon redraws its path from the exponential
+    truncated at the optical depth τ to the bottom (uniforms ``u0r`` in [0, 1)), its weight × 1 − e^(−τ)."""
+    forced = low & (uzs > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = st * np.where(forced, (L - zs) / np.where(forced, uzs, 1.0), 0.0)
+    chance = -np.expm1(-tau)
+    return np.where(forced, -np.log1p(-u0r * chance), sl), np.where(forced, ws * chance, ws)
+
+
 def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, first_index: int = 0,
                   chunk: int = 65536, table_n: int = 16385, record: Any = None,
                   max_events: int = DEFAULT_MAX_EVENTS, force_order2: bool = False) -> BatchTallies:
@@ -182,7 +194,7 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
     w0 = 1.0 - scene.specular_reflectance
     screen_w = None if scene.screen_response is None else np.asarray(scene.screen_response, np.float64)
     if force_order2 and not (tank == 0 and scene.n_below == n_med):
-        raise ValueError(f"force_order2 = True needs a slab with an index-matched bottom (tank {scene.tank.code}, "
+        raise ValueError(f"force_order2 = True needs a slab with an index-matched bottom (tank {tank}, "
                          f"n_below {scene.n_below}, n_medium {n_med})")
     done = 0
     while done < photons:
@@ -206,14 +218,7 @@ def run_reference(scene: SlabScene, medium: Medium, *, photons: int, seed: int, 
             sl = np.where(sleft[live] > 0, sleft[live], -np.log(u0))
             ws = w[live]
             if force_order2:
-                # memoryless free paths: a downward photon of order ≤ 1 redraws its path within the
-                # slab (optical depth τ to the bottom), weighted by the chance 1 − e^(−τ) it scatters
-                forced = (nscat[live] <= 1) & (uzs > 0)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    tau = st * np.where(forced, (L - zs) / np.where(forced, uzs, 1.0), 0.0)
-                chance = -np.expm1(-tau)
-                sl = np.where(forced, -np.log1p(-u0r * chance), sl)
-                ws = np.where(forced, ws * chance, ws)
+                sl, ws = _forced_free_path(nscat[live] <= 1, zs, uzs, u0r, sl, ws, L=L, st=st)
             with np.errstate(divide="ignore", invalid="ignore"):
                 d = sl / st if st > 0 else np.full(k, np.inf)
                 down = uzs > 0
