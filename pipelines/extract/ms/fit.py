@@ -252,6 +252,7 @@ class _Run:
     accepted: tuple[float, Any, int] | None = None
     grow: bool = False
     n_request: int = 0
+    joined_from: int = 0
 
 
 def _paths_for(pb: _Problem, run: _Run) -> bool:
@@ -274,6 +275,7 @@ def _paths_for(pb: _Problem, run: _Run) -> bool:
         new = trace_paths(scene, scene.media[0], photons=run.n_cur - first, seed=pb.seed, first_index=first,
                           forced=_schedule.current().forced)  # new photons only: the indices go on
         run.paths = keep.extended(new) if keep is not None else new
+        run.joined_from = first
         run.state.photons += run.n_cur - first
         run.state.traces += 1
         if run.S is None or run.S.shape[0] != run.paths.bins:
@@ -363,7 +365,10 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         if need_trace and state.traces > 1:
             # a step right after a retrace moves the curve by the Monte Carlo noise of E_ms (two path
             # sets of N/2 and N photons): kept as that noise's size in the final σ
-            run.mc_change = cand.table.values_array() - run.current.table.values_array()
+            # (joined paths share the first n1 of the n2 photons: scaled to the change of independent sets)
+            n1, n2 = run.joined_from, run.n_cur
+            scale = math.sqrt((n2 + n1) / (n2 - n1)) if 0 < n1 < n2 else 1.0
+            run.mc_change = scale * (cand.table.values_array() - run.current.table.values_array())
         run.current = cand
         same_paths = not need_trace
         small = change_sigma < TOLERANCE_SIGMA and rel < MAX_REL_CHANGE
