@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from phasecat.pipelines.extract.ms import schedule
-from phasecat.pipelines.extract.ms import schedule as ms_fit
 from phasecat.pipelines.phase import HenyeyGreenstein, TwoLobeHG
 from phasecat.pipelines.photon import Beam, Medium, SlabScene, simulate
 from phasecat.pipelines.photon.paths import trace_paths
@@ -69,10 +68,29 @@ def test_forcing_refuses_a_reflecting_bottom() -> None:
 
 
 def test_the_legacy_schedule_stays_selectable() -> None:
-    assert schedule.current() is ms_fit.LEAN and ms_fit.LEAN.forced and not ms_fit.LEGACY.forced
-    with ms_fit.use_schedule(ms_fit.LEGACY):
-        assert schedule.current() is ms_fit.LEGACY
-    assert schedule.current() is ms_fit.LEAN
+    assert schedule.current() is schedule.LEAN and schedule.LEAN.forced and not schedule.LEGACY.forced
+    with schedule.use_schedule(schedule.LEGACY):
+        assert schedule.current() is schedule.LEGACY
+    assert schedule.current() is schedule.LEAN
     with pytest.raises(ValueError, match="schedule = 'legacy'"):
-        with ms_fit.use_schedule("legacy"):  # type: ignore[arg-type]
+        with schedule.use_schedule("legacy"):  # type: ignore[arg-type]
             pass
+
+
+def test_a_schedule_holds_for_its_own_thread_only() -> None:
+    import threading
+
+    seen: list[object] = []
+    with schedule.use_schedule(schedule.LEGACY):
+        t = threading.Thread(target=lambda: seen.append(schedule.current()))
+        t.start()
+        t.join()
+        assert schedule.current() is schedule.LEGACY
+    assert seen == [schedule.LEAN]
+
+
+def test_dense_media_keep_the_legacy_schedule() -> None:
+    assert schedule.for_medium(0.2) is schedule.LEAN
+    assert schedule.for_medium(0.95) is schedule.LEGACY
+    with schedule.use_schedule(schedule.LEGACY):
+        assert schedule.for_medium(0.2) is schedule.LEGACY

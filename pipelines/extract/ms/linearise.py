@@ -44,7 +44,9 @@ def smoothing_matrix(n: int, rel_width: float = 0.04) -> np.ndarray:
 TABLE_FLOOR = 1e-7
 
 
-_LAST_PHASE: list[Any] = [None, None]
+#: (table, its phase function) of the last call, one tuple so that threads never pair one's table with
+#: another's phase function.
+_LAST_PHASE: list[tuple[Any, Any] | None] = [None]
 
 
 def phase_of(outcome: Any) -> Any:
@@ -54,11 +56,12 @@ def phase_of(outcome: Any) -> Any:
     from phasecat.pipelines.phase import TabulatedPhase
 
     t = outcome.table
-    if _LAST_PHASE[0] is t:
-        return _LAST_PHASE[1]
+    last = _LAST_PHASE[0]
+    if last is not None and last[0] is t:
+        return last[1]
     v = np.nan_to_num(t.values_array(), nan=0.0, posinf=0.0)
     phase = TabulatedPhase(t.theta_array(), np.maximum(v, TABLE_FLOOR * float(np.max(v))))
-    _LAST_PHASE[0], _LAST_PHASE[1] = t, phase
+    _LAST_PHASE[0] = (t, phase)
     return phase
 
 

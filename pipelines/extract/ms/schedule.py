@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,7 +54,8 @@ LEGACY = Schedule("legacy", forced=False, target_paths=250_000, noise_ratio=0.3)
 #: the scout-and-jump schedule left twice the shape error of the ×4 ladder on each of three frames; at
 #: 0.475 it was 16 % above it on one frame (three tracer seeds).
 LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True, max_sigma_s_l=0.3)
-_CURRENT: list[Schedule] = [LEAN]
+#: Per thread (and task): extractions in other threads keep their own.
+_CURRENT: ContextVar[Schedule] = ContextVar("ms_schedule", default=LEAN)
 
 
 def for_medium(sigma_s_l: float) -> Schedule:
@@ -65,7 +67,7 @@ def for_medium(sigma_s_l: float) -> Schedule:
 
 def current() -> Schedule:
     """The schedule the fit uses now (:data:`LEAN` unless inside :func:`use_schedule`)."""
-    return _CURRENT[0]
+    return _CURRENT.get()
 
 
 @contextlib.contextmanager
@@ -73,12 +75,11 @@ def use_schedule(schedule: Schedule) -> Iterator[None]:
     """Run the fits inside the ``with`` block under ``schedule``."""
     if not isinstance(schedule, Schedule):
         raise ValueError(f"schedule = {schedule!r} must be a Schedule (LEAN or LEGACY)")
-    old = _CURRENT[0]
-    _CURRENT[0] = schedule
+    token = _CURRENT.set(schedule)
     try:
         yield
     finally:
-        _CURRENT[0] = old
+        _CURRENT.reset(token)
 
 
 def path_count(paths: Any) -> float:
