@@ -163,6 +163,11 @@ def main(argv: list[str] | None = None) -> int:
         "bracket 1/4000, 1/125, 1/8 s, σt = 0.012, 0.030, 0.026 and σs = 0.008, 0.006, 0.005 mm⁻¹.  "
         "Dense: the frames of the dense-media section (HG 0.9, albedo 0.95, L = 50 mm).",
         "",
+        f"The default applies below σs·L = {ms_fit.LEAN.max_sigma_s_l:g} (the wine-like channels: 0.15–0.24; dense "
+        "σt·L 0.25: 0.24); the denser cases run the extract-1.3.0 schedule under both names, so their rows "
+        "show the run-to-run spread of the timing (same photons, same curve).  Why the cut and what limits "
+        "the gain: docs/design-notes.md, *Forced paths and a scout trace*.",
+        "",
         "| case | MS s old / new | ratio | photons old / new | shape error old / new | converged old / new |",
         "| --- | ---: | ---: | ---: | ---: | --- |",
     ]
