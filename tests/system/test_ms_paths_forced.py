@@ -89,8 +89,9 @@ def test_a_schedule_holds_for_its_own_thread_only() -> None:
     assert seen == [schedule.LEAN]
 
 
-def test_dense_media_keep_the_legacy_schedule() -> None:
-    assert schedule.for_medium(0.2) is schedule.LEAN
-    assert schedule.for_medium(0.95) is schedule.LEGACY
+def test_dense_media_and_small_budgets_keep_the_legacy_schedule() -> None:
+    assert schedule.for_medium(0.2, 400_000) is schedule.LEAN
+    assert schedule.for_medium(0.95, 400_000) is schedule.LEGACY
+    assert schedule.for_medium(0.2, 20_000) is schedule.LEGACY  # too few photons for a scout
     with schedule.use_schedule(schedule.LEGACY):
-        assert schedule.for_medium(0.2) is schedule.LEGACY
+        assert schedule.for_medium(0.2, 400_000) is schedule.LEGACY

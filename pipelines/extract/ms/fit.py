@@ -560,7 +560,7 @@ def fit_multiple_scattering(
     """
     pb = _Problem(ch, sel, prof, coef, calibration, method, theta_out, rule, channel_fn, seed, max_iterations,
                   prof.edges_mm[: int(sel.index[-1]) + 2])
-    with _schedule.use_schedule(_schedule.for_medium(float(coef.sigma_s) * float(calibration.depth_mm))):
+    with _schedule.use_schedule(_schedule.for_medium(float(coef.sigma_s) * float(calibration.depth_mm), photons)):
         return _fit(outcome, pb, photons=photons, final_photons=final_photons, start_note=start_note,
                     start_photons=start_photons, progress=progress)
 

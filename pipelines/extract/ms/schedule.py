@@ -25,8 +25,8 @@ class Schedule:
     4 × the last) and joins the paths already traced (:meth:`~phasecat.pipelines.photon.paths.PathSample.
     extended`) while their reweighting keeps :data:`.fit.MIN_EFFECTIVE_FRACTION`; the final count follows
     every trace below it, and at least two traces are made (the last at a curve the steps moved to).
-    ``max_sigma_s_l``: the schedule holds for σs·L below this; a denser medium is fitted under
-    :data:`LEGACY` (:func:`for_medium`).
+    ``max_sigma_s_l``, ``min_scout``: the schedule holds for σs·L below the first and a scout of at least
+    the second many photons; otherwise the fit runs under :data:`LEGACY` (:func:`for_medium`).
     """
 
     name: str
@@ -37,6 +37,7 @@ class Schedule:
     noise_ratio: float = 0.3
     join: bool = True
     max_sigma_s_l: float = float("inf")
+    min_scout: int = 0
 
     def describe(self) -> str:
         """One line for reports and benches."""
@@ -52,17 +53,22 @@ LEGACY = Schedule("legacy", forced=False, target_paths=250_000, noise_ratio=0.3)
 #: The default.
 #: Below σs·L = 0.3 only: at 0.95 (HG 0.9, σt·L = 1) the forced paths add only ~2× the paths per photon and
 #: the scout-and-jump schedule left twice the shape error of the ×4 ladder on each of three frames; at
-#: 0.475 it was 16 % above it on one frame (three tracer seeds).
-LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True, max_sigma_s_l=0.3)
+#: 0.475 it was 16 % above it on one frame (three tracer seeds).  A scout of fewer than 50 000 photons
+#: (``ms_photons`` < 400 000) is itself noise: on a 300 × 200 frame with 20 000 photons (HG 0.9, σt·L =
+#: 0.1) the fit converged with g 1–3 % off and a g_std of 0.0005, where the ladder says it did not
+#: converge.  The noise ratio is below the old 0.3: the channels it binds are the cheap ones.
+LEAN = Schedule("lean", forced=True, scout_divisor=8, jump=True, max_sigma_s_l=0.3, min_scout=50_000,
+                noise_ratio=0.2)
 #: Per thread (and task): extractions in other threads keep their own.
 _CURRENT: ContextVar[Schedule] = ContextVar("ms_schedule", default=LEAN)
 
 
-def for_medium(sigma_s_l: float) -> Schedule:
-    """The schedule for a medium of σs·L = ``sigma_s_l`` under the current one: itself, or
-    :data:`LEGACY` beyond its ``max_sigma_s_l``."""
+def for_medium(sigma_s_l: float, photons: int) -> Schedule:
+    """The schedule for a medium of σs·L = ``sigma_s_l`` fitted with ``photons`` per early trace under the
+    current one: itself, or :data:`LEGACY` beyond its ``max_sigma_s_l`` or below its ``min_scout``."""
     sched = current()
-    return sched if sigma_s_l < sched.max_sigma_s_l else LEGACY
+    scout = photons // sched.scout_divisor if sched.scout_divisor > 0 else photons
+    return sched if sigma_s_l < sched.max_sigma_s_l and scout >= sched.min_scout else LEGACY
 
 
 def current() -> Schedule:
