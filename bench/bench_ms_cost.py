@@ -85,6 +85,15 @@ def dense_case(tmp: Path, tau: float, k: int = 0) -> dict[str, Any]:
     }
 
 
+def cpu_note() -> str:
+    """The machine line, with the vector extension the tracer's float rounding depends on."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        flags = ""
+    return machine_summary() + (", AVX-512" if " avx512f" in flags else "")
+
+
 def run_once(case: dict[str, Any], schedule: ms_fit.Schedule, seed: int) -> dict[str, Any]:
     with ms_fit.use_schedule(schedule):
         res = extract_frame_set(case["frames"], calibration=case["calibration"], coefficients=case["coefficients"],
@@ -150,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         HEADING,
         "",
-        f"Algorithm {ALGORITHM_VERSION}; {machine_summary()} (shared with other work).  The Gauss–Newton "
+        f"Algorithm {ALGORITHM_VERSION}; {cpu_note()} (shared with other work).  The Gauss–Newton "
         f"fit under the extract-1.3.0 schedule (`{ms_fit.LEGACY.name}`: analogue path traces) and the "
         f"default (`{ms_fit.LEAN.name}`: {ms_fit.LEAN.describe()}), on the same decoded frames in one "
         f"process: {repeat} frame sets per case (their own noise and, dense, their own E_ms realisation: at "
