@@ -21,9 +21,8 @@ Paths are reused while they stay valid: M and J at a new x are the reweighted pa
 the traced phase function, unbiased nearby), and a retrace is forced when the effective sample
 size of the reweighting falls below :data:`MIN_EFFECTIVE_FRACTION`.  Reused paths are common random
 numbers: the change between two such steps is the fit's, not Monte Carlo noise.  The photon budget
-follows the precision the step needs: the first traces use :data:`START_PHOTON_FRACTION` of the
-photons, doubled each time the steps fall to the noise, up to the final count; convergence is
-only declared on a step at the final count that reused the previous paths.
+follows the precision the step needs (:mod:`.schedule`); convergence is only declared on a step at
+the final count that reused the previous paths.
 """
 
 from __future__ import annotations
@@ -40,8 +39,10 @@ from phasecat.schemas import ChannelCoefficients, MsCorrectionReport, RigCalibra
 from ..binning import RadialProfile
 from ..coverage import sphere_weights
 from ..quality import ms_sampling_flag, sync_measured
+from . import schedule as _schedule
 from .linearise import Model, linearise, phase_of, smoothing_matrix
 from .rounds import MsRound, RoundCallback
+from .schedule import more_photons, path_count
 from .start import ChannelProblem
 from .tracer import path_scene, single_scattering_kernel
 
@@ -69,9 +70,9 @@ MIN_BINS = 10
 #: over bins; 0.3 adds 4.5 % to the variance) — what a thin medium, whose M is a small part of the
 #: signal, needs — or enough for TARGET_PATHS paths (photons of order ≥ 2 reaching the screen) for a
 #: stable Jacobian — what a dense one needs, its residual M noise being carried in the likelihood and σ.
-#: Bounded by the first trace's count and MAX_PHOTON_GROWTH × the requested one.
-MS_NOISE_RATIO = 0.3
-TARGET_PATHS = 250_000
+#: Bounded by the first trace's count and MAX_PHOTON_GROWTH × the requested one (per schedule: .schedule).
+MS_NOISE_RATIO = _schedule.LEGACY.noise_ratio
+TARGET_PATHS = _schedule.LEGACY.target_paths
 MAX_PHOTON_GROWTH = 8
 #: A step is rejected when the all-orders χ² at its curve exceeds the accepted one's by more than
 #: this many times its noise √(2n) and by more than the accepted χ² itself (more than doubled).
@@ -249,33 +250,44 @@ class _Run:
     mc_change: np.ndarray = field(default_factory=lambda: np.zeros(0))
     iterates: list[tuple[float, Any]] = field(default_factory=list)
     accepted: tuple[float, Any, int] | None = None
+    grow: bool = False
+    n_request: int = 0
+    joined_from: int = 0
 
 
 def _paths_for(pb: _Problem, run: _Run) -> bool:
     """Paths valid at the current curve: the recorded ones while their reweighting keeps
-    :data:`MIN_EFFECTIVE_FRACTION` of the sample size, else a new trace.  Returns whether it traced."""
+    :data:`MIN_EFFECTIVE_FRACTION` of the sample size, else a new trace (or more photons joined to them,
+    :func:`.schedule.more_photons`).  Returns whether it traced."""
     from phasecat.pipelines.photon.paths import trace_paths
 
     phase = phase_of(run.current)
-    need_trace = run.paths is None
+    need_trace, keep = run.paths is None, None
     if run.paths is not None:
         ess = run.paths.effective_fraction(run.paths.ratios(phase))
         need_trace = ess < MIN_EFFECTIVE_FRACTION
+        if run.grow and not need_trace and run.paths.photons < run.n_cur:
+            keep, need_trace = run.paths, True  # more photons, the valid paths kept
+    run.grow = False
     if need_trace:
         scene = path_scene(pb.ch, pb.coef, pb.calibration, pb.edges, phase)
-        run.paths = trace_paths(scene, scene.media[0], photons=run.n_cur, seed=pb.seed)
-        run.state.photons += run.n_cur
+        first = keep.photons if keep is not None else 0
+        new = trace_paths(scene, scene.media[0], photons=run.n_cur - first, seed=pb.seed, first_index=first,
+                          forced=_schedule.current().forced)  # new photons only: the indices go on
+        run.paths = keep.extended(new) if keep is not None else new
+        run.joined_from = first
+        run.state.photons += run.n_cur - first
         run.state.traces += 1
         if run.S is None or run.S.shape[0] != run.paths.bins:
             run.S = smoothing_matrix(run.paths.bins)
     return need_trace
 
 
-def _final_photon_count(sel: Any, model: Model, n_cur: int, n_paths: int, n_final: int) -> int:
+def _final_photon_count(sel: Any, model: Model, n_cur: int, n_paths: float, n_final: int) -> int:
     """The final traces need only the precision the data can see (see :data:`MS_NOISE_RATIO`)."""
     ratio = float(np.median(model.M_se / np.maximum(sel.se, 1e-300)))
-    for_noise = n_cur * (ratio / MS_NOISE_RATIO) ** 2
-    for_paths = TARGET_PATHS * n_cur / n_paths
+    for_noise = n_cur * (ratio / _schedule.current().noise_ratio) ** 2
+    for_paths = _schedule.current().target_paths * n_cur / n_paths
     want = int(math.ceil(min(for_noise, for_paths) / 65536.0)) * 65536
     return int(min(max(want, n_cur), MAX_PHOTON_GROWTH * n_final))
 
@@ -311,8 +323,9 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         need_trace = _paths_for(pb, run)
         assert run.S is not None and run.paths is not None
         model = linearise(run.paths, run.current, sel=sel, coef=pb.coef, S=run.S)
-        if need_trace and state.traces == 1 and run.paths.path_weight.size > 0:
-            run.n_final = _final_photon_count(sel, model, run.n_cur, run.paths.path_weight.size, run.n_final)
+        if need_trace and run.paths.path_weight.size > 0 and (
+                state.traces == 1 or (_schedule.current().jump and run.n_cur < run.n_final)):
+            run.n_final = _final_photon_count(sel, model, run.n_cur, path_count(run.paths), run.n_request)
         est = run.current.estimate
         x = np.asarray(est.values, float)
         run.x_size = x.size
@@ -352,17 +365,20 @@ def _iterate(pb: _Problem, run: _Run, progress: RoundCallback | None) -> None:
         if need_trace and state.traces > 1:
             # a step right after a retrace moves the curve by the Monte Carlo noise of E_ms (two path
             # sets of N/2 and N photons): kept as that noise's size in the final σ
-            run.mc_change = cand.table.values_array() - run.current.table.values_array()
+            # (joined paths share the first n1 of the n2 photons: scaled to the change of independent sets)
+            n1, n2 = run.joined_from, run.n_cur
+            scale = math.sqrt((n2 + n1) / (n2 - n1)) if 0 < n1 < n2 else 1.0
+            run.mc_change = scale * (cand.table.values_array() - run.current.table.values_array())
         run.current = cand
         same_paths = not need_trace
         small = change_sigma < TOLERANCE_SIGMA and rel < MAX_REL_CHANGE
-        if small and run.n_cur >= run.n_final and (same_paths or run.prev_same_paths):
+        enough = state.traces >= 2 or not _schedule.current().jump
+        if small and enough and run.n_cur >= run.n_final and (same_paths or run.prev_same_paths):
             run.converged = True
             break
         run.prev_same_paths = same_paths and small
-        if rel < 3 * MAX_REL_CHANGE and run.n_cur < run.n_final:
-            run.n_cur = min(run.n_final, 4 * run.n_cur)
-            run.paths = None  # retrace at the current curve with more photons
+        if rel < 3 * MAX_REL_CHANGE and (run.n_cur < run.n_final or not enough):
+            more_photons(run)
 
 
 def _best_iterate(run: _Run, n_theta: int) -> np.ndarray:
@@ -544,10 +560,19 @@ def fit_multiple_scattering(
     """
     pb = _Problem(ch, sel, prof, coef, calibration, method, theta_out, rule, channel_fn, seed, max_iterations,
                   prof.edges_mm[: int(sel.index[-1]) + 2])
+    with _schedule.use_schedule(_schedule.for_medium(float(coef.sigma_s) * float(calibration.depth_mm), photons)):
+        return _fit(outcome, pb, photons=photons, final_photons=final_photons, start_note=start_note,
+                    start_photons=start_photons, progress=progress)
+
+
+def _fit(outcome: Any, pb: _Problem, *, photons: int, final_photons: int, start_note: str, start_photons: int,
+         progress: RoundCallback | None) -> tuple[Any, MsCorrectionReport]:  # the body of the above
+    ch, sel, theta_out, scout = pb.ch, pb.sel, pb.theta_out, _schedule.current().scout_divisor
     n_final = max(int(final_photons), int(photons))
-    n_cur = int(min(n_final, max(photons // 4, int(START_PHOTON_FRACTION * n_final), 20_000)))
+    first = photons // scout if scout > 0 else max(photons // 4, int(START_PHOTON_FRACTION * n_final))
+    n_cur = int(min(n_final, max(first, 20_000)))
     run = _Run(current=outcome, n_cur=n_cur, n_final=n_final, state=FitState(photons=int(start_photons)),
-               mc_change=np.zeros(len(theta_out)))
+               mc_change=np.zeros(len(theta_out)), n_request=n_final)
     _iterate(pb, run, progress)
     stopped_early = bool(run.reason_extra)
     spread = _best_iterate(run, len(theta_out))
