@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..schemas import CHANNELS, Channel, PhaseFunctionTable
-from .combine import Combination, Curve, as_curve, joint_combination, on_grid
+from .combine import Combination, Curve, as_curve, joint_combination, on_grid, one_channel_curves
 
 #: Angles in the common range needed for a comparison.
 MIN_COMMON_ANGLES = 5
@@ -56,14 +56,7 @@ class _Combined:
 
 
 def _combine(tables: Mapping[str, PhaseFunctionTable], grid: np.ndarray | None) -> _Combined:
-    if not tables:
-        raise ValueError("tables is empty: nothing to combine")
-    names = tuple(tables)
-    channels = {t.channel for t in tables.values()}
-    if len(channels) != 1:
-        raise ValueError(f"tables mix channels {sorted(c.value for c in channels)}; combine one channel at a time")
-    channel = next(iter(channels))
-    curves = [as_curve(tables[n], n) for n in names]
+    names, channel, curves = one_channel_curves(tables)
     theta = curves[0].theta if grid is None else np.asarray(grid, dtype=np.float64)
     lo, hi = _common_range(curves)
     in_common = (theta >= lo - 1e-12) & (theta <= hi + 1e-12)

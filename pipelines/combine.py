@@ -185,6 +185,18 @@ def _end_fill(side: np.ndarray, ends: Sequence[float], end: float, vals: np.ndar
     return v, s
 
 
+def one_channel_curves(tables: Mapping[str, PhaseFunctionTable]) -> tuple[tuple[str, ...], Channel, list[Curve]]:
+    """(names, the channel, their curves) of several rigs' tables of one channel; refused when there is no
+    table or they mix channels."""
+    if not tables:
+        raise ValueError("tables is empty: nothing to combine")
+    names = tuple(tables)
+    channels = {t.channel for t in tables.values()}
+    if len(channels) != 1:
+        raise ValueError(f"tables mix channels {sorted(c.value for c in channels)}; combine one channel at a time")
+    return names, next(iter(channels)), [as_curve(tables[n], n) for n in names]
+
+
 def _level_sigma(table: PhaseFunctionTable) -> float:
     """A table's level σ (relative); one without it (older results) counts as known to :data:`UNKNOWN_LEVEL`."""
     s = table.level_rel_sigma
@@ -243,14 +255,7 @@ def joint_combination(tables: Mapping[str, PhaseFunctionTable], *, grid: np.ndar
         ValueError: no table, mixed channels, a table without σ or with σ ≤ 0 where measured, or fewer
             than :data:`MIN_MEASURED` measured angles in the union.
     """
-    if not tables:
-        raise ValueError("tables is empty: nothing to combine")
-    names = tuple(tables)
-    channels = {t.channel for t in tables.values()}
-    if len(channels) != 1:
-        raise ValueError(f"tables mix channels {sorted(c.value for c in channels)}; combine one channel at a time")
-    channel: Channel = next(iter(channels))
-    curves = [as_curve(tables[n], n) for n in names]
+    names, channel, curves = one_channel_curves(tables)
     theta = curves[0].theta if grid is None else np.asarray(grid, dtype=np.float64)
     vals = np.empty((len(curves), theta.size))
     sigs = np.empty_like(vals)
@@ -310,4 +315,4 @@ def joint_combination(tables: Mapping[str, PhaseFunctionTable], *, grid: np.ndar
 
 
 __all__ = ["MIN_MEASURED", "MIN_OVERLAP", "Combination", "Curve", "as_curve", "joint_combination", "mean_cosine",
-           "measured_on_grid", "on_grid"]
+           "measured_on_grid", "one_channel_curves", "on_grid"]
