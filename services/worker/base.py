@@ -42,6 +42,7 @@ from ..config import PhasecatSettings
 from ..jobs import JobStore
 from ..stores import ChecksumMismatch, NotFound, ObjectStore, StoreUnavailable, open_store
 from ..usecases.errors import PermanentError, TransientError
+from .names import ROUTES, Queue
 
 logger = logging.getLogger("phasecat.services.worker")
 
@@ -211,7 +212,7 @@ class PipelineTask(Task):  # type: ignore[misc]  # celery ships no type informat
             st = self.jobs.get(frame_set_id)
             if st is not None and st.state == "done":
                 return
-            queue = str(getattr(self, "queue", None) or "extract")
+            queue = str(ROUTES.get(self.name, {}).get("queue", Queue.EXTRACT))  # the route send_task uses
             self.jobs.fail(frame_set_id, f"time limit: killed after {limit:g} s (hard limit)", kind="time_limit",
                            task=(self.name, queue, json.dumps(payload)))
             metrics.TASK_FAILURES.labels(self.name, "time_limit").inc()

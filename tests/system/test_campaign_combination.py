@@ -91,9 +91,10 @@ def test_rigs_at_different_depths_are_consistent(rigs: dict[str, dict[Channel, P
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured on AMD EPYC (AVX-512): 57 / 85 / 52 % (R/G/B) of the measured angles within 2σ. Every rig's "
-    "curve is 2–3 % high at 40–60° (a bias the three extractions share, beyond their σ there), and the "
-    "combination, whose σ is √3 smaller, keeps that bias: its coverage rests on the rigs' σ being calibrated"))
+    "measured on AMD EPYC (AVX-512): extract-1.3.0 57 / 85 / 52 % (R/G/B) of the measured angles within 2σ; "
+    "extract-1.4.0 57 / 100 / 99 % (mean 86 %, inside the target, R still far below it). Every rig's curve is "
+    "2–3 % high at 40–60° in R (a bias the three extractions share, beyond their σ there), and the combination, "
+    "whose σ is √3 smaller, keeps that bias: its coverage rests on the rigs' σ being calibrated"))
 def test_combined_sigma_covers_the_truth_at_85_to_99_percent(
         rigs: dict[str, dict[Channel, PhaseFunctionTable]]) -> None:
     rates = []
@@ -102,4 +103,5 @@ def test_combined_sigma_covers_the_truth_at_85_to_99_percent(
         theta, m = t.theta_array(), np.asarray(t.measured, bool)
         truth = parse_phase_spec(PHASE[ch.value]).pdf(theta[m])
         rates.append(float(np.mean(np.abs(t.values_array()[m] - truth) <= 2 * np.asarray(t.sigma)[m])))
+    print("2σ coverage R, G, B:", [round(r, 3) for r in rates])
     assert 0.85 <= float(np.mean(rates)) <= 0.99, rates

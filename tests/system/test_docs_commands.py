@@ -135,7 +135,8 @@ def test_guide_commands_run_and_regenerate_the_example_rig(checkout: Path) -> No
     problems: list[str] = []
     _close(produced, committed, "rig-1", problems)
     assert not problems, "docs/examples/rig-1.yaml is not what the guide's commands make:\n" + "\n".join(problems[:20])
-    assert produced["mapping"]["residual_rms_px"] < 0.1 and produced["screen_response"]["values"][0] == 1.0
+    # T(0) = 1 by construction (to rounding)
+    assert produced["mapping"]["residual_rms_px"] < 0.1 and abs(produced["screen_response"]["values"][0] - 1) < 1e-12
     # the first extraction of the guide carries only the flag the guide names
     result = json.loads((checkout / "work" / "rig-1" / "milk-result.json").read_text("utf-8"))
     assert [f["code"] for f in result["quality_flags"]] == ["screen_response_extrapolated"], result["quality_flags"]

@@ -5,11 +5,13 @@ cent high at the last measured angles.  Two parts, both shown here on its own ge
 
 * without any multiple scattering (a single-scattering frame, no correction) the curve already leans
   high there: the corners hold only partial annuli, the last nodes of the inverse rest on few bins;
-* the rest comes from the all-orders frame's own Monte Carlo E_ms (the demo traces 2 M photons, and
-  its three rigs share one simulated screen, so the combination does not average it out): traced with
-  4× the photons, the lean at the corners shrinks.
+* on all-orders frames the multiple-scattering correction leaves a lean of the same size or smaller:
+  the frame's own Monte Carlo E_ms (the demo traces 2 M photons; its three rigs share one simulated
+  screen) and the correction's traces move it by a few per cent either way — with extract-1.4.0's
+  schedule the demo's frame leans 2 % at the corners and one traced with 4× the photons 5 %, with the
+  schedule before it 7 % and 5 %.
 
-Either way the lean stays within the stated 3σ.  See docs/design-notes.md (dense media).
+Either way the lean stays within the stated 3σ, and below the single-scattering frame's own.  See docs/design-notes.md (dense media).
 """
 
 from __future__ import annotations
@@ -57,15 +59,15 @@ def _corner(tmp: Path, orders: str, ms: str, **ms_kw: int) -> tuple[np.ndarray, 
     return v[use] / p_true[use] - 1.0, (v[use] - p_true[use]) / s[use]
 
 
-def test_corner_lean_is_bounded_and_has_two_causes(tmp_path: Path) -> None:
+def test_corner_lean_is_bounded_and_rests_on_the_partial_annuli(tmp_path: Path) -> None:
     rel_single, z_single = _corner(tmp_path, "single", "off")
     rel_demo, z_demo = _corner(tmp_path, "all", "auto", ms_photons=2_000_000, ms_seed=5)
     rel_more, z_more = _corner(tmp_path, "all", "auto", ms_photons=8_000_000, ms_seed=5)
     msg = f"single {rel_single.round(3)}, demo {rel_demo.round(3)}, 4× photons {rel_more.round(3)}"
     # the lean is already there without multiple scattering ...
     assert rel_single[-3:].mean() > 0, msg
-    # ... the frame's own Monte Carlo E_ms adds to it, less with more photons ...
-    assert rel_demo[-3:].mean() > rel_more[-3:].mean() > 0, msg
+    # ... the all-orders frames, corrected, lean no more than that (within 1 % of it) ...
+    assert max(rel_demo[-3:].mean(), rel_more[-3:].mean()) <= rel_single[-3:].mean() + 0.01, msg
     # ... and the stated uncertainty holds all of it
     for z in (z_single, z_demo, z_more):
         assert np.all(np.abs(z) <= 3.0), f"{msg}; z {z.round(2)}"
