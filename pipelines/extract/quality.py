@@ -72,13 +72,17 @@ def ms_sampling_flag(ch: str, paths_per_bin: np.ndarray) -> QualityFlag | None:
     )
 
 
+#: A beam–sphere disagreement beyond this many of its σ is a warning.
+DISAGREEMENT_SIGMAS = 2.0
+
+
 def _disagreement_flags(c: Channel, diag: ChannelDiagnostics) -> list[QualityFlag]:
-    """Beam and sphere normalisations that disagree beyond their combined σ: a warning; a disagreement
-    within it but above 10 %: a note."""
+    """Beam and sphere normalisations that disagree beyond twice their combined σ: a warning (beyond 1σ,
+    a third of correct extractions would raise it); a disagreement within that but above 10 %: a note."""
     d, s = diag.normalisation_disagreement, diag.normalisation_disagreement_sigma
     if d is None:
         return []
-    if s is not None and abs(d) > s:
+    if s is not None and abs(d) > DISAGREEMENT_SIGMAS * s:
         return [QualityFlag(
             code="normalisation_disagreement", channel=c, severity="warning",
             message=f"beam and sphere normalisations differ by {100 * d:+.1f} % ± {100 * s:.1f} % (1σ), "
@@ -86,7 +90,7 @@ def _disagreement_flags(c: Channel, diag: ChannelDiagnostics) -> list[QualityFla
             "its uncertainty; check σs, the beam radius and the exposure of the unscattered spot",
         )]
     if abs(d) > 0.1:
-        within = "" if s is None else f" ± {100 * s:.1f} % (1σ), within its uncertainty"
+        within = "" if s is None else f" ± {100 * s:.1f} % (1σ), within twice its uncertainty"
         return [QualityFlag(code="normalisation_disagreement", channel=c, severity="info",
                             message=f"beam and sphere normalisations differ by {100 * d:+.1f} %{within}")]
     return []

@@ -1,4 +1,4 @@
-"""Beam and sphere normalisations that disagree beyond their combined σ are a warning, not a note."""
+"""Beam and sphere normalisations that disagree beyond twice their combined σ are a warning, not a note."""
 
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ def test_beyond_its_sigma_is_a_warning_naming_both_numbers() -> None:
 
 def test_within_its_sigma_is_a_note_only_when_large() -> None:
     assert _flags(-0.15, 0.2) == [("info", "beam and sphere normalisations differ by -15.0 % ± 20.0 % (1σ), "
-                                           "within its uncertainty")]
+                                           "within twice its uncertainty")]
+    # between 1σ and 2σ: a third of correct extractions land there, so no warning
+    assert [s for s, _ in _flags(-0.15, 0.10)] == ["info"]
     assert _flags(0.02, 0.05) == [] and _flags(None, None) == []
 
 
