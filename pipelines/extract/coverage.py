@@ -237,6 +237,15 @@ JOIN_MAX_SLOPE = 1.5
 JOIN_THETA_C = 0.02
 
 
+def edge_distance(theta: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """Each angle's distance from the nearest end of the measured range in the join variable t = ln(θ + θc),
+    over :data:`JOIN_DECAY_T` (0 inside the range): how far a fill sample is from the data it continues."""
+    idx = np.flatnonzero(measured)
+    t = np.log(theta + JOIN_THETA_C)
+    dist = np.where(theta < theta[idx[0]], t[idx[0]] - t, np.where(theta > theta[idx[-1]], t - t[idx[-1]], 0.0))
+    return np.maximum(dist, 0.0) / JOIN_DECAY_T
+
+
 def _boundary_line(t: np.ndarray, lr: np.ndarray, near: np.ndarray, b: int) -> tuple[float, float] | None:
     """Value and slope at t_b of a straight line through ln(data/model) over the ``near`` samples."""
     good = near[np.isfinite(lr[near])]

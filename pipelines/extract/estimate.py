@@ -212,16 +212,13 @@ def _fill_sigma(theta: np.ndarray, p: np.ndarray, sig: np.ndarray, measured: np.
     and growing away from it to the fills' spread (the runner-up model, at least FILL_REL_FLOOR), with
     the normalisation's part: rel² = rel_edge² + (spread² + floor²)(1 − e^(−x))² + rel_N², x the distance
     from the end in ln(θ + θc) over the join's decay length."""
-    from .coverage import JOIN_DECAY_T, JOIN_THETA_C
+    from .coverage import edge_distance
 
     idx = np.flatnonzero(measured)
-    t = np.log(theta + JOIN_THETA_C)
-    below = theta < theta[idx[0]]
-    edge = np.where(below, idx[0], idx[-1])
+    edge = np.where(theta < theta[idx[0]], idx[0], idx[-1])
     # relative terms capped at 10³ (beyond, a σ says nothing more): an edge or fill value of 0 must not overflow
     rel_edge = np.minimum(sig[edge] / np.maximum(p[edge], 1e-300), REL_CAP)
-    x = np.abs(t - t[edge]) / JOIN_DECAY_T
-    grow = 1.0 - np.exp(-x)
+    grow = 1.0 - np.exp(-edge_distance(theta, measured))
     spread = np.minimum(np.abs(alt - p) / np.maximum(p, 1e-300), REL_CAP)
     rel = np.sqrt(rel_edge**2 + (spread**2 + FILL_REL_FLOOR**2) * grow**2 + rel_n**2)
     return np.maximum(p * rel, np.abs(alt - p))[~measured]

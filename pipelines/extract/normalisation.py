@@ -13,7 +13,7 @@ from phasecat.schemas import ChannelCoefficients, QualityFlag, RigCalibration
 from phasecat.schemas.phase import NORMALIZATION_RTOL, sphere_integral
 
 from .binning import RadialProfile
-from .coverage import JOIN_DECAY_T, JOIN_THETA_C, mean_cosine, sphere_weights
+from .coverage import edge_distance, mean_cosine, sphere_weights
 from .estimate import ChannelOutcome, share
 from .frontend import CH_INDEX, screen_response
 from .kernel import annulus_kernel
@@ -124,15 +124,6 @@ def joint_spot_powers(
     }
 
 
-def _edge_weight(theta: np.ndarray, measured: np.ndarray) -> np.ndarray:
-    """e^(−x) with x the distance of each angle from the nearest end of the measured range in t = ln(θ + θc),
-    over :data:`~.coverage.JOIN_DECAY_T` (1 at the ends and inside, → 0 far from them)."""
-    idx = np.flatnonzero(measured)
-    t = np.log(theta + JOIN_THETA_C)
-    dist = np.where(theta < theta[idx[0]], t[idx[0]] - t, np.where(theta > theta[idx[-1]], t - t[idx[-1]], 0.0))
-    return np.exp(-np.maximum(dist, 0.0) / JOIN_DECAY_T)
-
-
 def beam_normalisation(
     outcome: ChannelOutcome,
     prof: RadialProfile,
@@ -181,7 +172,7 @@ def beam_normalisation(
     # the fill joins the rescaled measurement at each end (factor = ratio there) and takes the mass the
     # beam leaves it further out: factor(θ) = ratio + (far − ratio)(1 − e^(−x)), x the distance from the
     # nearest end in ln(θ + θc) over JOIN_DECAY_T.  A single factor on the whole fill would step at the ends.
-    near = _edge_weight(theta, m)
+    near = np.exp(-edge_distance(theta, m))  # 1 at the ends, → 0 far from them
     a_near = float(np.sum((w * p * near)[~m]))
     b_far = float(np.sum((w * p * (1.0 - near))[~m]))
     fill_scale = (1.0 - measured_mass - ratio * a_near) / b_far if b_far > 0 else math.nan

@@ -9,14 +9,13 @@ import inspect
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import phasecat
-from phasecat.pipelines.rawio import write_dng
 from phasecat.schemas import ExtractionResult
 from phasecat.services.cli import build_parser, main
 from phasecat.services.commands._help import all_parsers
+from tests.support.frames import flagged_frame
 
 #: CLI option (argparse dest) → keyword of phasecat.extract, where the names differ
 RENAMED = {"exposures": "exposure_times_s", "option": "options", "no_progress": "progress"}
@@ -54,11 +53,7 @@ def test_shared_defaults_agree() -> None:
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny frame of noise and a spot: extraction takes about a second and flags errors."""
-    d = tmp_path_factory.mktemp("frame")
-    img = 512 + np.random.default_rng(0).normal(0, 2, (60, 80))
-    img[28:32, 38:42] += 5000
-    return write_dng(d / "f.dng", np.clip(np.rint(img), 0, 16383).astype(np.uint16), black_level=512,
-                     white_level=16383, exposure_time_s=0.01)
+    return flagged_frame(tmp_path_factory.mktemp("frame"))
 
 
 @pytest.fixture(scope="module")

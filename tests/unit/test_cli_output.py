@@ -9,20 +9,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from phasecat.pipelines.rawio import write_dng
 from phasecat.services.cli import main
+from tests.support.frames import flagged_frame
 
 
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("frame")
-    img = 512 + np.random.default_rng(0).normal(0, 2, (60, 80))
-    img[28:32, 38:42] += 5000
-    return write_dng(d / "f.dng", np.clip(np.rint(img), 0, 16383).astype(np.uint16), black_level=512,
-                     white_level=16383, exposure_time_s=0.01)
+    return flagged_frame(tmp_path_factory.mktemp("frame"))
 
 
 def _commands(frame: Path, out: str, plot: str | None = None) -> dict[str, list[str]]:

@@ -17,13 +17,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from phasecat.pipelines.rawio import write_dng
 from phasecat.services.cli import build_parser
 from phasecat.services.commands import _exit
 from phasecat.services.commands._help import all_parsers
+from tests.support.frames import flagged_frame
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -85,11 +84,7 @@ def test_help_is_status_0_and_an_unknown_option_status_2(command: str, tmp_path:
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small frame of noise and a spot: its extraction carries error-severity flags."""
-    d = tmp_path_factory.mktemp("frame")
-    img = 512 + np.random.default_rng(0).normal(0, 2, (60, 80))
-    img[28:32, 38:42] += 5000
-    return write_dng(d / "f.dng", np.clip(np.rint(img), 0, 16383).astype(np.uint16), black_level=512,
-                     white_level=16383, exposure_time_s=0.01)
+    return flagged_frame(tmp_path_factory.mktemp("frame"))
 
 
 EXTRACT = ["--depth-mm", "50", "--pixel-pitch-mm", "0.1", "--no-progress"]
